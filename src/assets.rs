@@ -1,0 +1,53 @@
+//! The numbers that shape behaviour live in `assets/`; they are compiled into the
+//! binary (so it runs from any directory) and parsed once at start-up.
+
+use serde::de::DeserializeOwned;
+use thiserror::Error;
+
+/// Shipped asset files, by their path under `assets/`.
+pub const RANGES: (&str, &str) = ("policy/ranges.toml", include_str!("../assets/policy/ranges.toml"));
+pub const CONTROLLER: (&str, &str) = (
+    "control/controller.toml",
+    include_str!("../assets/control/controller.toml"),
+);
+pub const VEHICLE: (&str, &str) = ("vehicle/rx450h.toml", include_str!("../assets/vehicle/rx450h.toml"));
+pub const WEATHER: (&str, &str) = ("sim/weather.toml", include_str!("../assets/sim/weather.toml"));
+pub const EVAL_WEIGHTS: (&str, &str) = ("eval/weights.toml", include_str!("../assets/eval/weights.toml"));
+pub const SCENARIOS: [(&str, &str); 3] = [
+    (
+        "scenarios/acceleration.toml",
+        include_str!("../assets/scenarios/acceleration.toml"),
+    ),
+    (
+        "scenarios/lane_change.toml",
+        include_str!("../assets/scenarios/lane_change.toml"),
+    ),
+    (
+        "scenarios/left_turn.toml",
+        include_str!("../assets/scenarios/left_turn.toml"),
+    ),
+];
+pub const DEV_INSTRUCTIONS: (&str, &str) = (
+    "instructions/dev.jsonl",
+    include_str!("../assets/instructions/dev.jsonl"),
+);
+
+#[derive(Debug, Error)]
+pub enum AssetError {
+    #[error("asset {path}: {source}")]
+    Parse {
+        path: String,
+        #[source]
+        source: toml::de::Error,
+    },
+    #[error("asset {path}: {message}")]
+    Invalid { path: String, message: String },
+}
+
+/// Parses one TOML asset into its typed form.
+pub fn parse_toml<T: DeserializeOwned>((path, text): (&str, &str)) -> Result<T, AssetError> {
+    toml::from_str(text).map_err(|source| AssetError::Parse {
+        path: path.to_string(),
+        source,
+    })
+}

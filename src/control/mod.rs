@@ -1,0 +1,55 @@
+//! The paper's motion controllers: a longitudinal PID on the speed error and a
+//! lateral linear MPC solved as a QP, plus the speed planner that feeds the PID.
+//! Each controller is a step `(state, reference, matrix) -> command`; its
+//! settings come from `assets/control/controller.toml`.
+
+mod motion;
+mod mpc;
+mod pid;
+mod planner;
+
+use serde::Deserialize;
+
+pub use motion::{Command, MotionController, Observation};
+pub use mpc::{CondensedQp, LateralError, LateralMpc, LateralModel, MpcError, MpcSolution};
+pub use pid::{PidSettings, SpeedPid};
+pub use planner::{LeadObservation, PlannerSettings, SpeedPlanner};
+
+use crate::assets::{self, AssetError};
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct MpcSettings {
+    pub horizon: usize,
+    pub step_s: f64,
+    pub steer_tau_s: f64,
+    pub steer_input_weight: f64,
+    pub terminal_weight_factor: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct ControllerConfig {
+    pub control_period_s: f64,
+    pub pid: PidSettings,
+    pub mpc: MpcSettings,
+    pub planner: PlannerSettings,
+}
+
+impl ControllerConfig {
+    pub fn shipped() -> Result<ControllerConfig, AssetError> {
+        let c: ControllerConfig = assets::parse_toml(assets::CONTROLLER)?;
+        let bad = |m: &str| AssetError::Invalid {
+            path: assets::CONTROLLER.0.into(),
+            message: m.into(),
+        };
+        if !(c.control_period_s > 0.0 && c.control_period_s <= 0.1) {
+            return Err(bad("control_period_s must be in (0, 0.1] s"));
+        }
+        if c.mpc.horizon < 2 || c.mpc.step_s <= 0.0 || c.mpc.steer_tau_s <= 0.0 {
+            return Err(bad("mpc horizon >= 2, step_s > 0 and steer_tau_s > 0 are required"));
+        }
+        if !(c.pid.accel_min < 0.0 && c.pid.accel_max > 0.0 && c.pid.jerk_min < 0.0 && c.pid.jerk_max > 0.0) {
+            return Err(bad("pid acceleration and jerk limits must bracket zero"));
+        }
+        Ok(c)
+    }
+}

@@ -1,0 +1,104 @@
+//! The planner, the PID and the MPC wired together: one control period in,
+//! one (acceleration, steering) command out. The live loop and the simulator
+//! both call exactly this.
+
+use std::time::Duration;
+
+use super::{ControllerConfig, LateralError, LateralMpc, LeadObservation, SpeedPid, SpeedPlanner};
+use crate::policy::ActionMatrix;
+
+/// What the controllers are told each period (measured, so possibly noisy).
+#[derive(Debug, Clone)]
+pub struct Observation {
+    pub speed_mps: f64,
+    pub target_speed_mps: f64,
+    pub e_y: f64,
+    pub e_psi: f64,
+    pub steer: f64,
+    /// Path curvature at the MPC's prediction points (see `MotionController::preview_distances`).
+    pub curvature_ahead: Vec<f64>,
+    pub lead: Option<LeadObservation>,
+    pub visibility_m: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    pub accel: f64,
+    pub steer: f64,
+    pub v_ref: f64,
+    pub mpc_solve_time: Duration,
+    /// The MPC failed this period and the previous steering command was held.
+    pub mpc_failed: bool,
+}
+
+pub struct MotionController {
+    planner: SpeedPlanner,
+    pid: SpeedPid,
+    mpc: LateralMpc,
+    period_s: f64,
+    last_steer: f64,
+    mpc_failures: u64,
+}
+
+impl MotionController {
+    pub fn new(cfg: &ControllerConfig, wheelbase_m: f64, max_steer_rad: f64, max_steer_rate: f64) -> MotionController {
+        MotionController {
+            planner: SpeedPlanner::new(cfg.planner.clone()),
+            pid: SpeedPid::new(cfg.pid.clone()),
+            mpc: LateralMpc::new(&cfg.mpc, wheelbase_m, max_steer_rad, max_steer_rate),
+            period_s: cfg.control_period_s,
+            last_steer: 0.0,
+            mpc_failures: 0,
+        }
+    }
+
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+
+    pub fn mpc_failures(&self) -> u64 {
+        self.mpc_failures
+    }
+
+    /// Restart from the given actuator state (start of a trip, re-engagement).
+    pub fn reset(&mut self, accel: f64, steer: f64) {
+        self.pid.reset(accel);
+        self.last_steer = steer;
+    }
+
+    /// Distances ahead (m) at which `Observation::curvature_ahead` is sampled.
+    pub fn preview_distances(&self, speed_mps: f64) -> impl Iterator<Item = f64> + use<> {
+        let v = speed_mps.max(1.0);
+        let h = self.mpc.step_s();
+        (0..self.mpc.horizon()).map(move |k| v * h * k as f64)
+    }
+
+    pub fn step(&mut self, obs: &Observation, m: &ActionMatrix) -> Command {
+        let v_ref = self
+            .planner
+            .reference(obs.target_speed_mps, obs.speed_mps, obs.lead, obs.visibility_m);
+        let accel = self.pid.step(v_ref, obs.speed_mps, m, self.period_s);
+        let err = LateralError {
+            e_y: obs.e_y,
+            e_psi: obs.e_psi,
+            steer: obs.steer,
+            last_command: self.last_steer,
+        };
+        let (steer, solve_time, failed) = match self.mpc.solve(&err, obs.speed_mps, &obs.curvature_ahead, m) {
+            Ok(sol) => (sol.steer_cmd, sol.solve_time, false),
+            Err(e) => {
+                self.mpc_failures += 1;
+                tracing::warn!("MPC failed, holding steering: {e}");
+                (self.last_steer, Duration::ZERO, true)
+            }
+        };
+        self.last_steer = steer;
+        Command {
+            accel,
+            steer,
+            v_ref,
+            mpc_solve_time: solve_time,
+            mpc_failed: failed,
+        }
+    }
+}

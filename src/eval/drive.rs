@@ -1,0 +1,481 @@
+//! `eval drive`: every scenario × weather × instruction driven closed-loop with
+//! the baseline matrix and with the policy under test, scored like the paper's
+//! Table 1.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use super::{
+    command_alignment, driving_score, more_conservative, style_hit, trip_metrics, Instruction, Metric,
+    ScoreWeights, TripMetrics,
+};
+use crate::assets::AssetError;
+use crate::control::ControllerConfig;
+use crate::policy::{ActionMatrix, Envelope, Style};
+use crate::sim::{run_trip, Scenario, ScenarioError, TripEnd, TripSetup, VehicleParams, Weather, WeatherTable};
+
+/// What a policy proposes for one (instruction, scenario, weather).
+#[derive(Debug, Clone, Copy)]
+pub struct Decided {
+    pub matrix: ActionMatrix,
+    pub latency: Option<Duration>,
+}
+
+/// Anything that turns an instruction and a context into a matrix.
+pub trait DrivePolicy: Sync {
+    fn name(&self) -> String;
+    fn decide(&self, instruction: Option<&Instruction>, scenario: &str, weather: Weather) -> Decided;
+}
+
+/// A fixed matrix, whatever is said: the baseline system, or a matrix given on the command line.
+pub struct FixedPolicy {
+    pub name: String,
+    pub matrix: ActionMatrix,
+}
+
+impl DrivePolicy for FixedPolicy {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+    fn decide(&self, _: Option<&Instruction>, _: &str, _: Weather) -> Decided {
+        Decided {
+            matrix: self.matrix,
+            latency: None,
+        }
+    }
+}
+
+/// Everything `eval drive` reads from `assets/`, loaded once.
+pub struct DriveContext {
+    pub envelope: Envelope,
+    pub weights: ScoreWeights,
+    pub controller: ControllerConfig,
+    pub vehicle: VehicleParams,
+    pub weather: WeatherTable,
+    pub scenarios: Vec<Scenario>,
+}
+
+impl DriveContext {
+    pub fn shipped() -> Result<DriveContext, ScenarioError> {
+        let load = || -> Result<_, AssetError> {
+            Ok((
+                Envelope::shipped()?,
+                ScoreWeights::shipped()?,
+                ControllerConfig::shipped()?,
+                VehicleParams::shipped()?,
+                WeatherTable::shipped()?,
+            ))
+        };
+        let (envelope, weights, controller, vehicle, weather) = load()?;
+        Ok(DriveContext {
+            envelope,
+            weights,
+            controller,
+            vehicle,
+            weather,
+            scenarios: Scenario::all()?,
+        })
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct DriveOptions {
+    /// Scenario names; empty = all three.
+    pub scenarios: Vec<String>,
+    /// Weathers; empty = all five.
+    pub weathers: Vec<Weather>,
+    /// Instructions; empty = one trip per scenario × weather without one.
+    pub instructions: Vec<Instruction>,
+    pub seed: u64,
+    pub threads: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TripRecord {
+    pub scenario: String,
+    pub weather: Weather,
+    pub policy: String,
+    pub instruction: Option<String>,
+    pub level: Option<u8>,
+    pub expected_style: Option<Style>,
+    pub matrix: ActionMatrix,
+    pub clamps: usize,
+    pub metrics: TripMetrics,
+    pub driving_score: f64,
+    pub command_alignment: Option<f64>,
+    pub style_hit: Option<bool>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TableRow {
+    pub scenario: String,
+    pub policy: String,
+    /// Set when the row is one weather only (the per-weather table).
+    pub weather: Option<Weather>,
+    pub trips: usize,
+    pub completed_rate: f64,
+    pub driving_score: f64,
+    pub command_alignment: Option<f64>,
+    pub style_hit_rate: Option<f64>,
+    pub scenario_alignment: Option<f64>,
+    pub metrics: BTreeMap<&'static str, Option<f64>>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DriveReport {
+    pub policy: String,
+    pub seed: u64,
+    pub elapsed_s: f64,
+    pub rows: Vec<TableRow>,
+    pub by_weather: Vec<TableRow>,
+    pub trips: Vec<TripRecord>,
+}
+
+type TripKey = (usize, Weather, [u64; 6]);
+
+fn key(scenario: usize, weather: Weather, m: &ActionMatrix) -> TripKey {
+    (scenario, weather, [m.kp, m.ki, m.kd, m.w_lat, m.w_heading, m.w_steer].map(f64::to_bits))
+}
+
+fn trip_seed(base: u64, scenario: &str, weather: Weather) -> u64 {
+    // FNV-1a over the names: the same seed for baseline and policy trips in one
+    // context (common random numbers), different across contexts.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ base;
+    for b in scenario.bytes().chain(weather.name().bytes()) {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+struct Job<'a> {
+    scenario: usize,
+    weather: Weather,
+    instruction: Option<&'a Instruction>,
+    policy: Decided,
+    clamps: usize,
+}
+
+pub fn run_drive(ctx: &DriveContext, policy: &dyn DrivePolicy, opts: &DriveOptions) -> Result<DriveReport, ScenarioError> {
+    let started = Instant::now();
+    let scenario_idx: Vec<usize> = if opts.scenarios.is_empty() {
+        (0..ctx.scenarios.len()).collect()
+    } else {
+        opts.scenarios
+            .iter()
+            .map(|n| {
+                ctx.scenarios
+                    .iter()
+                    .position(|s| &s.name == n)
+                    .ok_or_else(|| ScenarioError::Unknown(n.clone()))
+            })
+            .collect::<Result<_, _>>()?
+    };
+    let weathers: Vec<Weather> = if opts.weathers.is_empty() { Weather::ALL.to_vec() } else { opts.weathers.clone() };
+    let baseline = ctx.envelope.ranges().default_matrix();
+    let policy_name = policy.name();
+    let is_baseline = policy_name == "baseline";
+
+    // Decide every matrix first (cheap), then drive each distinct trip once.
+    let mut jobs = Vec::new();
+    for &si in &scenario_idx {
+        let sc = &ctx.scenarios[si];
+        for &w in &weathers {
+            let instructions: Vec<Option<&Instruction>> = if opts.instructions.is_empty() {
+                vec![None]
+            } else {
+                opts.instructions
+                    .iter()
+                    .filter(|i| i.scenario == sc.name && i.weather.is_none_or(|iw| iw == w))
+                    .map(Some)
+                    .collect()
+            };
+            for ins in instructions {
+                let d = policy.decide(ins, &sc.name, w);
+                let checked = ctx.envelope.apply(&baseline, &d.matrix);
+                jobs.push(Job {
+                    scenario: si,
+                    weather: w,
+                    instruction: ins,
+                    policy: Decided {
+                        matrix: checked.matrix,
+                        latency: d.latency,
+                    },
+                    clamps: checked.clamps.len(),
+                });
+            }
+        }
+    }
+    let mut distinct: Vec<TripKey> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for j in &jobs {
+        for m in [baseline, j.policy.matrix] {
+            let k = key(j.scenario, j.weather, &m);
+            if seen.insert(k) {
+                distinct.push(k);
+            }
+        }
+    }
+    let logs = drive_all(ctx, &distinct, opts);
+
+    let mut trips = Vec::new();
+    for j in &jobs {
+        let sc = &ctx.scenarios[j.scenario];
+        let base_log = &logs[&key(j.scenario, j.weather, &baseline)];
+        let base_metrics = trip_metrics(base_log, None);
+        let mut push = |name: &str, m: ActionMatrix, latency: Option<Duration>, clamps: usize| {
+            let log = &logs[&key(j.scenario, j.weather, &m)];
+            let metrics = trip_metrics(log, latency);
+            let (ca, hit) = match j.instruction {
+                Some(ins) => (
+                    Some(command_alignment(ctx.envelope.ranges(), &ctx.weights, &m, ins.style, Some(&sc.name))),
+                    Some(style_hit(ctx.envelope.ranges(), &m, ins.style, Some(&sc.name))),
+                ),
+                None => (None, None),
+            };
+            trips.push(TripRecord {
+                scenario: sc.name.clone(),
+                weather: j.weather,
+                policy: name.to_string(),
+                instruction: j.instruction.map(|i| i.text.clone()),
+                level: j.instruction.map(|i| i.level),
+                expected_style: j.instruction.map(|i| i.style),
+                matrix: m,
+                clamps,
+                metrics,
+                driving_score: driving_score(&ctx.weights, &sc.name, &metrics, &base_metrics),
+                command_alignment: ca,
+                style_hit: hit,
+            });
+        };
+        push("baseline", baseline, None, 0);
+        if !is_baseline {
+            push(&policy_name, j.policy.matrix, j.policy.latency, j.clamps);
+        }
+    }
+
+    let mut policies = vec!["baseline".to_string()];
+    if !is_baseline {
+        policies.push(policy_name.clone());
+    }
+    let mut rows = Vec::new();
+    let mut by_weather = Vec::new();
+    for &si in &scenario_idx {
+        let sc = &ctx.scenarios[si];
+        for p in &policies {
+            let of: Vec<&TripRecord> = trips.iter().filter(|t| &t.scenario == &sc.name && &t.policy == p).collect();
+            let fixed = |_: Option<&Instruction>, _: Weather| baseline;
+            let sa = if p == "baseline" {
+                scenario_alignment(ctx, &opts.instructions, &sc.name, &weathers, &fixed)
+            } else {
+                let ask = |ins: Option<&Instruction>, w: Weather| {
+                    ctx.envelope.apply(&baseline, &policy.decide(ins, &sc.name, w).matrix).matrix
+                };
+                scenario_alignment(ctx, &opts.instructions, &sc.name, &weathers, &ask)
+            };
+            rows.push(aggregate(&sc.name, p, None, &of, sa));
+            for &w in &weathers {
+                let ow: Vec<&TripRecord> = of.iter().copied().filter(|t| t.weather == w).collect();
+                by_weather.push(aggregate(&sc.name, p, Some(w), &ow, None));
+            }
+        }
+    }
+    Ok(DriveReport {
+        policy: policy_name,
+        seed: opts.seed,
+        elapsed_s: started.elapsed().as_secs_f64(),
+        rows,
+        by_weather,
+        trips,
+    })
+}
+
+fn drive_all(ctx: &DriveContext, keys: &[TripKey], opts: &DriveOptions) -> HashMap<TripKey, crate::sim::TripLog> {
+    let next = AtomicUsize::new(0);
+    let out = Mutex::new(HashMap::new());
+    let threads = opts.threads.max(1).min(keys.len().max(1));
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&k) = keys.get(i) else { break };
+                    let (si, w, bits) = k;
+                    let sc = &ctx.scenarios[si];
+                    let m = bits.map(f64::from_bits);
+                    let setup = TripSetup {
+                        scenario: sc,
+                        weather: w,
+                        effects: ctx.weather.get(w),
+                        matrix: ActionMatrix::from_fn(|p| m[p as usize]),
+                        vehicle: &ctx.vehicle,
+                        controller: &ctx.controller,
+                        seed: trip_seed(opts.seed, &sc.name, w),
+                    };
+                    let log = run_trip(&setup);
+                    if let Ok(mut map) = out.lock() {
+                        map.insert(k, log);
+                    }
+                }
+            });
+        }
+    });
+    out.into_inner().unwrap_or_default()
+}
+
+/// Share of (command, adverse weather) pairs whose matrix is more conservative
+/// than the same command's matrix in sunny weather.
+fn scenario_alignment(
+    ctx: &DriveContext,
+    instructions: &[Instruction],
+    scenario: &str,
+    weathers: &[Weather],
+    decide: &dyn Fn(Option<&Instruction>, Weather) -> ActionMatrix,
+) -> Option<f64> {
+    let adverse: Vec<Weather> = weathers.iter().copied().filter(|w| w.is_adverse()).collect();
+    if adverse.is_empty() {
+        return None;
+    }
+    let commands: Vec<Option<&Instruction>> = if instructions.is_empty() {
+        vec![None]
+    } else {
+        instructions.iter().filter(|i| i.scenario == scenario).map(Some).collect()
+    };
+    let (mut hits, mut pairs) = (0usize, 0usize);
+    for c in commands {
+        let sunny = decide(c, Weather::Sunny);
+        for &w in &adverse {
+            pairs += 1;
+            if more_conservative(ctx.envelope.ranges(), &decide(c, w), &sunny, ctx.weights.conservative_margin) {
+                hits += 1;
+            }
+        }
+    }
+    (pairs > 0).then(|| 100.0 * hits as f64 / pairs as f64)
+}
+
+fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
+    let (s, n) = xs.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    (n > 0).then(|| s / n as f64)
+}
+
+fn aggregate(scenario: &str, policy: &str, weather: Option<Weather>, trips: &[&TripRecord], sa: Option<f64>) -> TableRow {
+    let metrics = Metric::ALL
+        .iter()
+        .map(|&m| (m.name(), mean(trips.iter().filter_map(|t| t.metrics.get(m)))))
+        .collect();
+    TableRow {
+        scenario: scenario.to_string(),
+        policy: policy.to_string(),
+        weather,
+        trips: trips.len(),
+        completed_rate: mean(trips.iter().map(|t| if t.metrics.end == TripEnd::Completed { 100.0 } else { 0.0 })).unwrap_or(0.0),
+        driving_score: mean(trips.iter().map(|t| t.driving_score)).unwrap_or(0.0),
+        command_alignment: mean(trips.iter().filter_map(|t| t.command_alignment)),
+        style_hit_rate: mean(trips.iter().filter_map(|t| t.style_hit.map(|h| if h { 100.0 } else { 0.0 }))),
+        scenario_alignment: sa,
+        metrics,
+    }
+}
+
+fn cell(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "—".to_string(), |x| format!("{x:.digits$}"))
+}
+
+impl DriveReport {
+    /// The table laid out like the paper's Table 1 (Markdown), then the
+    /// same per weather.
+    pub fn markdown(&self) -> String {
+        let mut s = String::new();
+        let head = |s: &mut String, first: &str| {
+            let _ = write!(s, "| {first} | policy | trips | done % | S | cmd.align | style hit % | scen.align % |");
+            for m in Metric::ALL {
+                let _ = write!(s, " {} |", m.header());
+            }
+            s.push('\n');
+            s.push_str("|---|---|--:|--:|--:|--:|--:|--:|");
+            for _ in Metric::ALL {
+                s.push_str("--:|");
+            }
+            s.push('\n');
+        };
+        let line = |s: &mut String, first: String, r: &TableRow| {
+            let _ = write!(
+                s,
+                "| {first} | {} | {} | {:.0} | {:.1} | {} | {} | {} |",
+                r.policy,
+                r.trips,
+                r.completed_rate,
+                r.driving_score,
+                cell(r.command_alignment, 1),
+                cell(r.style_hit_rate, 0),
+                cell(r.scenario_alignment, 0)
+            );
+            for m in Metric::ALL {
+                let digits = match m {
+                    Metric::SvY => 4,
+                    Metric::Latency => 2,
+                    _ => 3,
+                };
+                let _ = write!(s, " {} |", cell(r.metrics.get(m.name()).copied().flatten(), digits));
+            }
+            s.push('\n');
+        };
+        let _ = writeln!(s, "## Closed-loop evaluation — policy `{}` (seed {})\n", self.policy, self.seed);
+        head(&mut s, "scenario");
+        for r in &self.rows {
+            line(&mut s, r.scenario.clone(), r);
+        }
+        let _ = writeln!(s, "\n### By weather\n");
+        head(&mut s, "scenario / weather");
+        for r in &self.by_weather {
+            let w = r.weather.map_or("", |w| w.name());
+            line(&mut s, format!("{} / {w}", r.scenario), r);
+        }
+        s
+    }
+
+    /// One line per trip.
+    pub fn csv(&self) -> String {
+        let mut s = String::from("scenario,weather,policy,level,expected_style,instruction,kp,ki,kd,w_lat,w_heading,w_steer,clamps,end,driving_score,command_alignment,style_hit");
+        for m in Metric::ALL {
+            let _ = write!(s, ",{}", m.name());
+        }
+        s.push('\n');
+        let quote = |t: &str| format!("\"{}\"", t.replace('"', "\"\""));
+        for t in &self.trips {
+            let m = &t.matrix;
+            let _ = write!(
+                s,
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{:?},{:.3},{},{}",
+                t.scenario,
+                t.weather,
+                quote(&t.policy),
+                t.level.map(|l| l.to_string()).unwrap_or_default(),
+                t.expected_style.map(|s| s.to_string()).unwrap_or_default(),
+                quote(t.instruction.as_deref().unwrap_or("")),
+                m.kp,
+                m.ki,
+                m.kd,
+                m.w_lat,
+                m.w_heading,
+                m.w_steer,
+                t.clamps,
+                t.metrics.end,
+                t.driving_score,
+                t.command_alignment.map(|v| format!("{v:.2}")).unwrap_or_default(),
+                t.style_hit.map(|v| v.to_string()).unwrap_or_default(),
+            );
+            for mm in Metric::ALL {
+                let _ = write!(s, ",{}", t.metrics.get(mm).map(|v| format!("{v:.6}")).unwrap_or_default());
+            }
+            s.push('\n');
+        }
+        s
+    }
+}

@@ -1,0 +1,106 @@
+//! Instruction sets: JSONL, one object a line:
+//! `{"text", "scenario", "style", "level", "weather"}` (`weather` optional).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::policy::Style;
+use crate::sim::{Scenario, Weather};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Instruction {
+    pub text: String,
+    pub scenario: String,
+    /// The style a human expects this instruction to produce.
+    pub style: Style,
+    /// Directness 1 (explicit) to 3 (implicit), as in the paper.
+    pub level: u8,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weather: Option<Weather>,
+}
+
+#[derive(Debug, Error)]
+pub enum InstructionError {
+    #[error("cannot read instruction file {path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}:{line}: {message}")]
+    Line { path: String, line: usize, message: String },
+}
+
+pub fn read_instructions(path: &Path) -> Result<Vec<Instruction>, InstructionError> {
+    let text = std::fs::read_to_string(path).map_err(|source| InstructionError::Read {
+        path: path.display().to_string(),
+        source,
+    })?;
+    parse_instructions(&path.display().to_string(), &text)
+}
+
+pub fn parse_instructions(path: &str, text: &str) -> Result<Vec<Instruction>, InstructionError> {
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line_no = i + 1;
+        let err = |message: String| InstructionError::Line {
+            path: path.to_string(),
+            line: line_no,
+            message,
+        };
+        if line.trim().is_empty() {
+            continue;
+        }
+        let ins: Instruction = serde_json::from_str(line).map_err(|e| err(e.to_string()))?;
+        if ins.text.trim().is_empty() {
+            return Err(err("empty \"text\"".into()));
+        }
+        if !Scenario::NAMES.contains(&ins.scenario.as_str()) {
+            return Err(err(format!(
+                "unknown scenario '{}' (expected one of {})",
+                ins.scenario,
+                Scenario::NAMES.join(", ")
+            )));
+        }
+        if !(1..=3).contains(&ins.level) {
+            return Err(err(format!("level {} is not 1, 2 or 3", ins.level)));
+        }
+        out.push(ins);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::assets;
+
+    #[test]
+    fn shipped_dev_set_covers_every_scenario_and_level() {
+        let set = parse_instructions(assets::DEV_INSTRUCTIONS.0, assets::DEV_INSTRUCTIONS.1).unwrap();
+        for sc in Scenario::NAMES {
+            let of = |lvl| set.iter().filter(|i| i.scenario == sc && i.level == lvl).count();
+            assert!(of(1) + of(2) + of(3) >= 10, "{sc}");
+            assert!(of(1) > 0 && of(2) > 0 && of(3) > 0, "{sc}");
+        }
+    }
+
+    #[test]
+    fn bad_lines_name_the_line() {
+        let text = "{\"text\":\"go\",\"scenario\":\"left_turn\",\"style\":\"aggressive\",\"level\":1}\n\n{\"text\":\"x\",\"scenario\":\"moon\",\"style\":\"moderate\",\"level\":1}";
+        let e = parse_instructions("f.jsonl", text).unwrap_err().to_string();
+        assert!(e.starts_with("f.jsonl:3:") && e.contains("moon"), "{e}");
+        let e = parse_instructions("f.jsonl", "{\"text\":\"x\",\"scenario\":\"left_turn\",\"style\":\"wild\",\"level\":1}")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("f.jsonl:1"), "{e}");
+        let e = parse_instructions("f.jsonl", "not json").unwrap_err().to_string();
+        assert!(e.contains("f.jsonl:1"));
+        let e = parse_instructions("f.jsonl", "{\"text\":\" \",\"scenario\":\"left_turn\",\"style\":\"moderate\",\"level\":4}")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("empty"));
+    }
+}

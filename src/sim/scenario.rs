@@ -1,0 +1,284 @@
+//! The paper's scenarios, read from `assets/scenarios/*.toml`: road geometry,
+//! lane changes, speeds and the lead vehicle.
+
+use serde::Deserialize;
+use thiserror::Error;
+
+use super::path::Path;
+use crate::assets::{self, AssetError};
+
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    #[error(transparent)]
+    Asset(#[from] AssetError),
+    #[error("unknown scenario '{0}' (expected acceleration, lane_change or left_turn)")]
+    Unknown(String),
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum Segment {
+    Straight { length_m: f64 },
+    Arc { radius_m: f64, angle_deg: f64 },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct LaneChange {
+    pub start_s_m: f64,
+    pub length_m: f64,
+    pub to_lane: u32,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct LeadSpec {
+    pub initial_gap_m: f64,
+    pub initial_speed_kmh: f64,
+    pub acceleration_mps2: f64,
+    pub target_speed_kmh: f64,
+    pub lane: u32,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+struct ScenarioFile {
+    name: String,
+    description: String,
+    initial_speed_kmh: f64,
+    target_speed_kmh: f64,
+    max_time_s: f64,
+    lane_width_m: f64,
+    lanes: u32,
+    segment: Vec<Segment>,
+    #[serde(default)]
+    lane_change: Vec<LaneChange>,
+    lead: Option<LeadSpec>,
+}
+
+/// A scenario with its roads built: the lane-0 centreline (the road frame) and
+/// the ego's reference path (which moves across lanes where the scenario says).
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    pub initial_speed_mps: f64,
+    pub target_speed_mps: f64,
+    pub max_time_s: f64,
+    pub lane_width_m: f64,
+    pub lanes: u32,
+    pub lane_changes: Vec<LaneChange>,
+    pub lead: Option<LeadSpec>,
+    /// Centreline of lane 0.
+    pub road: Path,
+    /// The ego's reference path.
+    pub reference: Path,
+}
+
+const KMH: f64 = 1.0 / 3.6;
+/// Sampling of the generated paths, m (our choice: fine enough that the
+/// curvature of the 23.89 m curve is exact to 0.1 %).
+const PATH_DS: f64 = 0.2;
+
+impl Scenario {
+    pub const NAMES: [&'static str; 3] = ["acceleration", "lane_change", "left_turn"];
+
+    /// All shipped scenarios, in the paper's order.
+    pub fn all() -> Result<Vec<Scenario>, ScenarioError> {
+        assets::SCENARIOS.iter().map(|a| Scenario::parse(*a)).collect()
+    }
+
+    pub fn by_name(name: &str) -> Result<Scenario, ScenarioError> {
+        let idx = Self::NAMES
+            .iter()
+            .position(|n| *n == name)
+            .ok_or_else(|| ScenarioError::Unknown(name.to_string()))?;
+        Scenario::parse(assets::SCENARIOS[idx])
+    }
+
+    pub fn parse(asset: (&str, &str)) -> Result<Scenario, ScenarioError> {
+        let f: ScenarioFile = assets::parse_toml(asset)?;
+        let bad = |m: String| {
+            ScenarioError::Asset(AssetError::Invalid {
+                path: asset.0.into(),
+                message: m,
+            })
+        };
+        if f.segment.is_empty() {
+            return Err(bad("at least one [[segment]] is required".into()));
+        }
+        for seg in &f.segment {
+            let ok = match seg {
+                Segment::Straight { length_m } => *length_m > 0.0,
+                Segment::Arc { radius_m, angle_deg } => *radius_m > 1.0 && angle_deg.abs() <= 360.0,
+            };
+            if !ok {
+                return Err(bad(format!("invalid segment {seg:?}")));
+            }
+        }
+        for lc in &f.lane_change {
+            if lc.to_lane >= f.lanes || lc.length_m <= 0.0 {
+                return Err(bad(format!("lane change to lane {} of {} lanes", lc.to_lane, f.lanes)));
+            }
+        }
+        let road_xy = centreline(&f.segment);
+        let road = Path::from_points(&road_xy);
+        let offsets = |s: f64| lane_offset(s, &f.lane_change, f.lane_width_m);
+        // Offset every road point sideways by the ego's lane offset at that arc length.
+        let reference_xy: Vec<(f64, f64)> = road
+            .points()
+            .iter()
+            .map(|p| {
+                let o = offsets(p.s);
+                (p.x - o * p.psi.sin(), p.y + o * p.psi.cos())
+            })
+            .collect();
+        Ok(Scenario {
+            name: f.name,
+            description: f.description,
+            initial_speed_mps: f.initial_speed_kmh * KMH,
+            target_speed_mps: f.target_speed_kmh * KMH,
+            max_time_s: f.max_time_s,
+            lane_width_m: f.lane_width_m,
+            lanes: f.lanes,
+            lane_changes: f.lane_change,
+            lead: f.lead,
+            road,
+            reference: Path::from_points(&reference_xy),
+        })
+    }
+
+    /// Lateral offset of the ego's reference from lane 0 at road arc length s.
+    pub fn reference_offset(&self, s: f64) -> f64 {
+        lane_offset(s, &self.lane_changes, self.lane_width_m)
+    }
+
+    /// Lateral limits of the paved road relative to the lane-0 centre.
+    pub fn road_edges(&self) -> (f64, f64) {
+        (-0.5 * self.lane_width_m, (self.lanes as f64 - 0.5) * self.lane_width_m)
+    }
+}
+
+fn centreline(segments: &[Segment]) -> Vec<(f64, f64)> {
+    let (mut x, mut y, mut psi) = (0.0f64, 0.0f64, 0.0f64);
+    let mut pts = vec![(x, y)];
+    for seg in segments {
+        match *seg {
+            Segment::Straight { length_m } => {
+                let n = (length_m / PATH_DS).ceil() as usize;
+                let d = length_m / n as f64;
+                for _ in 0..n {
+                    x += d * psi.cos();
+                    y += d * psi.sin();
+                    pts.push((x, y));
+                }
+            }
+            Segment::Arc { radius_m, angle_deg } => {
+                let angle = angle_deg.to_radians();
+                let length = radius_m * angle.abs();
+                let n = (length / PATH_DS).ceil() as usize;
+                let dpsi = angle / n as f64;
+                // Exact chord steps along the circle.
+                let chord = 2.0 * radius_m * (dpsi.abs() / 2.0).sin();
+                for _ in 0..n {
+                    let mid = psi + dpsi / 2.0;
+                    x += chord * mid.cos();
+                    y += chord * mid.sin();
+                    psi += dpsi;
+                    pts.push((x, y));
+                }
+            }
+        }
+    }
+    pts
+}
+
+/// Quintic smoothstep: zero slope and curvature at both ends, so the lane
+/// change has no steering step.
+fn smoothstep(t: f64) -> f64 {
+    let t = t.clamp(0.0, 1.0);
+    t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+}
+
+fn lane_offset(s: f64, changes: &[LaneChange], width: f64) -> f64 {
+    let mut lane = 0.0;
+    for lc in changes {
+        let target = lc.to_lane as f64;
+        let t = (s - lc.start_s_m) / lc.length_m;
+        if t <= 0.0 {
+            break;
+        }
+        lane += (target - lane) * smoothstep(t);
+    }
+    lane * width
+}
+
+/// The lead vehicle: drives along lane `lane` of the road, accelerating at a
+/// constant rate to its target speed.
+#[derive(Debug, Clone)]
+pub struct LeadVehicle {
+    pub spec: LeadSpec,
+    /// Arc length of its centre along the road.
+    pub s: f64,
+    pub speed: f64,
+}
+
+impl LeadVehicle {
+    pub fn new(spec: &LeadSpec, ego_s: f64, vehicle_length: f64) -> LeadVehicle {
+        LeadVehicle {
+            spec: spec.clone(),
+            s: ego_s + spec.initial_gap_m + vehicle_length,
+            speed: spec.initial_speed_kmh * KMH,
+        }
+    }
+
+    pub fn step(&mut self, dt: f64) {
+        let target = self.spec.target_speed_kmh * KMH;
+        let a = if self.speed < target { self.spec.acceleration_mps2 } else { 0.0 };
+        let v_next = (self.speed + a * dt).min(target.max(self.speed));
+        self.s += 0.5 * (self.speed + v_next) * dt;
+        self.speed = v_next;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_scenarios_have_the_paper_geometry() {
+        let all = Scenario::all().unwrap();
+        assert_eq!(all.len(), 3);
+        let acc = &all[0];
+        assert_eq!(acc.initial_speed_mps, 0.0);
+        assert!((acc.target_speed_mps - 50.0 / 3.6).abs() < 1e-9);
+        let lead = acc.lead.as_ref().unwrap();
+        assert_eq!((lead.initial_gap_m, lead.acceleration_mps2, lead.target_speed_kmh), (30.0, 1.26, 45.0));
+        let turn = &all[2];
+        let mid = turn.reference.at(30.0 + 23.89 * std::f64::consts::FRAC_PI_4);
+        assert!((mid.kappa - 1.0 / 23.89).abs() < 1e-3, "{}", mid.kappa);
+        let end = turn.reference.points().last().unwrap();
+        assert!((end.psi - std::f64::consts::FRAC_PI_2).abs() < 1e-3);
+        let lc = &all[1];
+        assert!((3.5..=3.7).contains(&lc.lane_width_m));
+        assert!((lc.reference_offset(150.0) - lc.lane_width_m).abs() < 1e-9);
+        assert_eq!(lc.reference_offset(300.0), 0.0);
+        assert_eq!(lc.reference_offset(20.0), 0.0);
+    }
+
+    #[test]
+    fn lead_accelerates_to_its_target() {
+        let spec = Scenario::by_name("acceleration").unwrap().lead.unwrap();
+        let mut lead = LeadVehicle::new(&spec, 0.0, 4.89);
+        for _ in 0..1000 {
+            lead.step(0.02);
+        }
+        assert!((lead.speed - 12.5).abs() < 1e-9);
+        // 9.92 s at 1.26 m/s^2 (62 m), then 10.08 s at 12.5 m/s (126 m)
+        let expected = 30.0 + 4.89 + 12.5f64.powi(2) / (2.0 * 1.26) + 12.5 * (20.0 - 12.5 / 1.26);
+        assert!((lead.s - expected).abs() < 0.05, "{} vs {expected}", lead.s);
+    }
+
+    #[test]
+    fn unknown_scenario_is_a_clear_error() {
+        let e = Scenario::by_name("roundabout").unwrap_err().to_string();
+        assert!(e.contains("roundabout") && e.contains("left_turn"));
+    }
+}

@@ -1,0 +1,144 @@
+//! Whole-flow tests of the closed loop: controllers on the simulated car in
+//! the paper's scenarios.
+
+use drivetune::control::ControllerConfig;
+use drivetune::eval::{DriveContext, DriveOptions, FixedPolicy, Metric, run_drive, trip_metrics};
+use drivetune::policy::{ActionMatrix, Ranges, Style};
+use drivetune::sim::{Scenario, TripEnd, TripLog, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
+
+fn drive(name: &str, weather: Weather, m: ActionMatrix) -> (Scenario, TripLog) {
+    let sc = Scenario::by_name(name).unwrap();
+    let cfg = ControllerConfig::shipped().unwrap();
+    let vp = VehicleParams::shipped().unwrap();
+    let table = WeatherTable::shipped().unwrap();
+    let log = run_trip(&TripSetup {
+        scenario: &sc,
+        weather,
+        effects: table.get(weather),
+        matrix: m,
+        vehicle: &vp,
+        controller: &cfg,
+        seed: 42,
+    });
+    (sc, log)
+}
+
+fn baseline() -> ActionMatrix {
+    Ranges::shipped().unwrap().default_matrix()
+}
+
+#[test]
+fn mpc_holds_the_curve_at_30_kmh() {
+    let (_, log) = drive("left_turn", Weather::Sunny, baseline());
+    assert_eq!(log.end, TripEnd::Completed);
+    // Steady part of the quarter circle: from 1/3 to 2/3 of the arc (30 m straight + 37.5 m arc).
+    let arc = 23.89 * std::f64::consts::FRAC_PI_2;
+    let steady: Vec<f64> = log
+        .samples
+        .iter()
+        .filter(|s| s.s > 30.0 + arc / 3.0 && s.s < 30.0 + 2.0 * arc / 3.0)
+        .map(|s| s.e_y.abs())
+        .collect();
+    assert!(steady.len() > 50);
+    let worst = steady.iter().cloned().fold(0.0, f64::max);
+    assert!(worst < 0.2, "steady lateral error {worst:.3} m");
+    // Speed stays at 30 km/h through the curve.
+    let speeds: Vec<f64> = log.samples.iter().map(|s| s.vx).collect();
+    assert!(speeds.iter().all(|v| (v - 30.0 / 3.6).abs() < 0.5));
+    // Lateral acceleration reaches v²/R = 2.9 m/s² in the curve.
+    let ay_max = log.samples.iter().map(|s| s.ay).fold(0.0, f64::max);
+    assert!(ay_max > 2.6 && ay_max < 3.6, "{ay_max}");
+}
+
+#[test]
+fn keeps_a_straight_lane_while_accelerating() {
+    let (_, log) = drive("acceleration", Weather::Sunny, baseline());
+    assert_eq!(log.end, TripEnd::Completed);
+    let worst = log.samples.iter().map(|s| s.e_y.abs()).fold(0.0, f64::max);
+    assert!(worst < 0.1, "lateral error {worst:.3} m on a straight road");
+    let m = trip_metrics(&log, None);
+    // Follows the lead: the time-to-collision never drops below the paper's 1.5 s threshold.
+    assert!(m.min_ttc.is_none_or(|t| t > 1.5), "{:?}", m.min_ttc);
+    let vmax = log.samples.iter().map(|s| s.vx).fold(0.0, f64::max);
+    assert!(vmax > 12.0 && vmax < 14.2, "{vmax}");
+}
+
+#[test]
+fn lane_change_completes_without_leaving_the_road() {
+    for style in Style::ALL {
+        let m = Ranges::shipped().unwrap().style_matrix(style, Some("lane_change"), 0.5);
+        for weather in [Weather::Sunny, Weather::Rain, Weather::Snow] {
+            let (sc, log) = drive("lane_change", weather, m);
+            assert_eq!(log.end, TripEnd::Completed, "{style} {weather}");
+            let (lo, hi) = sc.road_edges();
+            let half = 0.5 * VehicleParams::shipped().unwrap().width_m;
+            for s in &log.samples {
+                assert!(s.road_lateral - half > lo && s.road_lateral + half < hi, "{style} {weather} at s={}", s.s);
+            }
+            // It really moved into the other lane and came back.
+            let max_lat = log.samples.iter().map(|s| s.road_lateral).fold(0.0, f64::max);
+            assert!(max_lat > sc.lane_width_m - 0.3, "{max_lat}");
+            assert!(log.samples.last().unwrap().road_lateral.abs() < 0.3);
+            // It passed the slower car with a safe time-to-collision.
+            let tm = trip_metrics(&log, None);
+            assert!(tm.min_ttc.is_none_or(|t| t > 1.5), "{style} {weather} ttc {:?}", tm.min_ttc);
+        }
+    }
+}
+
+#[test]
+fn the_matrix_changes_how_the_car_drives() {
+    let r = Ranges::shipped().unwrap();
+    let gentle = r.style_matrix(Style::Conservative, Some("left_turn"), 0.5);
+    let sharp = r.style_matrix(Style::Aggressive, Some("left_turn"), 0.5);
+    let (_, a) = drive("left_turn", Weather::Sunny, gentle);
+    let (_, b) = drive("left_turn", Weather::Sunny, sharp);
+    let (ma, mb) = (trip_metrics(&a, None), trip_metrics(&b, None));
+    // Tighter tracking with the aggressive weights, smoother steering with the conservative ones.
+    assert!(mb.max_lateral_error < ma.max_lateral_error, "{} vs {}", mb.max_lateral_error, ma.max_lateral_error);
+    assert!(ma.mean_abs_jy < mb.mean_abs_jy, "{} vs {}", ma.mean_abs_jy, mb.mean_abs_jy);
+    let (_, c) = drive("acceleration", Weather::Sunny, r.style_matrix(Style::Conservative, Some("acceleration"), 0.5));
+    let (_, d) = drive("acceleration", Weather::Sunny, r.style_matrix(Style::Aggressive, Some("acceleration"), 0.5));
+    let (mc, md) = (trip_metrics(&c, None), trip_metrics(&d, None));
+    assert!(md.mean_abs_jx > mc.mean_abs_jx);
+    assert!(md.trip_time <= mc.trip_time);
+}
+
+#[test]
+fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
+    let ctx = DriveContext::shipped().unwrap();
+    let policy = FixedPolicy { name: "baseline".into(), matrix: ctx.envelope.ranges().default_matrix() };
+    let opts = DriveOptions { scenarios: vec![], weathers: vec![], instructions: vec![], seed: 1, threads: 2 };
+    let report = run_drive(&ctx, &policy, &opts).unwrap();
+    assert_eq!(report.trips.len(), 15);
+    assert_eq!(report.rows.len(), 3);
+    let turn = |w: Weather| {
+        report
+            .trips
+            .iter()
+            .find(|t| t.scenario == "left_turn" && t.weather == w)
+            .unwrap()
+            .metrics
+    };
+    let (sunny, snow, rain) = (turn(Weather::Sunny), turn(Weather::Snow), turn(Weather::Rain));
+    // Lower friction shows up in side-slip speed variance and lateral error.
+    assert!(snow.sv_y > sunny.sv_y * 2.0, "SVy snow {} sunny {}", snow.sv_y, sunny.sv_y);
+    assert!(snow.max_lateral_error > sunny.max_lateral_error, "{} vs {}", snow.max_lateral_error, sunny.max_lateral_error);
+    assert!(rain.sv_y > sunny.sv_y);
+    // Every weather gives its own numbers.
+    for scenario in Scenario::NAMES {
+        let values: Vec<f64> = report
+            .trips
+            .iter()
+            .filter(|t| t.scenario == scenario)
+            .map(|t| t.metrics.get(Metric::MeanAbsJy).unwrap())
+            .collect();
+        for i in 0..values.len() {
+            for j in i + 1..values.len() {
+                assert!(values[i] != values[j], "{scenario}: two weathers gave identical |Jy|");
+            }
+        }
+    }
+    // The baseline scores exactly 100 against itself.
+    assert!(report.rows.iter().all(|r| (r.driving_score - 100.0).abs() < 1e-9));
+}
