@@ -5,14 +5,23 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 
-use drivetune::control::{ControllerConfig, LateralError, LateralMpc, MotionController, Observation};
+use drivetune::control::{
+    ControllerConfig, LateralError, LateralMpc, MotionController, Observation,
+};
 use drivetune::policy::Ranges;
 use drivetune::sim::{Scenario, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
 
 fn representative_qp(mpc: &LateralMpc) -> drivetune::control::CondensedQp {
     // Entering the 23.89 m curve at 30 km/h, 0.2 m off the path.
-    let err = LateralError { e_y: 0.2, e_psi: -0.03, steer: 0.05, last_command: 0.06 };
-    let curvature: Vec<f64> = (0..mpc.horizon()).map(|k| if k < 10 { 0.0 } else { 1.0 / 23.89 }).collect();
+    let err = LateralError {
+        e_y: 0.2,
+        e_psi: -0.03,
+        steer: 0.05,
+        last_command: 0.06,
+    };
+    let curvature: Vec<f64> = (0..mpc.horizon())
+        .map(|k| if k < 10 { 0.0 } else { 1.0 / 23.89 })
+        .collect();
     let m = Ranges::shipped().unwrap().default_matrix();
     mpc.condense(&err, 8.33, &curvature, &m).unwrap()
 }
@@ -20,12 +29,19 @@ fn representative_qp(mpc: &LateralMpc) -> drivetune::control::CondensedQp {
 fn mpc_solvers(c: &mut Criterion) {
     let cfg = ControllerConfig::shipped().unwrap();
     let vp = VehicleParams::shipped().unwrap();
-    let mut mpc = LateralMpc::new(&cfg.mpc, vp.wheelbase_m, vp.max_steer_rad, vp.max_steer_rate_rad_s);
+    let mut mpc = LateralMpc::new(
+        &cfg.mpc,
+        vp.wheelbase_m,
+        vp.max_steer_rad,
+        vp.max_steer_rate_rad_s,
+    );
     let qp = representative_qp(&mpc);
     mpc.solve_condensed(&qp).unwrap();
 
     let mut group = c.benchmark_group("mpc_qp_n50");
-    group.bench_function("clarabel", |b| b.iter(|| black_box(mpc.solve_condensed(black_box(&qp)).unwrap().steer_cmd)));
+    group.bench_function("clarabel", |b| {
+        b.iter(|| black_box(mpc.solve_condensed(black_box(&qp)).unwrap().steer_cmd))
+    });
 
     // The identical QP in OSQP's form: l <= A x <= u with l = -inf.
     let p = osqp::CscMatrix {
@@ -55,7 +71,10 @@ fn mpc_solvers(c: &mut Criterion) {
         osqp::Status::Solved(s) | osqp::Status::SolvedInaccurate(s) => s.x()[0],
         _ => f64::NAN,
     };
-    assert!((x - reference).abs() < 1e-3, "OSQP {x} vs clarabel {reference}: not the same QP");
+    assert!(
+        (x - reference).abs() < 1e-3,
+        "OSQP {x} vs clarabel {reference}: not the same QP"
+    );
     group.bench_function("osqp", |b| {
         b.iter(|| {
             prob.update_lin_cost(black_box(&qp.q));
@@ -68,7 +87,12 @@ fn mpc_solvers(c: &mut Criterion) {
     group.finish();
 
     c.bench_function("mpc_condense_and_solve_n50", |b| {
-        let err = LateralError { e_y: 0.2, e_psi: -0.03, steer: 0.05, last_command: 0.06 };
+        let err = LateralError {
+            e_y: 0.2,
+            e_psi: -0.03,
+            steer: 0.05,
+            last_command: 0.06,
+        };
         let curvature = vec![1.0 / 23.89; mpc.horizon()];
         let m = Ranges::shipped().unwrap().default_matrix();
         b.iter(|| black_box(mpc.solve(&err, 8.33, &curvature, &m).unwrap().steer_cmd))
@@ -78,13 +102,21 @@ fn mpc_solvers(c: &mut Criterion) {
 fn control_tick(c: &mut Criterion) {
     let cfg = ControllerConfig::shipped().unwrap();
     let vp = VehicleParams::shipped().unwrap();
-    let mut ctrl = MotionController::new(&cfg, vp.wheelbase_m, vp.max_steer_rad, vp.max_steer_rate_rad_s);
+    let mut ctrl = MotionController::new(
+        &cfg,
+        vp.wheelbase_m,
+        vp.max_steer_rad,
+        vp.max_steer_rate_rad_s,
+    );
     let sc = Scenario::by_name("left_turn").unwrap();
     let m = Ranges::shipped().unwrap().default_matrix();
     c.bench_function("control_tick", |b| {
         b.iter(|| {
             // What the loop does each period: sample the path ahead, plan, PID, MPC.
-            let curvature_ahead = ctrl.preview_distances(8.33).map(|d| sc.reference.at(35.0 + d).kappa).collect();
+            let curvature_ahead = ctrl
+                .preview_distances(8.33)
+                .map(|d| sc.reference.at(35.0 + d).kappa)
+                .collect();
             let obs = Observation {
                 speed_mps: 8.33,
                 target_speed_mps: 8.33,

@@ -5,14 +5,26 @@ use serde::de::DeserializeOwned;
 use thiserror::Error;
 
 /// Shipped asset files, by their path under `assets/`.
-pub const RANGES: (&str, &str) = ("policy/ranges.toml", include_str!("../assets/policy/ranges.toml"));
+pub const RANGES: (&str, &str) = (
+    "policy/ranges.toml",
+    include_str!("../assets/policy/ranges.toml"),
+);
 pub const CONTROLLER: (&str, &str) = (
     "control/controller.toml",
     include_str!("../assets/control/controller.toml"),
 );
-pub const VEHICLE: (&str, &str) = ("vehicle/rx450h.toml", include_str!("../assets/vehicle/rx450h.toml"));
-pub const WEATHER: (&str, &str) = ("sim/weather.toml", include_str!("../assets/sim/weather.toml"));
-pub const EVAL_WEIGHTS: (&str, &str) = ("eval/weights.toml", include_str!("../assets/eval/weights.toml"));
+pub const VEHICLE: (&str, &str) = (
+    "vehicle/rx450h.toml",
+    include_str!("../assets/vehicle/rx450h.toml"),
+);
+pub const WEATHER: (&str, &str) = (
+    "sim/weather.toml",
+    include_str!("../assets/sim/weather.toml"),
+);
+pub const EVAL_WEIGHTS: (&str, &str) = (
+    "eval/weights.toml",
+    include_str!("../assets/eval/weights.toml"),
+);
 pub const SCENARIOS: [(&str, &str); 3] = [
     (
         "scenarios/acceleration.toml",

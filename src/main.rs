@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 
-use drivetune::eval::{DriveContext, DriveOptions, DrivePolicy, FixedPolicy, read_instructions, run_drive};
+use drivetune::eval::{
+    DriveContext, DriveOptions, DrivePolicy, FixedPolicy, read_instructions, run_drive,
+};
 use drivetune::policy::ActionMatrix;
 use drivetune::sim::Weather;
 
@@ -69,7 +71,9 @@ struct DriveArgs {
 fn data_dir(flag: Option<PathBuf>) -> PathBuf {
     flag.or_else(|| std::env::var_os("DRIVETUNE_DATA_DIR").map(PathBuf::from))
         .or_else(|| std::env::var_os("XDG_DATA_HOME").map(|d| PathBuf::from(d).join("drivetune")))
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share/drivetune")))
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share/drivetune"))
+        })
         .unwrap_or_else(|| PathBuf::from("data"))
 }
 
@@ -106,8 +110,12 @@ fn threads() -> usize {
 
 fn demo() -> Result<()> {
     let ctx = DriveContext::shipped()?;
-    println!("drivetune demo — the paper's three scenarios on the simulated RX450h, baseline matrix, sunny");
-    println!("(the interactive co-pilot screen is not built yet; see `drivetune --help` for what is)\n");
+    println!(
+        "drivetune demo — the paper's three scenarios on the simulated RX450h, baseline matrix, sunny"
+    );
+    println!(
+        "(the interactive co-pilot screen is not built yet; see `drivetune --help` for what is)\n"
+    );
     let policy = FixedPolicy {
         name: "baseline".into(),
         matrix: ctx.envelope.ranges().default_matrix(),
@@ -136,7 +144,9 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
                 format!("--policy '{other}' is neither 'baseline' nor a matrix kp,ki,kd,w_lat,w_heading,w_steer")
             })?;
             if !ctx.envelope.contains(&matrix) {
-                eprintln!("note: the given matrix leaves the safety envelope; the envelope clamps it before driving");
+                eprintln!(
+                    "note: the given matrix leaves the safety envelope; the envelope clamps it before driving"
+                );
             }
             Box::new(FixedPolicy {
                 name: format!("matrix[{other}]"),
@@ -166,7 +176,8 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
     let report = run_drive(&ctx, policy.as_ref(), &opts)?;
     tracing::info!(policy = %report.policy, trips = report.trips.len(), elapsed_s = report.elapsed_s, "eval drive finished");
     if let Some(out) = &args.out {
-        std::fs::create_dir_all(out).with_context(|| format!("cannot create output folder {}", out.display()))?;
+        std::fs::create_dir_all(out)
+            .with_context(|| format!("cannot create output folder {}", out.display()))?;
         let write = |name: &str, text: String| {
             let path = out.join(name);
             std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
@@ -180,7 +191,12 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
         writeln!(stdout, "{}", serde_json::to_string(&report)?)?;
     } else {
         write!(stdout, "{}", report.markdown())?;
-        writeln!(stdout, "\n{} trips in {:.1} s", report.trips.len(), report.elapsed_s)?;
+        writeln!(
+            stdout,
+            "\n{} trips in {:.1} s",
+            report.trips.len(),
+            report.elapsed_s
+        )?;
     }
     Ok(())
 }

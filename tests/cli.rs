@@ -12,15 +12,35 @@ fn drivetune() -> Command {
 #[test]
 fn eval_drive_json_is_one_object_with_the_table() {
     let out = drivetune()
-        .args(["eval", "drive", "--policy", "baseline", "--scenario", "left_turn", "--weather", "sunny,snow", "--json"])
+        .args([
+            "eval",
+            "drive",
+            "--policy",
+            "baseline",
+            "--scenario",
+            "left_turn",
+            "--weather",
+            "sunny,snow",
+            "--json",
+        ])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
     assert_eq!(v["policy"], "baseline");
     assert_eq!(v["trips"].as_array().unwrap().len(), 2);
     assert_eq!(v["rows"][0]["scenario"], "left_turn");
-    assert!(v["rows"][0]["metrics"]["max_lateral_error"].as_f64().unwrap() > 0.0);
+    assert!(
+        v["rows"][0]["metrics"]["max_lateral_error"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
 }
 
 #[test]
@@ -28,20 +48,42 @@ fn eval_drive_with_a_matrix_and_instructions_writes_all_outputs() {
     let out_dir = tempfile::tempdir().unwrap();
     let instructions = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/instructions/dev.jsonl");
     let out = drivetune()
-        .args(["eval", "drive", "--policy", "0.5,0.05,0.01,0.4,0.03,4.0", "--scenario", "acceleration"])
-        .args(["--weather", "sunny,fog", "--instructions", instructions, "--out"])
+        .args([
+            "eval",
+            "drive",
+            "--policy",
+            "0.5,0.05,0.01,0.4,0.03,4.0",
+            "--scenario",
+            "acceleration",
+        ])
+        .args([
+            "--weather",
+            "sunny,fog",
+            "--instructions",
+            instructions,
+            "--out",
+        ])
         .arg(out_dir.path())
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let table = String::from_utf8(out.stdout).unwrap();
     assert!(table.contains("| acceleration | baseline |"), "{table}");
     assert!(table.contains("matrix[0.5,0.05,0.01,0.4,0.03,4.0]"));
     for f in ["results.json", "trips.csv", "table.md"] {
-        assert!(out_dir.path().join(f).metadata().unwrap().len() > 100, "{f}");
+        assert!(
+            out_dir.path().join(f).metadata().unwrap().len() > 100,
+            "{f}"
+        );
     }
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out_dir.path().join("results.json")).unwrap()).unwrap();
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.path().join("results.json")).unwrap(),
+    )
+    .unwrap();
     let rows = json["rows"].as_array().unwrap();
     let ours = rows.iter().find(|r| r["policy"] != "baseline").unwrap();
     // A conservative matrix, scored against conservative/moderate/aggressive instructions.
@@ -52,14 +94,26 @@ fn eval_drive_with_a_matrix_and_instructions_writes_all_outputs() {
 
 #[test]
 fn bad_arguments_are_clear_errors() {
-    let out = drivetune().args(["eval", "drive", "--policy", "fast"]).output().unwrap();
+    let out = drivetune()
+        .args(["eval", "drive", "--policy", "fast"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("neither 'baseline' nor a matrix"), "{err}");
-    let out = drivetune().args(["eval", "drive", "--weather", "hail"]).output().unwrap();
+    let out = drivetune()
+        .args(["eval", "drive", "--weather", "hail"])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown weather"));
-    let out = drivetune().args(["eval", "drive", "--scenario", "roundabout"]).output().unwrap();
+    let out = drivetune()
+        .args(["eval", "drive", "--scenario", "roundabout"])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown scenario"));
-    let out = drivetune().args(["eval", "drive", "--instructions", "/nonexistent.jsonl"]).output().unwrap();
+    let out = drivetune()
+        .args(["eval", "drive", "--instructions", "/nonexistent.jsonl"])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.jsonl"));
 }

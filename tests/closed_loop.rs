@@ -4,7 +4,9 @@
 use drivetune::control::ControllerConfig;
 use drivetune::eval::{DriveContext, DriveOptions, FixedPolicy, Metric, run_drive, trip_metrics};
 use drivetune::policy::{ActionMatrix, Ranges, Style};
-use drivetune::sim::{Scenario, TripEnd, TripLog, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
+use drivetune::sim::{
+    Scenario, TripEnd, TripLog, TripSetup, VehicleParams, Weather, WeatherTable, run_trip,
+};
 
 fn drive(name: &str, weather: Weather, m: ActionMatrix) -> (Scenario, TripLog) {
     let sc = Scenario::by_name(name).unwrap();
@@ -66,22 +68,36 @@ fn keeps_a_straight_lane_while_accelerating() {
 #[test]
 fn lane_change_completes_without_leaving_the_road() {
     for style in Style::ALL {
-        let m = Ranges::shipped().unwrap().style_matrix(style, Some("lane_change"), 0.5);
+        let m = Ranges::shipped()
+            .unwrap()
+            .style_matrix(style, Some("lane_change"), 0.5);
         for weather in [Weather::Sunny, Weather::Rain, Weather::Snow] {
             let (sc, log) = drive("lane_change", weather, m);
             assert_eq!(log.end, TripEnd::Completed, "{style} {weather}");
             let (lo, hi) = sc.road_edges();
             let half = 0.5 * VehicleParams::shipped().unwrap().width_m;
             for s in &log.samples {
-                assert!(s.road_lateral - half > lo && s.road_lateral + half < hi, "{style} {weather} at s={}", s.s);
+                assert!(
+                    s.road_lateral - half > lo && s.road_lateral + half < hi,
+                    "{style} {weather} at s={}",
+                    s.s
+                );
             }
             // It really moved into the other lane and came back.
-            let max_lat = log.samples.iter().map(|s| s.road_lateral).fold(0.0, f64::max);
+            let max_lat = log
+                .samples
+                .iter()
+                .map(|s| s.road_lateral)
+                .fold(0.0, f64::max);
             assert!(max_lat > sc.lane_width_m - 0.3, "{max_lat}");
             assert!(log.samples.last().unwrap().road_lateral.abs() < 0.3);
             // It passed the slower car with a safe time-to-collision.
             let tm = trip_metrics(&log, None);
-            assert!(tm.min_ttc.is_none_or(|t| t > 1.5), "{style} {weather} ttc {:?}", tm.min_ttc);
+            assert!(
+                tm.min_ttc.is_none_or(|t| t > 1.5),
+                "{style} {weather} ttc {:?}",
+                tm.min_ttc
+            );
         }
     }
 }
@@ -95,20 +111,55 @@ fn the_matrix_changes_how_the_car_drives() {
     let (_, b) = drive("left_turn", Weather::Sunny, sharp);
     let (ma, mb) = (trip_metrics(&a, None), trip_metrics(&b, None));
     // Tighter tracking with the aggressive weights, smoother steering with the conservative ones.
-    assert!(mb.max_lateral_error < ma.max_lateral_error, "{} vs {}", mb.max_lateral_error, ma.max_lateral_error);
-    assert!(ma.mean_abs_jy < mb.mean_abs_jy, "{} vs {}", ma.mean_abs_jy, mb.mean_abs_jy);
-    let (_, c) = drive("acceleration", Weather::Sunny, r.style_matrix(Style::Conservative, Some("acceleration"), 0.5));
-    let (_, d) = drive("acceleration", Weather::Sunny, r.style_matrix(Style::Aggressive, Some("acceleration"), 0.5));
+    assert!(
+        mb.max_lateral_error < ma.max_lateral_error,
+        "{} vs {}",
+        mb.max_lateral_error,
+        ma.max_lateral_error
+    );
+    assert!(
+        ma.mean_abs_jy < mb.mean_abs_jy,
+        "{} vs {}",
+        ma.mean_abs_jy,
+        mb.mean_abs_jy
+    );
+    let (_, c) = drive(
+        "acceleration",
+        Weather::Sunny,
+        r.style_matrix(Style::Conservative, Some("acceleration"), 0.5),
+    );
+    let (_, d) = drive(
+        "acceleration",
+        Weather::Sunny,
+        r.style_matrix(Style::Aggressive, Some("acceleration"), 0.5),
+    );
     let (mc, md) = (trip_metrics(&c, None), trip_metrics(&d, None));
     assert!(md.mean_abs_jx > mc.mean_abs_jx);
-    assert!(md.trip_time <= mc.trip_time);
+    // Both end up behind the lead; the aggressive gains get to 40 km/h sooner.
+    let reach = |log: &TripLog| {
+        log.samples
+            .iter()
+            .find(|s| s.vx > 40.0 / 3.6)
+            .map(|s| s.t)
+            .unwrap()
+    };
+    assert!(reach(&d) < reach(&c), "{} vs {}", reach(&d), reach(&c));
 }
 
 #[test]
 fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
     let ctx = DriveContext::shipped().unwrap();
-    let policy = FixedPolicy { name: "baseline".into(), matrix: ctx.envelope.ranges().default_matrix() };
-    let opts = DriveOptions { scenarios: vec![], weathers: vec![], instructions: vec![], seed: 1, threads: 2 };
+    let policy = FixedPolicy {
+        name: "baseline".into(),
+        matrix: ctx.envelope.ranges().default_matrix(),
+    };
+    let opts = DriveOptions {
+        scenarios: vec![],
+        weathers: vec![],
+        instructions: vec![],
+        seed: 1,
+        threads: 2,
+    };
     let report = run_drive(&ctx, &policy, &opts).unwrap();
     assert_eq!(report.trips.len(), 15);
     assert_eq!(report.rows.len(), 3);
@@ -120,10 +171,24 @@ fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
             .unwrap()
             .metrics
     };
-    let (sunny, snow, rain) = (turn(Weather::Sunny), turn(Weather::Snow), turn(Weather::Rain));
+    let (sunny, snow, rain) = (
+        turn(Weather::Sunny),
+        turn(Weather::Snow),
+        turn(Weather::Rain),
+    );
     // Lower friction shows up in side-slip speed variance and lateral error.
-    assert!(snow.sv_y > sunny.sv_y * 2.0, "SVy snow {} sunny {}", snow.sv_y, sunny.sv_y);
-    assert!(snow.max_lateral_error > sunny.max_lateral_error, "{} vs {}", snow.max_lateral_error, sunny.max_lateral_error);
+    assert!(
+        snow.sv_y > sunny.sv_y * 2.0,
+        "SVy snow {} sunny {}",
+        snow.sv_y,
+        sunny.sv_y
+    );
+    assert!(
+        snow.max_lateral_error > sunny.max_lateral_error,
+        "{} vs {}",
+        snow.max_lateral_error,
+        sunny.max_lateral_error
+    );
     assert!(rain.sv_y > sunny.sv_y);
     // Every weather gives its own numbers.
     for scenario in Scenario::NAMES {
@@ -135,10 +200,18 @@ fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
             .collect();
         for i in 0..values.len() {
             for j in i + 1..values.len() {
-                assert!(values[i] != values[j], "{scenario}: two weathers gave identical |Jy|");
+                assert!(
+                    values[i] != values[j],
+                    "{scenario}: two weathers gave identical |Jy|"
+                );
             }
         }
     }
     // The baseline scores exactly 100 against itself.
-    assert!(report.rows.iter().all(|r| (r.driving_score - 100.0).abs() < 1e-9));
+    assert!(
+        report
+            .rows
+            .iter()
+            .all(|r| (r.driving_score - 100.0).abs() < 1e-9)
+    );
 }

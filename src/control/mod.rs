@@ -11,7 +11,7 @@ mod planner;
 use serde::Deserialize;
 
 pub use motion::{Command, MotionController, Observation};
-pub use mpc::{CondensedQp, LateralError, LateralMpc, LateralModel, MpcError, MpcSolution};
+pub use mpc::{CondensedQp, LateralError, LateralModel, LateralMpc, MpcError, MpcSolution};
 pub use pid::{PidSettings, SpeedPid};
 pub use planner::{LeadObservation, PlannerSettings, SpeedPlanner};
 
@@ -45,9 +45,15 @@ impl ControllerConfig {
             return Err(bad("control_period_s must be in (0, 0.1] s"));
         }
         if c.mpc.horizon < 2 || c.mpc.step_s <= 0.0 || c.mpc.steer_tau_s <= 0.0 {
-            return Err(bad("mpc horizon >= 2, step_s > 0 and steer_tau_s > 0 are required"));
+            return Err(bad(
+                "mpc horizon >= 2, step_s > 0 and steer_tau_s > 0 are required",
+            ));
         }
-        if !(c.pid.accel_min < 0.0 && c.pid.accel_max > 0.0 && c.pid.jerk_min < 0.0 && c.pid.jerk_max > 0.0) {
+        if !(c.pid.accel_min < 0.0
+            && c.pid.accel_max > 0.0
+            && c.pid.jerk_min < 0.0
+            && c.pid.jerk_max > 0.0)
+        {
             return Err(bad("pid acceleration and jerk limits must bracket zero"));
         }
         Ok(c)

@@ -41,7 +41,12 @@ pub struct MotionController {
 }
 
 impl MotionController {
-    pub fn new(cfg: &ControllerConfig, wheelbase_m: f64, max_steer_rad: f64, max_steer_rate: f64) -> MotionController {
+    pub fn new(
+        cfg: &ControllerConfig,
+        wheelbase_m: f64,
+        max_steer_rad: f64,
+        max_steer_rate: f64,
+    ) -> MotionController {
         MotionController {
             planner: SpeedPlanner::new(cfg.planner.clone()),
             pid: SpeedPid::new(cfg.pid.clone()),
@@ -74,9 +79,12 @@ impl MotionController {
     }
 
     pub fn step(&mut self, obs: &Observation, m: &ActionMatrix) -> Command {
-        let v_ref = self
-            .planner
-            .reference(obs.target_speed_mps, obs.speed_mps, obs.lead, obs.visibility_m);
+        let v_ref = self.planner.reference(
+            obs.target_speed_mps,
+            obs.speed_mps,
+            obs.lead,
+            obs.visibility_m,
+        );
         let accel = self.pid.step(v_ref, obs.speed_mps, m, self.period_s);
         let err = LateralError {
             e_y: obs.e_y,
@@ -84,14 +92,15 @@ impl MotionController {
             steer: obs.steer,
             last_command: self.last_steer,
         };
-        let (steer, solve_time, failed) = match self.mpc.solve(&err, obs.speed_mps, &obs.curvature_ahead, m) {
-            Ok(sol) => (sol.steer_cmd, sol.solve_time, false),
-            Err(e) => {
-                self.mpc_failures += 1;
-                tracing::warn!("MPC failed, holding steering: {e}");
-                (self.last_steer, Duration::ZERO, true)
-            }
-        };
+        let (steer, solve_time, failed) =
+            match self.mpc.solve(&err, obs.speed_mps, &obs.curvature_ahead, m) {
+                Ok(sol) => (sol.steer_cmd, sol.solve_time, false),
+                Err(e) => {
+                    self.mpc_failures += 1;
+                    tracing::warn!("MPC failed, holding steering: {e}");
+                    (self.last_steer, Duration::ZERO, true)
+                }
+            };
         self.last_steer = steer;
         Command {
             accel,

@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
-    SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT,
+    SolverStatus, SupportedConeT,
 };
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use thiserror::Error;
@@ -61,9 +61,15 @@ impl LateralModel {
     pub fn discrete(&self, v: f64) -> (Matrix3<f64>, Vector3<f64>, Matrix3<f64>) {
         let h = self.step_s;
         let a = Matrix3::new(
-            0.0, v, 0.0, //
-            0.0, 0.0, v / self.wheelbase_m, //
-            0.0, 0.0, -1.0 / self.steer_tau_s,
+            0.0,
+            v,
+            0.0, //
+            0.0,
+            0.0,
+            v / self.wheelbase_m, //
+            0.0,
+            0.0,
+            -1.0 / self.steer_tau_s,
         );
         let b = Vector3::new(0.0, 0.0, 1.0 / self.steer_tau_s);
         let i = Matrix3::identity();
@@ -119,7 +125,12 @@ pub struct LateralMpc {
 }
 
 impl LateralMpc {
-    pub fn new(settings: &MpcSettings, wheelbase_m: f64, max_steer_rad: f64, max_steer_rate: f64) -> LateralMpc {
+    pub fn new(
+        settings: &MpcSettings,
+        wheelbase_m: f64,
+        max_steer_rad: f64,
+        max_steer_rate: f64,
+    ) -> LateralMpc {
         LateralMpc {
             model: LateralModel {
                 wheelbase_m,
@@ -154,7 +165,10 @@ impl LateralMpc {
     ) -> Result<CondensedQp, MpcError> {
         let n = self.horizon;
         if curvature.len() != n {
-            return Err(MpcError::Horizon { expected: n, got: curvature.len() });
+            return Err(MpcError::Horizon {
+                expected: n,
+                got: curvature.len(),
+            });
         }
         let inputs = [err.e_y, err.e_psi, err.steer, err.last_command, speed];
         if inputs.iter().any(|v| !v.is_finite()) || curvature.iter().any(|k| !k.is_finite()) {
@@ -192,7 +206,11 @@ impl LateralMpc {
         }
         let mut qdiag = DVector::zeros(2 * n);
         for k in 0..n {
-            let f = if k == n - 1 { self.terminal_factor } else { 1.0 };
+            let f = if k == n - 1 {
+                self.terminal_factor
+            } else {
+                1.0
+            };
             qdiag[2 * k] = m.w_lat * f;
             qdiag[2 * k + 1] = m.w_heading * f;
         }
@@ -292,14 +310,29 @@ impl LateralMpc {
         let started = Instant::now();
         let solver = match self.solver.as_mut() {
             Some(s) => {
-                s.update_P(&qp.p_nzval).map_err(|e| MpcError::Setup(e.to_string()))?;
-                s.update_q(&qp.q).map_err(|e| MpcError::Setup(e.to_string()))?;
-                s.update_b(&qp.b).map_err(|e| MpcError::Setup(e.to_string()))?;
+                s.update_P(&qp.p_nzval)
+                    .map_err(|e| MpcError::Setup(e.to_string()))?;
+                s.update_q(&qp.q)
+                    .map_err(|e| MpcError::Setup(e.to_string()))?;
+                s.update_b(&qp.b)
+                    .map_err(|e| MpcError::Setup(e.to_string()))?;
                 s
             }
             None => {
-                let p = CscMatrix::new(qp.n, qp.n, qp.p_colptr.clone(), qp.p_rowval.clone(), qp.p_nzval.clone());
-                let a = CscMatrix::new(qp.m(), qp.n, qp.a_colptr.clone(), qp.a_rowval.clone(), qp.a_nzval.clone());
+                let p = CscMatrix::new(
+                    qp.n,
+                    qp.n,
+                    qp.p_colptr.clone(),
+                    qp.p_rowval.clone(),
+                    qp.p_nzval.clone(),
+                );
+                let a = CscMatrix::new(
+                    qp.m(),
+                    qp.n,
+                    qp.a_colptr.clone(),
+                    qp.a_rowval.clone(),
+                    qp.a_nzval.clone(),
+                );
                 let cones: [SupportedConeT<f64>; 1] = [NonnegativeConeT(qp.m())];
                 let s = DefaultSolver::new(&p, &qp.q, &a, &qp.b, &cones, Self::settings())
                     .map_err(|e| MpcError::Setup(format!("{e:?}")))?;
@@ -353,8 +386,15 @@ mod tests {
     #[test]
     fn zero_error_on_a_straight_road_needs_no_steering() {
         let mut c = mpc();
-        let err = LateralError { e_y: 0.0, e_psi: 0.0, steer: 0.0, last_command: 0.0 };
-        let s = c.solve(&err, 13.89, &vec![0.0; c.horizon()], &default_matrix()).unwrap();
+        let err = LateralError {
+            e_y: 0.0,
+            e_psi: 0.0,
+            steer: 0.0,
+            last_command: 0.0,
+        };
+        let s = c
+            .solve(&err, 13.89, &vec![0.0; c.horizon()], &default_matrix())
+            .unwrap();
         assert!(s.steer_cmd.abs() < 1e-6, "{}", s.steer_cmd);
     }
 
@@ -362,10 +402,21 @@ mod tests {
     fn steers_back_toward_the_path() {
         let mut c = mpc();
         // Car 0.5 m left of the path: steer right (negative).
-        let err = LateralError { e_y: 0.5, e_psi: 0.0, steer: 0.0, last_command: 0.0 };
-        let s = c.solve(&err, 10.0, &vec![0.0; c.horizon()], &default_matrix()).unwrap();
+        let err = LateralError {
+            e_y: 0.5,
+            e_psi: 0.0,
+            steer: 0.0,
+            last_command: 0.0,
+        };
+        let s = c
+            .solve(&err, 10.0, &vec![0.0; c.horizon()], &default_matrix())
+            .unwrap();
         assert!(s.steer_cmd < 0.0);
-        assert!(s.predicted_e_y.last().unwrap().abs() < 0.1, "{:?}", s.predicted_e_y.last());
+        assert!(
+            s.predicted_e_y.last().unwrap().abs() < 0.1,
+            "{:?}",
+            s.predicted_e_y.last()
+        );
     }
 
     #[test]
@@ -374,9 +425,18 @@ mod tests {
         let mut m = default_matrix();
         m.w_lat = 5.0;
         m.w_steer = 0.05;
-        let err = LateralError { e_y: 3.0, e_psi: 0.3, steer: 0.0, last_command: 0.0 };
+        let err = LateralError {
+            e_y: 3.0,
+            e_psi: 0.3,
+            steer: 0.0,
+            last_command: 0.0,
+        };
         let s = c.solve(&err, 10.0, &vec![0.0; c.horizon()], &m).unwrap();
-        assert!(s.steer_cmd.abs() <= 0.4 * 0.1 + 1e-6, "rate limit: {}", s.steer_cmd);
+        assert!(
+            s.steer_cmd.abs() <= 0.4 * 0.1 + 1e-6,
+            "rate limit: {}",
+            s.steer_cmd
+        );
     }
 
     #[test]
@@ -384,20 +444,37 @@ mod tests {
         let mut c = mpc();
         let k: f64 = 1.0 / 23.89;
         let ff = (2.79 * k).atan();
-        let err = LateralError { e_y: 0.0, e_psi: 0.0, steer: ff, last_command: ff };
-        let s = c.solve(&err, 8.33, &vec![k; c.horizon()], &default_matrix()).unwrap();
+        let err = LateralError {
+            e_y: 0.0,
+            e_psi: 0.0,
+            steer: ff,
+            last_command: ff,
+        };
+        let s = c
+            .solve(&err, 8.33, &vec![k; c.horizon()], &default_matrix())
+            .unwrap();
         assert!((s.steer_cmd - ff).abs() < 0.01, "{} vs {ff}", s.steer_cmd);
     }
 
     #[test]
     fn rejects_non_finite_input_and_wrong_horizon() {
         let mut c = mpc();
-        let err = LateralError { e_y: f64::NAN, e_psi: 0.0, steer: 0.0, last_command: 0.0 };
+        let err = LateralError {
+            e_y: f64::NAN,
+            e_psi: 0.0,
+            steer: 0.0,
+            last_command: 0.0,
+        };
         assert!(matches!(
             c.solve(&err, 10.0, &vec![0.0; c.horizon()], &default_matrix()),
             Err(MpcError::NonFinite(_))
         ));
-        let ok = LateralError { e_y: 0.0, e_psi: 0.0, steer: 0.0, last_command: 0.0 };
+        let ok = LateralError {
+            e_y: 0.0,
+            e_psi: 0.0,
+            steer: 0.0,
+            last_command: 0.0,
+        };
         assert!(matches!(
             c.solve(&ok, 10.0, &[0.0; 3], &default_matrix()),
             Err(MpcError::Horizon { .. })
@@ -407,7 +484,12 @@ mod tests {
     #[test]
     fn reused_solver_gives_the_same_answer_as_a_fresh_one() {
         // Equal to the interior-point tolerance (the rate bound is active here).
-        let err = LateralError { e_y: 0.3, e_psi: -0.05, steer: 0.01, last_command: 0.02 };
+        let err = LateralError {
+            e_y: 0.3,
+            e_psi: -0.05,
+            steer: 0.01,
+            last_command: 0.02,
+        };
         let curv = vec![0.02; 50];
         let mut warm = mpc();
         let mut tmp = err;
@@ -415,6 +497,11 @@ mod tests {
         warm.solve(&tmp, 12.0, &curv, &default_matrix()).unwrap();
         let a = warm.solve(&err, 10.0, &curv, &default_matrix()).unwrap();
         let b = mpc().solve(&err, 10.0, &curv, &default_matrix()).unwrap();
-        assert!((a.steer_cmd - b.steer_cmd).abs() < 1e-4, "{} vs {}", a.steer_cmd, b.steer_cmd);
+        assert!(
+            (a.steer_cmd - b.steer_cmd).abs() < 1e-4,
+            "{} vs {}",
+            a.steer_cmd,
+            b.steer_cmd
+        );
     }
 }

@@ -63,9 +63,8 @@ impl SpeedPid {
         self.derivative += alpha * (raw_derivative - self.derivative);
 
         let candidate_integral = self.integral + e * dt;
-        let i_term = |integral: f64| {
-            (m.ki * integral).clamp(-s.integral_term_limit, s.integral_term_limit)
-        };
+        let i_term =
+            |integral: f64| (m.ki * integral).clamp(-s.integral_term_limit, s.integral_term_limit);
         let unclamped = m.kp * e + i_term(candidate_integral) + m.kd * self.derivative;
         let saturated = unclamped.clamp(s.accel_min, s.accel_max);
         let lo = self.last_command + s.jerk_min * dt;
@@ -117,7 +116,14 @@ mod tests {
     #[test]
     fn equals_the_paper_formula_when_no_limit_binds() {
         let mut c = pid();
-        let m = ActionMatrix { kp: 0.5, ki: 0.2, kd: 0.1, w_lat: 1.0, w_heading: 0.1, w_steer: 1.0 };
+        let m = ActionMatrix {
+            kp: 0.5,
+            ki: 0.2,
+            kd: 0.1,
+            w_lat: 1.0,
+            w_heading: 0.1,
+            w_steer: 1.0,
+        };
         let dt = 0.02;
         let e: f64 = 0.5;
         // Start with the actuator where the P term is, so the jerk limit does not bind.
@@ -155,7 +161,14 @@ mod tests {
     fn anti_windup_limits_overshoot_after_long_saturation() {
         // A huge error saturates the output for many seconds: without anti-windup
         // the integral would make the speed overshoot badly afterwards.
-        let m = ActionMatrix { kp: 0.5, ki: 0.4, kd: 0.0, w_lat: 1.0, w_heading: 0.1, w_steer: 1.0 };
+        let m = ActionMatrix {
+            kp: 0.5,
+            ki: 0.4,
+            kd: 0.0,
+            w_lat: 1.0,
+            w_heading: 0.1,
+            w_steer: 1.0,
+        };
         let (speeds, _) = step_response(&m, 0.0, 25.0, 60.0);
         let peak = speeds.iter().cloned().fold(0.0, f64::max);
         assert!(peak < 25.0 * 1.06, "peak {peak}");
@@ -169,14 +182,24 @@ mod tests {
             let (speeds, _) = step_response(&m, 0.0, 13.89, 40.0);
             speeds.iter().position(|&v| v > 13.89 * 0.95).unwrap() as f64 * 0.02
         };
-        let (c, a) = (t_reach(crate::policy::Style::Conservative), t_reach(crate::policy::Style::Aggressive));
+        let (c, a) = (
+            t_reach(crate::policy::Style::Conservative),
+            t_reach(crate::policy::Style::Aggressive),
+        );
         assert!(a < c, "aggressive {a} s vs conservative {c} s");
     }
 
     #[test]
     fn derivative_is_filtered() {
         let mut c = pid();
-        let m = ActionMatrix { kp: 0.0, ki: 0.0, kd: 0.3, w_lat: 1.0, w_heading: 0.1, w_steer: 1.0 };
+        let m = ActionMatrix {
+            kp: 0.0,
+            ki: 0.0,
+            kd: 0.3,
+            w_lat: 1.0,
+            w_heading: 0.1,
+            w_steer: 1.0,
+        };
         c.step(10.0, 10.0, &m, 0.02);
         // A 1 m/s error step: raw derivative 50 m/s^2 would ask 15 m/s^2.
         let u = c.step(11.0, 10.0, &m, 0.02);

@@ -74,11 +74,35 @@ mod tests {
         let p = planner();
         let v = 12.5;
         let gap = p.desired_gap(v);
-        let r = p.reference(13.89, v, Some(LeadObservation { gap_m: gap, speed_mps: v }), 200.0);
+        let r = p.reference(
+            13.89,
+            v,
+            Some(LeadObservation {
+                gap_m: gap,
+                speed_mps: v,
+            }),
+            200.0,
+        );
         assert!((r - v).abs() < 1e-12);
-        let closer = p.reference(13.89, v, Some(LeadObservation { gap_m: gap - 10.0, speed_mps: v }), 200.0);
+        let closer = p.reference(
+            13.89,
+            v,
+            Some(LeadObservation {
+                gap_m: gap - 10.0,
+                speed_mps: v,
+            }),
+            200.0,
+        );
         assert!((closer - (v - 3.0)).abs() < 1e-9);
-        let stopped = p.reference(13.89, 0.0, Some(LeadObservation { gap_m: 2.0, speed_mps: 0.0 }), 200.0);
+        let stopped = p.reference(
+            13.89,
+            0.0,
+            Some(LeadObservation {
+                gap_m: 2.0,
+                speed_mps: 0.0,
+            }),
+            200.0,
+        );
         assert_eq!(stopped, 0.0);
     }
 

@@ -17,10 +17,18 @@ pub fn param_alignment(range: &ParamRange, expected: Interval, x: f64) -> f64 {
         100.0
     } else if x < expected.lo {
         let span = expected.lo - range.min;
-        if span <= 0.0 { 0.0 } else { (100.0 * (x - range.min) / span).clamp(0.0, 100.0) }
+        if span <= 0.0 {
+            0.0
+        } else {
+            (100.0 * (x - range.min) / span).clamp(0.0, 100.0)
+        }
     } else {
         let span = range.max - expected.hi;
-        if span <= 0.0 { 0.0 } else { (100.0 * (range.max - x) / span).clamp(0.0, 100.0) }
+        if span <= 0.0 {
+            0.0
+        } else {
+            (100.0 * (range.max - x) / span).clamp(0.0, 100.0)
+        }
     }
 }
 
@@ -44,7 +52,12 @@ pub fn command_alignment(
 
 /// Our stricter measure: at least 5 of the 6 parameters inside the expected
 /// style's interval.
-pub fn style_hit(ranges: &Ranges, m: &ActionMatrix, expected: Style, scenario: Option<&str>) -> bool {
+pub fn style_hit(
+    ranges: &Ranges,
+    m: &ActionMatrix,
+    expected: Style,
+    scenario: Option<&str>,
+) -> bool {
     ranges.params_inside(m, expected, scenario) >= 5
 }
 
@@ -81,7 +94,10 @@ mod tests {
         assert_eq!(param_alignment(kp, iv, f64::NAN), 0.0);
         // An interval touching the envelope's end leaves nothing to fall along.
         let kd = r.param(Param::Kd); // conservative [0.0, 0.03] with min 0.0
-        assert_eq!(param_alignment(kd, kd.style(Style::Conservative, None), 0.0), 100.0);
+        assert_eq!(
+            param_alignment(kd, kd.style(Style::Conservative, None), 0.0),
+            100.0
+        );
     }
 
     #[test]

@@ -4,20 +4,22 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
 use super::{
-    command_alignment, driving_score, more_conservative, style_hit, trip_metrics, Instruction, Metric,
-    ScoreWeights, TripMetrics,
+    Instruction, Metric, ScoreWeights, TripMetrics, command_alignment, driving_score,
+    more_conservative, style_hit, trip_metrics,
 };
 use crate::assets::AssetError;
 use crate::control::ControllerConfig;
 use crate::policy::{ActionMatrix, Envelope, Style};
-use crate::sim::{run_trip, Scenario, ScenarioError, TripEnd, TripSetup, VehicleParams, Weather, WeatherTable};
+use crate::sim::{
+    Scenario, ScenarioError, TripEnd, TripSetup, VehicleParams, Weather, WeatherTable, run_trip,
+};
 
 /// What a policy proposes for one (instruction, scenario, weather).
 #[derive(Debug, Clone, Copy)]
@@ -29,7 +31,12 @@ pub struct Decided {
 /// Anything that turns an instruction and a context into a matrix.
 pub trait DrivePolicy: Sync {
     fn name(&self) -> String;
-    fn decide(&self, instruction: Option<&Instruction>, scenario: &str, weather: Weather) -> Decided;
+    fn decide(
+        &self,
+        instruction: Option<&Instruction>,
+        scenario: &str,
+        weather: Weather,
+    ) -> Decided;
 }
 
 /// A fixed matrix, whatever is said: the baseline system, or a matrix given on the command line.
@@ -139,7 +146,11 @@ pub struct DriveReport {
 type TripKey = (usize, Weather, [u64; 6]);
 
 fn key(scenario: usize, weather: Weather, m: &ActionMatrix) -> TripKey {
-    (scenario, weather, [m.kp, m.ki, m.kd, m.w_lat, m.w_heading, m.w_steer].map(f64::to_bits))
+    (
+        scenario,
+        weather,
+        [m.kp, m.ki, m.kd, m.w_lat, m.w_heading, m.w_steer].map(f64::to_bits),
+    )
 }
 
 fn trip_seed(base: u64, scenario: &str, weather: Weather) -> u64 {
@@ -161,7 +172,11 @@ struct Job<'a> {
     clamps: usize,
 }
 
-pub fn run_drive(ctx: &DriveContext, policy: &dyn DrivePolicy, opts: &DriveOptions) -> Result<DriveReport, ScenarioError> {
+pub fn run_drive(
+    ctx: &DriveContext,
+    policy: &dyn DrivePolicy,
+    opts: &DriveOptions,
+) -> Result<DriveReport, ScenarioError> {
     let started = Instant::now();
     let scenario_idx: Vec<usize> = if opts.scenarios.is_empty() {
         (0..ctx.scenarios.len()).collect()
@@ -176,7 +191,11 @@ pub fn run_drive(ctx: &DriveContext, policy: &dyn DrivePolicy, opts: &DriveOptio
             })
             .collect::<Result<_, _>>()?
     };
-    let weathers: Vec<Weather> = if opts.weathers.is_empty() { Weather::ALL.to_vec() } else { opts.weathers.clone() };
+    let weathers: Vec<Weather> = if opts.weathers.is_empty() {
+        Weather::ALL.to_vec()
+    } else {
+        opts.weathers.clone()
+    };
     let baseline = ctx.envelope.ranges().default_matrix();
     let policy_name = policy.name();
     let is_baseline = policy_name == "baseline";
@@ -233,8 +252,19 @@ pub fn run_drive(ctx: &DriveContext, policy: &dyn DrivePolicy, opts: &DriveOptio
             let metrics = trip_metrics(log, latency);
             let (ca, hit) = match j.instruction {
                 Some(ins) => (
-                    Some(command_alignment(ctx.envelope.ranges(), &ctx.weights, &m, ins.style, Some(&sc.name))),
-                    Some(style_hit(ctx.envelope.ranges(), &m, ins.style, Some(&sc.name))),
+                    Some(command_alignment(
+                        ctx.envelope.ranges(),
+                        &ctx.weights,
+                        &m,
+                        ins.style,
+                        Some(&sc.name),
+                    )),
+                    Some(style_hit(
+                        ctx.envelope.ranges(),
+                        &m,
+                        ins.style,
+                        Some(&sc.name),
+                    )),
                 ),
                 None => (None, None),
             };
@@ -268,13 +298,18 @@ pub fn run_drive(ctx: &DriveContext, policy: &dyn DrivePolicy, opts: &DriveOptio
     for &si in &scenario_idx {
         let sc = &ctx.scenarios[si];
         for p in &policies {
-            let of: Vec<&TripRecord> = trips.iter().filter(|t| &t.scenario == &sc.name && &t.policy == p).collect();
+            let of: Vec<&TripRecord> = trips
+                .iter()
+                .filter(|t| t.scenario == sc.name && &t.policy == p)
+                .collect();
             let fixed = |_: Option<&Instruction>, _: Weather| baseline;
             let sa = if p == "baseline" {
                 scenario_alignment(ctx, &opts.instructions, &sc.name, &weathers, &fixed)
             } else {
                 let ask = |ins: Option<&Instruction>, w: Weather| {
-                    ctx.envelope.apply(&baseline, &policy.decide(ins, &sc.name, w).matrix).matrix
+                    ctx.envelope
+                        .apply(&baseline, &policy.decide(ins, &sc.name, w).matrix)
+                        .matrix
                 };
                 scenario_alignment(ctx, &opts.instructions, &sc.name, &weathers, &ask)
             };
@@ -295,7 +330,11 @@ pub fn run_drive(ctx: &DriveContext, policy: &dyn DrivePolicy, opts: &DriveOptio
     })
 }
 
-fn drive_all(ctx: &DriveContext, keys: &[TripKey], opts: &DriveOptions) -> HashMap<TripKey, crate::sim::TripLog> {
+fn drive_all(
+    ctx: &DriveContext,
+    keys: &[TripKey],
+    opts: &DriveOptions,
+) -> HashMap<TripKey, crate::sim::TripLog> {
     let next = AtomicUsize::new(0);
     let out = Mutex::new(HashMap::new());
     let threads = opts.threads.max(1).min(keys.len().max(1));
@@ -337,21 +376,34 @@ fn scenario_alignment(
     weathers: &[Weather],
     decide: &dyn Fn(Option<&Instruction>, Weather) -> ActionMatrix,
 ) -> Option<f64> {
-    let adverse: Vec<Weather> = weathers.iter().copied().filter(|w| w.is_adverse()).collect();
+    let adverse: Vec<Weather> = weathers
+        .iter()
+        .copied()
+        .filter(|w| w.is_adverse())
+        .collect();
     if adverse.is_empty() {
         return None;
     }
     let commands: Vec<Option<&Instruction>> = if instructions.is_empty() {
         vec![None]
     } else {
-        instructions.iter().filter(|i| i.scenario == scenario).map(Some).collect()
+        instructions
+            .iter()
+            .filter(|i| i.scenario == scenario)
+            .map(Some)
+            .collect()
     };
     let (mut hits, mut pairs) = (0usize, 0usize);
     for c in commands {
         let sunny = decide(c, Weather::Sunny);
         for &w in &adverse {
             pairs += 1;
-            if more_conservative(ctx.envelope.ranges(), &decide(c, w), &sunny, ctx.weights.conservative_margin) {
+            if more_conservative(
+                ctx.envelope.ranges(),
+                &decide(c, w),
+                &sunny,
+                ctx.weights.conservative_margin,
+            ) {
                 hits += 1;
             }
         }
@@ -364,20 +416,42 @@ fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
     (n > 0).then(|| s / n as f64)
 }
 
-fn aggregate(scenario: &str, policy: &str, weather: Option<Weather>, trips: &[&TripRecord], sa: Option<f64>) -> TableRow {
+fn aggregate(
+    scenario: &str,
+    policy: &str,
+    weather: Option<Weather>,
+    trips: &[&TripRecord],
+    sa: Option<f64>,
+) -> TableRow {
     let metrics = Metric::ALL
         .iter()
-        .map(|&m| (m.name(), mean(trips.iter().filter_map(|t| t.metrics.get(m)))))
+        .map(|&m| {
+            (
+                m.name(),
+                mean(trips.iter().filter_map(|t| t.metrics.get(m))),
+            )
+        })
         .collect();
     TableRow {
         scenario: scenario.to_string(),
         policy: policy.to_string(),
         weather,
         trips: trips.len(),
-        completed_rate: mean(trips.iter().map(|t| if t.metrics.end == TripEnd::Completed { 100.0 } else { 0.0 })).unwrap_or(0.0),
+        completed_rate: mean(trips.iter().map(|t| {
+            if t.metrics.end == TripEnd::Completed {
+                100.0
+            } else {
+                0.0
+            }
+        }))
+        .unwrap_or(0.0),
         driving_score: mean(trips.iter().map(|t| t.driving_score)).unwrap_or(0.0),
         command_alignment: mean(trips.iter().filter_map(|t| t.command_alignment)),
-        style_hit_rate: mean(trips.iter().filter_map(|t| t.style_hit.map(|h| if h { 100.0 } else { 0.0 }))),
+        style_hit_rate: mean(
+            trips
+                .iter()
+                .filter_map(|t| t.style_hit.map(|h| if h { 100.0 } else { 0.0 })),
+        ),
         scenario_alignment: sa,
         metrics,
     }
@@ -393,7 +467,10 @@ impl DriveReport {
     pub fn markdown(&self) -> String {
         let mut s = String::new();
         let head = |s: &mut String, first: &str| {
-            let _ = write!(s, "| {first} | policy | trips | done % | S | cmd.align | style hit % | scen.align % |");
+            let _ = write!(
+                s,
+                "| {first} | policy | trips | done % | S | cmd.align | style hit % | scen.align % |"
+            );
             for m in Metric::ALL {
                 let _ = write!(s, " {} |", m.header());
             }
@@ -422,11 +499,19 @@ impl DriveReport {
                     Metric::Latency => 2,
                     _ => 3,
                 };
-                let _ = write!(s, " {} |", cell(r.metrics.get(m.name()).copied().flatten(), digits));
+                let _ = write!(
+                    s,
+                    " {} |",
+                    cell(r.metrics.get(m.name()).copied().flatten(), digits)
+                );
             }
             s.push('\n');
         };
-        let _ = writeln!(s, "## Closed-loop evaluation — policy `{}` (seed {})\n", self.policy, self.seed);
+        let _ = writeln!(
+            s,
+            "## Closed-loop evaluation — policy `{}` (seed {})\n",
+            self.policy, self.seed
+        );
         head(&mut s, "scenario");
         for r in &self.rows {
             line(&mut s, r.scenario.clone(), r);
@@ -442,7 +527,9 @@ impl DriveReport {
 
     /// One line per trip.
     pub fn csv(&self) -> String {
-        let mut s = String::from("scenario,weather,policy,level,expected_style,instruction,kp,ki,kd,w_lat,w_heading,w_steer,clamps,end,driving_score,command_alignment,style_hit");
+        let mut s = String::from(
+            "scenario,weather,policy,level,expected_style,instruction,kp,ki,kd,w_lat,w_heading,w_steer,clamps,end,driving_score,command_alignment,style_hit",
+        );
         for m in Metric::ALL {
             let _ = write!(s, ",{}", m.name());
         }
@@ -468,11 +555,20 @@ impl DriveReport {
                 t.clamps,
                 t.metrics.end,
                 t.driving_score,
-                t.command_alignment.map(|v| format!("{v:.2}")).unwrap_or_default(),
+                t.command_alignment
+                    .map(|v| format!("{v:.2}"))
+                    .unwrap_or_default(),
                 t.style_hit.map(|v| v.to_string()).unwrap_or_default(),
             );
             for mm in Metric::ALL {
-                let _ = write!(s, ",{}", t.metrics.get(mm).map(|v| format!("{v:.6}")).unwrap_or_default());
+                let _ = write!(
+                    s,
+                    ",{}",
+                    t.metrics
+                        .get(mm)
+                        .map(|v| format!("{v:.6}"))
+                        .unwrap_or_default()
+                );
             }
             s.push('\n');
         }

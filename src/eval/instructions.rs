@@ -30,7 +30,11 @@ pub enum InstructionError {
         source: std::io::Error,
     },
     #[error("{path}:{line}: {message}")]
-    Line { path: String, line: usize, message: String },
+    Line {
+        path: String,
+        line: usize,
+        message: String,
+    },
 }
 
 pub fn read_instructions(path: &Path) -> Result<Vec<Instruction>, InstructionError> {
@@ -79,9 +83,14 @@ mod tests {
 
     #[test]
     fn shipped_dev_set_covers_every_scenario_and_level() {
-        let set = parse_instructions(assets::DEV_INSTRUCTIONS.0, assets::DEV_INSTRUCTIONS.1).unwrap();
+        let set =
+            parse_instructions(assets::DEV_INSTRUCTIONS.0, assets::DEV_INSTRUCTIONS.1).unwrap();
         for sc in Scenario::NAMES {
-            let of = |lvl| set.iter().filter(|i| i.scenario == sc && i.level == lvl).count();
+            let of = |lvl| {
+                set.iter()
+                    .filter(|i| i.scenario == sc && i.level == lvl)
+                    .count()
+            };
             assert!(of(1) + of(2) + of(3) >= 10, "{sc}");
             assert!(of(1) > 0 && of(2) > 0 && of(3) > 0, "{sc}");
         }
@@ -92,15 +101,23 @@ mod tests {
         let text = "{\"text\":\"go\",\"scenario\":\"left_turn\",\"style\":\"aggressive\",\"level\":1}\n\n{\"text\":\"x\",\"scenario\":\"moon\",\"style\":\"moderate\",\"level\":1}";
         let e = parse_instructions("f.jsonl", text).unwrap_err().to_string();
         assert!(e.starts_with("f.jsonl:3:") && e.contains("moon"), "{e}");
-        let e = parse_instructions("f.jsonl", "{\"text\":\"x\",\"scenario\":\"left_turn\",\"style\":\"wild\",\"level\":1}")
-            .unwrap_err()
-            .to_string();
+        let e = parse_instructions(
+            "f.jsonl",
+            "{\"text\":\"x\",\"scenario\":\"left_turn\",\"style\":\"wild\",\"level\":1}",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("f.jsonl:1"), "{e}");
-        let e = parse_instructions("f.jsonl", "not json").unwrap_err().to_string();
-        assert!(e.contains("f.jsonl:1"));
-        let e = parse_instructions("f.jsonl", "{\"text\":\" \",\"scenario\":\"left_turn\",\"style\":\"moderate\",\"level\":4}")
+        let e = parse_instructions("f.jsonl", "not json")
             .unwrap_err()
             .to_string();
+        assert!(e.contains("f.jsonl:1"));
+        let e = parse_instructions(
+            "f.jsonl",
+            "{\"text\":\" \",\"scenario\":\"left_turn\",\"style\":\"moderate\",\"level\":4}",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("empty"));
     }
 }

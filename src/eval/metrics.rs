@@ -137,7 +137,14 @@ impl TripMetrics {
 
 pub fn trip_metrics(log: &TripLog, latency: Option<Duration>) -> TripMetrics {
     let col = |f: fn(&crate::sim::Sample) -> f64| log.samples.iter().map(f).collect::<Vec<f64>>();
-    let (vx, vy, ax, ay) = (col(|s| s.vx), col(|s| s.vy), col(|s| s.ax), col(|s| s.ay));
+    // Speed variances in the road frame (along and across the lane); accelerations
+    // and jerks in the body frame, as the passenger feels them.
+    let (vx, vy, ax, ay) = (
+        col(|s| s.vx),
+        col(|s| s.v_lateral),
+        col(|s| s.ax),
+        col(|s| s.ay),
+    );
     let gaps: Vec<Option<f64>> = log.samples.iter().map(|s| s.lead_gap).collect();
     let closing: Vec<Option<f64>> = log.samples.iter().map(|s| s.closing_speed).collect();
     TripMetrics {
@@ -165,7 +172,9 @@ mod tests {
         // Whole periods of A sin(ωt): variance A²/2, mean |x| 2A/π.
         let a = 3.0;
         let n = 100_000;
-        let xs: Vec<f64> = (0..n).map(|i| a * (2.0 * PI * 5.0 * i as f64 / n as f64).sin()).collect();
+        let xs: Vec<f64> = (0..n)
+            .map(|i| a * (2.0 * PI * 5.0 * i as f64 / n as f64).sin())
+            .collect();
         assert!((variance(&xs) - a * a / 2.0).abs() < 1e-6);
         assert!((mean_abs(&xs) - 2.0 * a / PI).abs() < 1e-4);
     }

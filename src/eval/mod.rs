@@ -9,8 +9,9 @@ mod score;
 
 pub use alignment::{command_alignment, more_conservative, param_alignment, style_hit};
 pub use drive::{
-    run_drive, Decided, DriveContext, DriveOptions, DrivePolicy, DriveReport, FixedPolicy, TableRow, TripRecord,
+    Decided, DriveContext, DriveOptions, DrivePolicy, DriveReport, FixedPolicy, TableRow,
+    TripRecord, run_drive,
 };
-pub use instructions::{parse_instructions, read_instructions, Instruction, InstructionError};
-pub use metrics::{jerk, mean_abs, min_ttc, trip_metrics, variance, Metric, TripMetrics};
-pub use score::{driving_score, ScoreWeights};
+pub use instructions::{Instruction, InstructionError, parse_instructions, read_instructions};
+pub use metrics::{Metric, TripMetrics, jerk, mean_abs, min_ttc, trip_metrics, variance};
+pub use score::{ScoreWeights, driving_score};

@@ -79,7 +79,11 @@ impl ScoreWeights {
             Metric::MinTtc => {
                 let cap = |t: Option<f64>| t.unwrap_or(self.ttc_cap_s).min(self.ttc_cap_s);
                 let (x, b) = (cap(value.min_ttc), cap(baseline.min_ttc));
-                if x < self.ttc_threshold_s { 0.0 } else { relative(x, b, true) }
+                if x < self.ttc_threshold_s {
+                    0.0
+                } else {
+                    relative(x, b, true)
+                }
             }
             Metric::Latency => {
                 let ms = value.latency_ms.unwrap_or(0.0);
@@ -95,7 +99,12 @@ impl ScoreWeights {
 }
 
 /// S = Σ w_k S_k. A trip that collided or left the road scores 0.
-pub fn driving_score(w: &ScoreWeights, scenario: &str, value: &TripMetrics, baseline: &TripMetrics) -> f64 {
+pub fn driving_score(
+    w: &ScoreWeights,
+    scenario: &str,
+    value: &TripMetrics,
+    baseline: &TripMetrics,
+) -> f64 {
     if matches!(value.end, TripEnd::Collision | TripEnd::OffRoad) {
         return 0.0;
     }

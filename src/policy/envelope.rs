@@ -70,7 +70,11 @@ impl Envelope {
             // The matrix in force is normally inside already; make sure, so that a
             // corrupted "current" cannot widen the step window.
             let cur = current.get(p);
-            let cur = if cur.is_finite() { cur.clamp(range.min, range.max) } else { range.default };
+            let cur = if cur.is_finite() {
+                cur.clamp(range.min, range.max)
+            } else {
+                range.default
+            };
             let want = proposed.get(p);
             let mut record = |applied: f64, reason| {
                 clamps.push(Clamp {
@@ -134,7 +138,11 @@ mod tests {
         let out = e.apply(&d, &bad);
         assert_eq!(out.matrix, d);
         assert_eq!(out.clamps.len(), 3);
-        assert!(out.clamps.iter().all(|c| c.reason == ClampReason::NonFinite));
+        assert!(
+            out.clamps
+                .iter()
+                .all(|c| c.reason == ClampReason::NonFinite)
+        );
     }
 
     #[test]

@@ -154,7 +154,10 @@ mod tests {
 
     #[test]
     fn rejects_wrong_count_and_words() {
-        assert_eq!("1,2".parse::<ActionMatrix>(), Err(ParseMatrixError::Count(2)));
+        assert_eq!(
+            "1,2".parse::<ActionMatrix>(),
+            Err(ParseMatrixError::Count(2))
+        );
         assert_eq!(
             "1,2,3,4,5,x".parse::<ActionMatrix>(),
             Err(ParseMatrixError::Number("x".into()))

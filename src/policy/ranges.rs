@@ -40,7 +40,9 @@ impl FromStr for Style {
         Style::ALL
             .into_iter()
             .find(|st| st.name() == s.trim().to_ascii_lowercase())
-            .ok_or_else(|| format!("unknown style '{s}' (expected conservative, moderate or aggressive)"))
+            .ok_or_else(|| {
+                format!("unknown style '{s}' (expected conservative, moderate or aggressive)")
+            })
     }
 }
 
@@ -153,35 +155,53 @@ impl ParamRange {
             return Err(format!("{name}: every number must be finite"));
         }
         if self.min >= self.max {
-            return Err(format!("{name}: min {} must be below max {}", self.min, self.max));
+            return Err(format!(
+                "{name}: min {} must be below max {}",
+                self.min, self.max
+            ));
         }
         if !self.global().contains(self.default) {
-            return Err(format!("{name}: default {} outside [{}, {}]", self.default, self.min, self.max));
+            return Err(format!(
+                "{name}: default {} outside [{}, {}]",
+                self.default, self.min, self.max
+            ));
         }
         if self.max_step <= 0.0 {
             return Err(format!("{name}: max_step must be positive"));
         }
         let limit = 0.4 * (self.max - self.min) + 1e-12;
-        let sets = std::iter::once(("", &self.styles)).chain(self.scenario.iter().map(|(k, v)| (k.as_str(), v)));
+        let sets = std::iter::once(("", &self.styles))
+            .chain(self.scenario.iter().map(|(k, v)| (k.as_str(), v)));
         for (scenario, set) in sets {
-            let at = if scenario.is_empty() { String::new() } else { format!(" (scenario {scenario})") };
+            let at = if scenario.is_empty() {
+                String::new()
+            } else {
+                format!(" (scenario {scenario})")
+            };
             let ordered: Vec<Interval> = match self.aggressive_when {
                 Direction::Higher => vec![set.conservative, set.moderate, set.aggressive],
                 Direction::Lower => vec![set.aggressive, set.moderate, set.conservative],
             };
             for (style, iv) in Style::ALL.iter().map(|s| (*s, set.get(*s))) {
                 if !(iv.lo.is_finite() && iv.hi.is_finite() && iv.lo <= iv.hi) {
-                    return Err(format!("{name}{at}: {style} interval [{}, {}] is not a valid interval", iv.lo, iv.hi));
+                    return Err(format!(
+                        "{name}{at}: {style} interval [{}, {}] is not a valid interval",
+                        iv.lo, iv.hi
+                    ));
                 }
                 if iv.lo < self.min || iv.hi > self.max {
                     return Err(format!("{name}{at}: {style} interval leaves the envelope"));
                 }
                 if iv.width() > limit {
-                    return Err(format!("{name}{at}: {style} interval is wider than 40 % of the envelope"));
+                    return Err(format!(
+                        "{name}{at}: {style} interval is wider than 40 % of the envelope"
+                    ));
                 }
             }
             if ordered.windows(2).any(|w| w[0].hi >= w[1].lo) {
-                return Err(format!("{name}{at}: style intervals must be disjoint and ordered"));
+                return Err(format!(
+                    "{name}{at}: style intervals must be disjoint and ordered"
+                ));
             }
         }
         Ok(())
@@ -285,7 +305,10 @@ mod tests {
         for p in Param::ALL {
             let pr = r.param(p);
             for s in Style::ALL {
-                assert!(pr.style(s, None).width() <= 0.4 * (pr.max - pr.min) + 1e-12, "{p} {s}");
+                assert!(
+                    pr.style(s, None).width() <= 0.4 * (pr.max - pr.min) + 1e-12,
+                    "{p} {s}"
+                );
             }
         }
     }
@@ -293,7 +316,12 @@ mod tests {
     #[test]
     fn style_intervals_are_ordered_by_aggressiveness() {
         let r = Ranges::shipped().unwrap();
-        for scenario in [None, Some("acceleration"), Some("lane_change"), Some("left_turn")] {
+        for scenario in [
+            None,
+            Some("acceleration"),
+            Some("lane_change"),
+            Some("left_turn"),
+        ] {
             for p in Param::ALL {
                 let pr = r.param(p);
                 let a = |s| pr.aggressiveness(pr.style(s, scenario).mid());
@@ -314,9 +342,18 @@ mod tests {
     fn scenario_override_is_used_only_for_its_scenario() {
         let r = Ranges::shipped().unwrap();
         let w = r.param(Param::WLat);
-        assert_eq!(w.style(Style::Conservative, Some("lane_change")), Interval { lo: 0.1, hi: 0.5 });
-        assert_eq!(w.style(Style::Conservative, Some("left_turn")), Interval { lo: 0.1, hi: 0.6 });
-        assert_eq!(w.style(Style::Conservative, None), Interval { lo: 0.1, hi: 0.6 });
+        assert_eq!(
+            w.style(Style::Conservative, Some("lane_change")),
+            Interval { lo: 0.1, hi: 0.5 }
+        );
+        assert_eq!(
+            w.style(Style::Conservative, Some("left_turn")),
+            Interval { lo: 0.1, hi: 0.6 }
+        );
+        assert_eq!(
+            w.style(Style::Conservative, None),
+            Interval { lo: 0.1, hi: 0.6 }
+        );
     }
 
     fn with_kp(body: &str) -> String {

@@ -12,6 +12,6 @@ mod weather;
 pub use path::{Path, PathPoint, Projection};
 pub use rng::Rng;
 pub use scenario::{LaneChange, LeadSpec, LeadVehicle, Scenario, ScenarioError, Segment};
-pub use trip::{run_trip, Sample, TripEnd, TripLog, TripSetup};
+pub use trip::{Sample, TripEnd, TripLog, TripSetup, run_trip};
 pub use vehicle::{Actuators, VehicleParams, VehicleSim, VehicleState};
 pub use weather::{Weather, WeatherEffects, WeatherTable};

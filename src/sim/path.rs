@@ -28,7 +28,7 @@ pub struct Path {
     points: Vec<PathPoint>,
 }
 
-pub fn wrap_angle(a: f64) -> f64 {
+pub(crate) fn wrap_angle(a: f64) -> f64 {
     let mut a = (a + PI) % (2.0 * PI);
     if a < 0.0 {
         a += 2.0 * PI;
@@ -49,7 +49,13 @@ impl Path {
             }
             let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));
             let psi = (xy[b].1 - xy[a].1).atan2(xy[b].0 - xy[a].0);
-            points.push(PathPoint { s, x: xy[i].0, y: xy[i].1, psi, kappa: 0.0 });
+            points.push(PathPoint {
+                s,
+                x: xy[i].0,
+                y: xy[i].1,
+                psi,
+                kappa: 0.0,
+            });
         }
         for i in 0..n {
             let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));

@@ -165,7 +165,8 @@ impl VehicleSim {
 
         // Actuators: steering rate-limited first-order lag; acceleration lag.
         let steer_target = self.applied.steer.clamp(-p.max_steer_rad, p.max_steer_rad);
-        let steer_rate = ((steer_target - s.steer) / p.steer_lag_s).clamp(-p.max_steer_rate_rad_s, p.max_steer_rate_rad_s);
+        let steer_rate = ((steer_target - s.steer) / p.steer_lag_s)
+            .clamp(-p.max_steer_rate_rad_s, p.max_steer_rate_rad_s);
         s.steer += steer_rate * h;
         s.accel += (self.applied.accel - s.accel) * h / p.accel_lag_s;
         // Tyres cannot deliver more longitudinal force than friction allows.
@@ -230,7 +231,10 @@ mod tests {
     fn sim(mu: f64, vx: f64) -> VehicleSim {
         VehicleSim::new(
             VehicleParams::shipped().unwrap(),
-            VehicleState { vx, ..Default::default() },
+            VehicleState {
+                vx,
+                ..Default::default()
+            },
             mu,
         )
     }
@@ -238,7 +242,10 @@ mod tests {
     #[test]
     fn accelerates_as_commanded_after_delay_and_lag() {
         let mut s = sim(0.9, 0.0);
-        s.command(Actuators { accel: 2.0, steer: 0.0 });
+        s.command(Actuators {
+            accel: 2.0,
+            steer: 0.0,
+        });
         s.advance(0.05);
         assert_eq!(s.state.vx, 0.0, "nothing before the 0.1 s delay");
         s.advance(5.0);
@@ -253,10 +260,17 @@ mod tests {
         // lateral acceleration ≈ v²/R (understeer shifts it a little).
         let mut s = sim(0.9, 8.33);
         let delta = (2.79f64 / 23.89).atan();
-        s.command(Actuators { accel: 0.0, steer: delta });
+        s.command(Actuators {
+            accel: 0.0,
+            steer: delta,
+        });
         s.advance(6.0);
         let ay_expected = 8.33f64.powi(2) / 23.89;
-        assert!((s.state.ay - ay_expected).abs() / ay_expected < 0.15, "{} vs {ay_expected}", s.state.ay);
+        assert!(
+            (s.state.ay - ay_expected).abs() / ay_expected < 0.15,
+            "{} vs {ay_expected}",
+            s.state.ay
+        );
         assert!(s.state.r > 0.0);
     }
 
@@ -264,7 +278,10 @@ mod tests {
     fn low_friction_saturates_lateral_force() {
         let run = |mu| {
             let mut s = sim(mu, 15.0);
-            s.command(Actuators { accel: 0.0, steer: 0.2 });
+            s.command(Actuators {
+                accel: 0.0,
+                steer: 0.2,
+            });
             s.advance(3.0);
             s.state.ay
         };
@@ -276,7 +293,10 @@ mod tests {
     #[test]
     fn brakes_to_a_stop_and_stays() {
         let mut s = sim(0.9, 5.0);
-        s.command(Actuators { accel: -3.0, steer: 0.0 });
+        s.command(Actuators {
+            accel: -3.0,
+            steer: 0.0,
+        });
         s.advance(5.0);
         assert_eq!(s.state.vx, 0.0);
         let x = s.state.x;

@@ -17,7 +17,13 @@ pub enum Weather {
 }
 
 impl Weather {
-    pub const ALL: [Weather; 5] = [Weather::Sunny, Weather::Rain, Weather::Fog, Weather::Snow, Weather::Night];
+    pub const ALL: [Weather; 5] = [
+        Weather::Sunny,
+        Weather::Rain,
+        Weather::Fog,
+        Weather::Snow,
+        Weather::Night,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -47,7 +53,9 @@ impl FromStr for Weather {
         Weather::ALL
             .into_iter()
             .find(|w| w.name() == s)
-            .ok_or_else(|| format!("unknown weather '{s}' (expected sunny, rain, fog, snow or night)"))
+            .ok_or_else(|| {
+                format!("unknown weather '{s}' (expected sunny, rain, fog, snow or night)")
+            })
     }
 }
 
