@@ -43,6 +43,7 @@ fn mpc_holds_the_curve_at_30_kmh() {
         .collect();
     assert!(steady.len() > 50);
     let worst = steady.iter().cloned().fold(0.0, f64::max);
+    eprintln!("steady lateral error in the curve: {worst:.3} m");
     assert!(worst < 0.2, "steady lateral error {worst:.3} m");
     // Speed stays at 30 km/h through the curve.
     let speeds: Vec<f64> = log.samples.iter().map(|s| s.vx).collect();
