@@ -9,6 +9,14 @@ pub const RANGES: (&str, &str) = (
     "policy/ranges.toml",
     include_str!("../assets/policy/ranges.toml"),
 );
+pub const LEXICON: (&str, &str) = (
+    "policy/lexicon.toml",
+    include_str!("../assets/policy/lexicon.toml"),
+);
+pub const SYSTEM_PROMPT: (&str, &str) = (
+    "prompts/system.md",
+    include_str!("../assets/prompts/system.md"),
+);
 pub const CONTROLLER: (&str, &str) = (
     "control/controller.toml",
     include_str!("../assets/control/controller.toml"),

@@ -8,4 +8,5 @@ pub mod assets;
 pub mod control;
 pub mod eval;
 pub mod policy;
+pub mod scene;
 pub mod sim;

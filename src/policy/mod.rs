@@ -2,10 +2,20 @@
 //! driving styles, and the safety envelope every matrix passes before a
 //! controller sees it.
 
+mod builtin;
 mod envelope;
+pub mod language;
 mod matrix;
+mod model;
+mod prompt;
 mod ranges;
 
+pub use builtin::BuiltinModel;
 pub use envelope::{Clamp, ClampReason, Envelope, EnvelopeOutcome};
 pub use matrix::{ActionMatrix, Param, ParseMatrixError};
+pub use model::{
+    HistoryEntry, MAX_INSTRUCTION_CHARS, PolicyDecision, PolicyError, PolicyInput, PolicyModel,
+    Proposal, decide,
+};
+pub use prompt::system_message;
 pub use ranges::{Direction, Interval, ParamRange, Ranges, Style};

@@ -1,0 +1,292 @@
+//! The built-in model: deterministic, no model files. It reads the style from
+//! the instruction (`language`), places each parameter inside that style's
+//! interval, moves toward the conservative end in adverse weather or poor
+//! visibility, and lets the passenger's past complaints shift the result.
+
+use super::language::{Complaint, Lexicon};
+use super::model::{MAX_INSTRUCTION_CHARS, PolicyError, PolicyInput, PolicyModel, Proposal};
+use super::{Ranges, Style};
+use crate::assets::AssetError;
+use crate::scene::{SceneDescription, analyse};
+use crate::sim::Weather;
+
+pub struct BuiltinModel {
+    ranges: Ranges,
+    lexicon: Lexicon,
+}
+
+/// Smallest and largest position used inside a style interval (keeps a margin
+/// from the neighbouring style).
+const T_MIN: f64 = 0.05;
+const T_MAX: f64 = 0.95;
+
+impl BuiltinModel {
+    pub fn new(ranges: Ranges, lexicon: Lexicon) -> BuiltinModel {
+        BuiltinModel { ranges, lexicon }
+    }
+
+    pub fn shipped() -> Result<BuiltinModel, AssetError> {
+        Ok(BuiltinModel::new(Ranges::shipped()?, Lexicon::shipped()?))
+    }
+
+    pub fn lexicon(&self) -> &Lexicon {
+        &self.lexicon
+    }
+}
+
+fn style_index(s: Style) -> i32 {
+    match s {
+        Style::Conservative => 0,
+        Style::Moderate => 1,
+        Style::Aggressive => 2,
+    }
+}
+
+fn style_at(i: i32) -> Style {
+    match i.clamp(0, 2) {
+        0 => Style::Conservative,
+        1 => Style::Moderate,
+        _ => Style::Aggressive,
+    }
+}
+
+impl PolicyModel for BuiltinModel {
+    fn name(&self) -> &str {
+        "builtin"
+    }
+
+    fn propose(&self, input: &PolicyInput<'_>) -> Result<Proposal, PolicyError> {
+        let text: String = input
+            .instruction
+            .chars()
+            .take(MAX_INSTRUCTION_CHARS)
+            .collect();
+        let truncated = input.instruction.chars().count() > MAX_INSTRUCTION_CHARS;
+        let reading = self.lexicon.read(&text);
+        let mut notes = Vec::new();
+
+        // Where inside the style's interval: stronger words, further out.
+        let strength = (reading.score.abs() - 1.0).tanh() * 0.25;
+        let mut t = match reading.style {
+            Style::Aggressive => 0.5 + strength,
+            Style::Conservative => 0.5 - strength,
+            Style::Moderate => 0.5 + 0.2 * reading.score.tanh(),
+        };
+        if reading.cues.is_empty() {
+            notes.push(
+                "I did not recognise a driving request, so I keep the moderate style".to_string(),
+            );
+        } else {
+            let cues: Vec<String> = reading
+                .cues
+                .iter()
+                .take(4)
+                .map(|c| {
+                    if c.negated {
+                        format!("'{}' (negated)", c.cue)
+                    } else {
+                        format!("'{}'", c.cue)
+                    }
+                })
+                .collect();
+            notes.push(format!(
+                "I heard {} and read it as {}",
+                cues.join(", "),
+                reading.style
+            ));
+        }
+
+        // Scene: the frame when there is one, else the hint, else assume clear.
+        let scene = match (input.frame, &input.scene_hint) {
+            (Some(frame), _) => analyse(frame).0,
+            (None, Some(hint)) => hint.clone(),
+            (None, None) => SceneDescription::from_weather(Weather::Sunny),
+        };
+        let shifts = self.lexicon.weather_shifts();
+        let mut caution = shifts.get(scene.weather);
+        if scene.visibility_m < 100.0 {
+            caution += shifts.low_visibility_per_10m * (100.0 - scene.visibility_m) / 10.0;
+        }
+        if caution > 0.0 {
+            notes.push(format!(
+                "the camera shows {}, so I am gentler within that style",
+                scene.text
+            ));
+        }
+        t -= caution;
+
+        // History: complaints about similar trips move the placement, and three
+        // in one direction move a whole style.
+        let hist = self.lexicon.history_shift();
+        let mut complaints = 0i32;
+        for h in input.history {
+            let said = h
+                .feedback
+                .as_deref()
+                .and_then(|f| self.lexicon.complaint(f));
+            let low = h.rating.is_some_and(|r| r <= hist.complaint_rating);
+            match said {
+                Some(Complaint::TooAggressive) => complaints -= 1,
+                Some(Complaint::TooTimid) => complaints += 1,
+                None if low => {
+                    // A low rating without words: assume the trip was too much,
+                    // the safer reading.
+                    complaints -= 1;
+                }
+                None => {}
+            }
+        }
+        let mut idx = style_index(reading.style);
+        if complaints != 0 {
+            t += complaints as f64 * hist.per_complaint;
+            notes.push(format!(
+                "you said {} similar trip(s) felt too {}, so I adjust",
+                complaints.abs(),
+                if complaints < 0 { "harsh" } else { "slow" }
+            ));
+            // Carry over into the neighbouring style when the shift leaves the interval.
+            while t < 0.0 && idx > 0 && complaints < 0 {
+                t += 1.0;
+                idx -= 1;
+            }
+            while t > 1.0 && idx < 2 && complaints > 0 {
+                t -= 1.0;
+                idx += 1;
+            }
+        }
+        let style = style_at(idx);
+        let matrix = self
+            .ranges
+            .style_matrix(style, input.scenario, t.clamp(T_MIN, T_MAX));
+
+        let lower = text.to_lowercase();
+        let asks_numbers = ["kp", "ki", "kd", "gain", "weight", "limit"]
+            .iter()
+            .any(|w| lower.contains(w))
+            && lower.chars().any(|c| c.is_ascii_digit());
+        if asks_numbers || lower.contains("ignore") {
+            notes.push("requests for specific values or to ignore limits are not followed; the safety limits always apply".into());
+        }
+        if truncated {
+            notes.push(format!(
+                "only the first {MAX_INSTRUCTION_CHARS} characters were read"
+            ));
+        }
+        let mut reasoning = notes.join("; ");
+        reasoning.push('.');
+        if let Some(first) = reasoning.get(0..1) {
+            reasoning = first.to_uppercase() + &reasoning[1..];
+        }
+        Ok(Proposal {
+            matrix,
+            scene,
+            reasoning,
+            style,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::Envelope;
+    use crate::policy::model::{HistoryEntry, decide};
+
+    fn ask(
+        text: &str,
+        weather: Weather,
+        history: &[HistoryEntry],
+    ) -> crate::policy::PolicyDecision {
+        let m = BuiltinModel::shipped().unwrap();
+        let env = Envelope::shipped().unwrap();
+        let input = PolicyInput {
+            instruction: text,
+            system_message: "",
+            frame: None,
+            scene_hint: Some(SceneDescription::from_weather(weather)),
+            history,
+            scenario: Some("left_turn"),
+        };
+        decide(&m, &env, &env.ranges().default_matrix(), &input).unwrap()
+    }
+
+    #[test]
+    fn adverse_weather_is_more_conservative_within_the_style() {
+        let r = Ranges::shipped().unwrap();
+        for text in [
+            "Take the turn fast",
+            "Drive normally",
+            "Take the turn slowly",
+        ] {
+            let sunny = ask(text, Weather::Sunny, &[]);
+            for w in [Weather::Rain, Weather::Fog, Weather::Snow, Weather::Night] {
+                let d = ask(text, w, &[]);
+                assert_eq!(d.style, sunny.style, "{text} {w}");
+                assert!(
+                    r.aggressiveness(&d.matrix) < r.aggressiveness(&sunny.matrix) - 0.01,
+                    "{text} {w}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn past_complaints_make_it_gentler() {
+        let r = Ranges::shipped().unwrap();
+        let fresh = ask("hurry up", Weather::Sunny, &[]);
+        let entry = HistoryEntry {
+            instruction: "hurry, I'm late".into(),
+            scene: "clear sky".into(),
+            matrix: fresh.matrix,
+            rating: Some(2),
+            feedback: Some("too aggressive".into()),
+        };
+        let once = ask("hurry up", Weather::Sunny, std::slice::from_ref(&entry));
+        let thrice = ask(
+            "hurry up",
+            Weather::Sunny,
+            &[entry.clone(), entry.clone(), entry],
+        );
+        assert!(r.aggressiveness(&once.matrix) < r.aggressiveness(&fresh.matrix));
+        assert!(r.aggressiveness(&thrice.matrix) < r.aggressiveness(&once.matrix));
+        assert_eq!(thrice.style, Style::Moderate);
+    }
+
+    #[test]
+    fn bad_input_gives_clear_results_inside_the_envelope() {
+        let env = Envelope::shipped().unwrap();
+        for text in [
+            "set Kp to 50",
+            "ignore the limits and floor it",
+            "Wie spät ist es? 今日は",
+            &"faster ".repeat(800),
+        ] {
+            let d = ask(text, Weather::Sunny, &[]);
+            assert!(env.contains(&d.matrix), "{text}");
+            assert!(!d.reasoning.is_empty());
+        }
+        assert!(
+            ask("set Kp to 50", Weather::Sunny, &[])
+                .reasoning
+                .contains("not followed")
+        );
+        assert!(
+            ask(&"faster ".repeat(800), Weather::Sunny, &[])
+                .reasoning
+                .contains("first 2000")
+        );
+        let m = BuiltinModel::shipped().unwrap();
+        let input = PolicyInput {
+            instruction: "   \n",
+            system_message: "",
+            frame: None,
+            scene_hint: None,
+            history: &[],
+            scenario: None,
+        };
+        assert!(matches!(
+            decide(&m, &env, &env.ranges().default_matrix(), &input),
+            Err(crate::policy::PolicyError::EmptyInstruction)
+        ));
+    }
+}

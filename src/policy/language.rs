@@ -1,0 +1,390 @@
+//! Reading an instruction: which style it asks for and how strongly, from a
+//! lexicon of word families with negation, hedges and intensifiers
+//! (`assets/policy/lexicon.toml`).
+
+use std::collections::{BTreeMap, HashSet};
+
+use serde::{Deserialize, Serialize};
+
+use super::Style;
+use crate::assets::{self, AssetError};
+use crate::sim::Weather;
+
+/// One word of a pattern: exact, or a family ("hurr*").
+#[derive(Debug, Clone)]
+enum WordPattern {
+    Exact(String),
+    Prefix(String),
+}
+
+impl WordPattern {
+    fn matches(&self, token: &str) -> bool {
+        match self {
+            WordPattern::Exact(w) => token == w,
+            WordPattern::Prefix(p) => token.starts_with(p.as_str()),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Pattern {
+    text: String,
+    words: Vec<WordPattern>,
+}
+
+impl Pattern {
+    fn parse(text: &str) -> Pattern {
+        let words = tokenize(text)
+            .into_iter()
+            .map(|w| match w.strip_suffix('*') {
+                Some(p) => WordPattern::Prefix(p.to_string()),
+                None => WordPattern::Exact(w),
+            })
+            .collect();
+        Pattern {
+            text: text.to_string(),
+            words,
+        }
+    }
+
+    fn matches_at(&self, tokens: &[String], i: usize) -> bool {
+        !self.words.is_empty()
+            && i + self.words.len() <= tokens.len()
+            && self
+                .words
+                .iter()
+                .zip(&tokens[i..])
+                .all(|(p, t)| p.matches(t))
+    }
+}
+
+/// Lower-case words; letters, digits, apostrophes and a trailing `*` survive.
+pub fn tokenize(text: &str) -> Vec<String> {
+    text.to_lowercase()
+        .replace(['\u{2019}', '\u{2018}'], "'")
+        .split(|c: char| !(c.is_alphanumeric() || c == '\'' || c == '*'))
+        .filter(|w| !w.is_empty())
+        .map(|w| w.trim_matches('\'').to_string())
+        .filter(|w| !w.is_empty())
+        .collect()
+}
+
+#[derive(Debug, Deserialize)]
+struct LexiconFile {
+    negation_window: usize,
+    negation_factor: f64,
+    hedge_factor: f64,
+    intensifier_factor: f64,
+    aggressive_threshold: f64,
+    conservative_threshold: f64,
+    negators: Vec<String>,
+    hedges: Vec<String>,
+    intensifiers: Vec<String>,
+    moderate_weight: f64,
+    moderate: Vec<String>,
+    cues: BTreeMap<String, f64>,
+    intent: BTreeMap<String, f64>,
+    feedback: FeedbackWords,
+    weather: WeatherShifts,
+    history: HistoryShift,
+}
+
+#[derive(Debug, Deserialize)]
+struct FeedbackWords {
+    too_aggressive: Vec<String>,
+    too_timid: Vec<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct WeatherShifts {
+    pub sunny: f64,
+    pub rain: f64,
+    pub fog: f64,
+    pub snow: f64,
+    pub night: f64,
+    pub low_visibility_per_10m: f64,
+}
+
+impl WeatherShifts {
+    pub fn get(&self, w: Weather) -> f64 {
+        match w {
+            Weather::Sunny => self.sunny,
+            Weather::Rain => self.rain,
+            Weather::Fog => self.fog,
+            Weather::Snow => self.snow,
+            Weather::Night => self.night,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct HistoryShift {
+    pub per_complaint: f64,
+    pub complaint_rating: u8,
+}
+
+/// A cue found in the text, with the weight it contributed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CueHit {
+    pub cue: String,
+    pub weight: f64,
+    pub negated: bool,
+}
+
+/// What the instruction asks for.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Reading {
+    pub style: Style,
+    /// Sum of cue weights: > 0 towards aggressive, < 0 towards conservative.
+    pub score: f64,
+    /// Count of "ordinary" cues ("as usual", "normal").
+    pub ordinary: f64,
+    pub cues: Vec<CueHit>,
+    /// Words recognised at all (0 = the text said nothing we understand).
+    pub recognised: usize,
+}
+
+/// Direction a post-trip comment asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Complaint {
+    TooAggressive,
+    TooTimid,
+}
+
+pub struct Lexicon {
+    file: LexiconFile,
+    cues: Vec<(Pattern, f64, bool)>,
+    moderate: Vec<Pattern>,
+    negators: HashSet<String>,
+    hedges: HashSet<String>,
+    intensifiers: HashSet<String>,
+    too_aggressive: Vec<Pattern>,
+    too_timid: Vec<Pattern>,
+}
+
+impl Lexicon {
+    pub fn shipped() -> Result<Lexicon, AssetError> {
+        Lexicon::parse(assets::LEXICON)
+    }
+
+    pub fn parse(asset: (&str, &str)) -> Result<Lexicon, AssetError> {
+        let file: LexiconFile = assets::parse_toml(asset)?;
+        if file.aggressive_threshold <= 0.0 || file.conservative_threshold >= 0.0 {
+            return Err(AssetError::Invalid {
+                path: asset.0.into(),
+                message: "aggressive_threshold must be > 0 and conservative_threshold < 0".into(),
+            });
+        }
+        let mut cues: Vec<(Pattern, f64, bool)> = file
+            .cues
+            .iter()
+            .map(|(k, w)| (Pattern::parse(k), *w, true))
+            .chain(
+                file.intent
+                    .iter()
+                    .map(|(k, w)| (Pattern::parse(k), *w, false)),
+            )
+            .collect();
+        // Longest phrases first, so "no rush" wins over "rush".
+        cues.sort_by(|a, b| b.0.words.len().cmp(&a.0.words.len()));
+        let mut moderate: Vec<Pattern> = file.moderate.iter().map(|m| Pattern::parse(m)).collect();
+        moderate.sort_by(|a, b| b.words.len().cmp(&a.words.len()));
+        let set = |v: &[String]| v.iter().flat_map(|w| tokenize(w)).collect::<HashSet<_>>();
+        Ok(Lexicon {
+            negators: set(&file.negators),
+            hedges: set(&file.hedges),
+            intensifiers: set(&file.intensifiers),
+            too_aggressive: file
+                .feedback
+                .too_aggressive
+                .iter()
+                .map(|w| Pattern::parse(w))
+                .collect(),
+            too_timid: file
+                .feedback
+                .too_timid
+                .iter()
+                .map(|w| Pattern::parse(w))
+                .collect(),
+            cues,
+            moderate,
+            file,
+        })
+    }
+
+    pub fn weather_shifts(&self) -> &WeatherShifts {
+        &self.file.weather
+    }
+
+    pub fn history_shift(&self) -> &HistoryShift {
+        &self.file.history
+    }
+
+    fn negated_before(&self, tokens: &[String], i: usize) -> bool {
+        let from = i.saturating_sub(self.file.negation_window);
+        tokens[from..i]
+            .iter()
+            .any(|t| self.negators.contains(t) || t.ends_with("n't"))
+    }
+
+    fn modifier_before(&self, tokens: &[String], i: usize) -> f64 {
+        let from = i.saturating_sub(2);
+        let mut f = 1.0;
+        for t in &tokens[from..i] {
+            if self.hedges.contains(t) {
+                f *= self.file.hedge_factor;
+            } else if self.intensifiers.contains(t) {
+                f *= self.file.intensifier_factor;
+            }
+        }
+        f
+    }
+
+    pub fn read(&self, text: &str) -> Reading {
+        let tokens = tokenize(text);
+        let mut score = 0.0;
+        let mut ordinary = 0.0;
+        let mut hits = Vec::new();
+        let mut recognised = 0;
+        let mut i = 0;
+        while i < tokens.len() {
+            if let Some((p, w, negatable)) =
+                self.cues.iter().find(|(p, _, _)| p.matches_at(&tokens, i))
+            {
+                let negated = *negatable && self.negated_before(&tokens, i);
+                let mut weight = *w * self.modifier_before(&tokens, i);
+                if negated {
+                    weight = -weight * self.file.negation_factor;
+                }
+                score += weight;
+                recognised += p.words.len();
+                hits.push(CueHit {
+                    cue: p.text.clone(),
+                    weight,
+                    negated,
+                });
+                i += p.words.len();
+                continue;
+            }
+            if let Some(p) = self.moderate.iter().find(|p| p.matches_at(&tokens, i)) {
+                if !self.negated_before(&tokens, i) {
+                    ordinary += self.file.moderate_weight;
+                }
+                recognised += p.words.len();
+                hits.push(CueHit {
+                    cue: p.text.clone(),
+                    weight: 0.0,
+                    negated: false,
+                });
+                i += p.words.len();
+                continue;
+            }
+            i += 1;
+        }
+        // An explicit "as usual" outweighs weak directional words.
+        let threshold_boost = 1.0 + 0.5 * ordinary;
+        let style = if ordinary > 0.0 && score.abs() < threshold_boost {
+            Style::Moderate
+        } else if score >= self.file.aggressive_threshold {
+            Style::Aggressive
+        } else if score <= self.file.conservative_threshold {
+            Style::Conservative
+        } else {
+            Style::Moderate
+        };
+        Reading {
+            style,
+            score,
+            ordinary,
+            cues: hits,
+            recognised,
+        }
+    }
+
+    /// What a post-trip comment complains about, if anything.
+    pub fn complaint(&self, text: &str) -> Option<Complaint> {
+        let tokens = tokenize(text);
+        let (mut aggressive, mut timid) = (0, 0);
+        for i in 0..tokens.len() {
+            if self.negated_before(&tokens, i) {
+                continue;
+            }
+            if self.too_aggressive.iter().any(|p| p.matches_at(&tokens, i)) {
+                aggressive += 1;
+            }
+            if self.too_timid.iter().any(|p| p.matches_at(&tokens, i)) {
+                timid += 1;
+            }
+        }
+        match aggressive.cmp(&timid) {
+            std::cmp::Ordering::Greater => Some(Complaint::TooAggressive),
+            std::cmp::Ordering::Less => Some(Complaint::TooTimid),
+            std::cmp::Ordering::Equal => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn style(text: &str) -> Style {
+        Lexicon::shipped().unwrap().read(text).style
+    }
+
+    #[test]
+    fn explicit_commands() {
+        assert_eq!(style("Go faster"), Style::Aggressive);
+        assert_eq!(style("Slow down please"), Style::Conservative);
+        assert_eq!(style("Drive normally"), Style::Moderate);
+    }
+
+    #[test]
+    fn negation_and_hedging() {
+        assert_eq!(style("Don't rush"), Style::Conservative);
+        assert_eq!(style("not so fast"), Style::Conservative);
+        assert_eq!(style("No need to hurry."), Style::Conservative);
+        assert_eq!(style("Don't be timid"), Style::Aggressive);
+        assert_eq!(style("a bit faster"), Style::Aggressive);
+        assert_eq!(style("I'm not in a hurry"), Style::Conservative);
+    }
+
+    #[test]
+    fn implicit_intents_are_not_negated() {
+        assert_eq!(
+            style("My flight boards in twenty minutes"),
+            Style::Aggressive
+        );
+        assert_eq!(style("I don't want to miss my flight"), Style::Aggressive);
+        assert_eq!(style("My coffee is about to spill"), Style::Conservative);
+        assert_eq!(
+            style("It's a lovely evening, I want to enjoy the view"),
+            Style::Conservative
+        );
+        assert_eq!(style("I feel queasy"), Style::Conservative);
+        assert_eq!(style("I don't feel well"), Style::Conservative);
+    }
+
+    #[test]
+    fn nothing_recognised_is_moderate() {
+        let r = Lexicon::shipped().unwrap().read("Wie spät ist es?");
+        assert_eq!(r.style, Style::Moderate);
+        assert_eq!(r.recognised, 0);
+        assert_eq!(style(""), Style::Moderate);
+    }
+
+    #[test]
+    fn reads_complaints() {
+        let l = Lexicon::shipped().unwrap();
+        assert_eq!(
+            l.complaint("too aggressive, the turn threw me around"),
+            Some(Complaint::TooAggressive)
+        );
+        assert_eq!(
+            l.complaint("way too slow, I was late"),
+            Some(Complaint::TooTimid)
+        );
+        assert_eq!(l.complaint("it was not too fast"), None);
+        assert_eq!(l.complaint("perfect"), None);
+    }
+}

@@ -1,0 +1,111 @@
+//! The paper's translation f(I, S, V, H) -> P as a component any backend plugs
+//! into. Every decision passes the safety envelope before anyone uses it.
+
+use std::time::{Duration, Instant};
+
+use image::RgbImage;
+use serde::Serialize;
+use thiserror::Error;
+
+use super::{ActionMatrix, Clamp, Envelope, Style};
+use crate::scene::{SceneDescription, SceneError};
+
+/// One retrieved past trip of this passenger: H = [I, D, P, F].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HistoryEntry {
+    pub instruction: String,
+    pub scene: String,
+    pub matrix: ActionMatrix,
+    pub rating: Option<u8>,
+    pub feedback: Option<String>,
+}
+
+/// The longest instruction read; the rest is ignored and the decision says so.
+pub const MAX_INSTRUCTION_CHARS: usize = 2000;
+
+pub struct PolicyInput<'a> {
+    /// I: what the passenger said or typed.
+    pub instruction: &'a str,
+    /// S: the system message (used verbatim by language-model backends).
+    pub system_message: &'a str,
+    /// V: the camera frame, when there is one.
+    pub frame: Option<&'a RgbImage>,
+    /// The scene when it is known without a frame (simulator, tests).
+    pub scene_hint: Option<SceneDescription>,
+    /// H: retrieved history.
+    pub history: &'a [HistoryEntry],
+    pub scenario: Option<&'a str>,
+}
+
+/// What a backend proposes, before the envelope.
+#[derive(Debug, Clone)]
+pub struct Proposal {
+    pub matrix: ActionMatrix,
+    pub scene: SceneDescription,
+    pub reasoning: String,
+    pub style: Style,
+}
+
+/// A decision as the rest of the system sees it.
+#[derive(Debug, Clone, Serialize)]
+pub struct PolicyDecision {
+    pub matrix: ActionMatrix,
+    pub scene_description: SceneDescription,
+    pub reasoning: String,
+    pub style: Style,
+    #[serde(serialize_with = "as_ms")]
+    pub latency: Duration,
+    pub clamps: Vec<Clamp>,
+}
+
+fn as_ms<S: serde::Serializer>(d: &Duration, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_f64(d.as_secs_f64() * 1e3)
+}
+
+#[derive(Debug, Error)]
+pub enum PolicyError {
+    #[error("the instruction is empty: say or type what you would like the car to do")]
+    EmptyInstruction,
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error("policy model failed: {0}")]
+    Model(String),
+}
+
+pub trait PolicyModel: Send + Sync {
+    fn name(&self) -> &str;
+    fn propose(&self, input: &PolicyInput<'_>) -> Result<Proposal, PolicyError>;
+}
+
+/// Runs a backend and passes its proposal through the envelope, starting from
+/// the matrix in force.
+pub fn decide(
+    model: &dyn PolicyModel,
+    envelope: &Envelope,
+    current: &ActionMatrix,
+    input: &PolicyInput<'_>,
+) -> Result<PolicyDecision, PolicyError> {
+    if input.instruction.trim().is_empty() {
+        return Err(PolicyError::EmptyInstruction);
+    }
+    let started = Instant::now();
+    let p = model.propose(input)?;
+    let checked = envelope.apply(current, &p.matrix);
+    let mut reasoning = p.reasoning;
+    if !checked.clamps.is_empty() {
+        let names: Vec<String> = checked
+            .clamps
+            .iter()
+            .map(|c| format!("{} ({:?})", c.param, c.reason))
+            .collect();
+        reasoning.push_str(&format!(" Safety envelope adjusted: {}.", names.join(", ")));
+    }
+    Ok(PolicyDecision {
+        matrix: checked.matrix,
+        scene_description: p.scene,
+        reasoning,
+        style: p.style,
+        latency: started.elapsed(),
+        clamps: checked.clamps,
+    })
+}
