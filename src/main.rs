@@ -7,10 +7,12 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 
 use drivetune::eval::{
-    DriveContext, DriveOptions, DrivePolicy, FixedPolicy, read_instructions, run_drive,
+    DriveContext, DriveOptions, DrivePolicy, FixedPolicy, FrameSet, ModelPolicy, nearest_style,
+    read_instructions, run_alignment, run_drive,
 };
-use drivetune::policy::ActionMatrix;
-use drivetune::sim::Weather;
+use drivetune::policy::{ActionMatrix, BuiltinModel, PolicyInput, decide, system_message};
+use drivetune::scene::{SceneDescription, analyse, load_frame, synth};
+use drivetune::sim::{Scenario, Weather};
 
 #[derive(Parser)]
 #[command(
@@ -32,20 +34,81 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// One decision: instruction (+ camera frame) -> reasoning and action matrix.
+    Ask(AskArgs),
     /// Evaluations of the paper's experiments.
     #[command(subcommand)]
     Eval(EvalCommand),
+    /// Camera frames: analyse one, or regenerate the synthetic set.
+    #[command(subcommand)]
+    Scene(SceneCommand),
+}
+
+#[derive(Args)]
+struct AskArgs {
+    /// What the passenger says, e.g. "I'm late for work".
+    text: String,
+    /// Camera frame (PNG or JPEG) to read the weather and light from.
+    #[arg(long, value_name = "PATH")]
+    image: Option<PathBuf>,
+    /// acceleration, lane_change or left_turn (scenario-specific style bands).
+    #[arg(long)]
+    scenario: Option<String>,
+    /// The weather when there is no image (sunny, rain, fog, snow, night).
+    #[arg(long)]
+    weather: Option<String>,
+    /// Passenger name used in the system message.
+    #[arg(long, default_value = "demo")]
+    user: String,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum SceneCommand {
+    /// Describe a camera frame with the built-in analyser.
+    Analyse {
+        path: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Regenerate the synthetic frames (default: assets/scenes).
+    Render {
+        #[arg(long, default_value = "assets/scenes")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        #[arg(long, default_value_t = 360)]
+        height: u32,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
 }
 
 #[derive(Subcommand)]
 enum EvalCommand {
     /// Drive every scenario × weather × instruction closed-loop and print the Table-1 metrics.
     Drive(DriveArgs),
+    /// Command alignment and style hit rate of a policy on an instruction set.
+    Alignment(AlignmentArgs),
+}
+
+#[derive(Args)]
+struct AlignmentArgs {
+    /// JSONL instruction file.
+    #[arg(long, value_name = "FILE")]
+    instructions: PathBuf,
+    /// `builtin` or `baseline`.
+    #[arg(long, default_value = "builtin")]
+    policy: String,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
 struct DriveArgs {
-    /// `baseline` (the default matrix) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+    /// `baseline` (the default matrix), `builtin` (the built-in model) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
     #[arg(long, default_value = "baseline")]
     policy: String,
     /// Scenarios to drive (acceleration, lane_change, left_turn); repeat or comma-separate. Default: all.
@@ -101,6 +164,9 @@ fn main() -> Result<()> {
     match cli.command {
         None => demo(),
         Some(Command::Eval(EvalCommand::Drive(args))) => eval_drive(args),
+        Some(Command::Eval(EvalCommand::Alignment(args))) => eval_alignment(args),
+        Some(Command::Ask(args)) => ask(args),
+        Some(Command::Scene(cmd)) => scene(cmd),
     }
 }
 
@@ -134,10 +200,16 @@ fn demo() -> Result<()> {
 
 fn eval_drive(args: DriveArgs) -> Result<()> {
     let ctx = DriveContext::shipped()?;
+    let builtin = BuiltinModel::shipped()?;
     let policy: Box<dyn DrivePolicy> = match args.policy.as_str() {
         "baseline" => Box::new(FixedPolicy {
             name: "baseline".into(),
             matrix: ctx.envelope.ranges().default_matrix(),
+        }),
+        "builtin" => Box::new(ModelPolicy {
+            model: &builtin,
+            envelope: &ctx.envelope,
+            frames: FrameSet::synthetic(),
         }),
         other => {
             let matrix: ActionMatrix = other.parse().with_context(|| {
@@ -197,6 +269,175 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
             report.trips.len(),
             report.elapsed_s
         )?;
+    }
+    Ok(())
+}
+
+fn parse_weather(w: &str) -> Result<Weather> {
+    w.parse::<Weather>().map_err(anyhow::Error::msg)
+}
+
+fn check_scenario(s: &Option<String>) -> Result<()> {
+    if let Some(s) = s {
+        if !Scenario::NAMES.contains(&s.as_str()) {
+            bail!(
+                "unknown scenario '{s}' (expected one of {})",
+                Scenario::NAMES.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
+
+fn ask(args: AskArgs) -> Result<()> {
+    check_scenario(&args.scenario)?;
+    let ctx = DriveContext::shipped()?;
+    let model = BuiltinModel::shipped()?;
+    let frame = match &args.image {
+        Some(p) => Some(load_frame(p)?),
+        None => None,
+    };
+    let hint = match &args.weather {
+        Some(w) => Some(SceneDescription::from_weather(parse_weather(w)?)),
+        None => None,
+    };
+    let scene_text = match (&frame, &hint) {
+        (Some(f), _) => analyse(f).0.text,
+        (None, Some(h)) => h.text.clone(),
+        (None, None) => "no camera frame".to_string(),
+    };
+    let system = system_message(
+        ctx.envelope.ranges(),
+        &args.user,
+        args.scenario.as_deref(),
+        &scene_text,
+    );
+    let input = PolicyInput {
+        instruction: &args.text,
+        system_message: &system,
+        frame: frame.as_ref(),
+        scene_hint: hint,
+        history: &[],
+        scenario: args.scenario.as_deref(),
+    };
+    let d = decide(
+        &model,
+        &ctx.envelope,
+        &ctx.envelope.ranges().default_matrix(),
+        &input,
+    )?;
+    tracing::info!(style = %d.style, latency_ms = d.latency.as_secs_f64() * 1e3, "ask");
+    if args.json {
+        println!("{}", serde_json::to_string(&d)?);
+    } else {
+        let m = &d.matrix;
+        println!("{}", d.reasoning);
+        println!("scene: {}", d.scene_description.text);
+        println!("style: {}", d.style);
+        println!("matrix: [[Kp {:.3}  Ki {:.3}  Kd {:.3}]", m.kp, m.ki, m.kd);
+        println!(
+            "         [W_l {:.3}  W_h {:.3}  W_s {:.3}]]",
+            m.w_lat, m.w_heading, m.w_steer
+        );
+        for c in &d.clamps {
+            println!(
+                "clamp: {} {:?}: proposed {} -> {}",
+                c.param, c.reason, c.proposed, c.applied
+            );
+        }
+        println!("latency: {:.2} ms", d.latency.as_secs_f64() * 1e3);
+    }
+    Ok(())
+}
+
+fn eval_alignment(args: AlignmentArgs) -> Result<()> {
+    let ctx = DriveContext::shipped()?;
+    let instructions = read_instructions(&args.instructions)?;
+    if instructions.is_empty() {
+        bail!("{} holds no instructions", args.instructions.display());
+    }
+    let builtin = BuiltinModel::shipped()?;
+    let policy: Box<dyn DrivePolicy> = match args.policy.as_str() {
+        "builtin" => Box::new(ModelPolicy {
+            model: &builtin,
+            envelope: &ctx.envelope,
+            frames: FrameSet::synthetic(),
+        }),
+        "baseline" => Box::new(FixedPolicy {
+            name: "baseline".into(),
+            matrix: ctx.envelope.ranges().default_matrix(),
+        }),
+        other => bail!("--policy '{other}': expected builtin or baseline"),
+    };
+    let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {
+        Some(nearest_style(&ctx.envelope, &ins.scenario, m))
+    };
+    let report = run_alignment(
+        policy.as_ref(),
+        &style_of,
+        &ctx.envelope,
+        &ctx.weights,
+        &instructions,
+    );
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!("| level | n | command alignment | style hit % | style accuracy % |");
+        println!("|---|--:|--:|--:|--:|");
+        for (level, s) in &report.summary.by_level {
+            println!(
+                "| {level} | {} | {:.1} | {:.1} | {:.1} |",
+                s.n, s.mean_command_alignment, s.style_hit_rate, s.style_accuracy
+            );
+        }
+        let s = &report.summary;
+        println!(
+            "| all | {} | {:.1} | {:.1} | {:.1} |",
+            s.n, s.mean_command_alignment, s.style_hit_rate, s.style_accuracy
+        );
+        for i in report.items.iter().filter(|i| !i.style_hit) {
+            println!(
+                "miss: [{}] \"{}\" expected {}, got {:?}",
+                i.level, i.text, i.style_expected, i.style
+            );
+        }
+    }
+    Ok(())
+}
+
+fn scene(cmd: SceneCommand) -> Result<()> {
+    match cmd {
+        SceneCommand::Analyse { path, json } => {
+            let frame = load_frame(&path)?;
+            let (d, f) = analyse(&frame);
+            if json {
+                println!("{}", serde_json::json!({"scene": d, "features": f}));
+            } else {
+                println!("{}", d.text);
+            }
+        }
+        SceneCommand::Render {
+            out,
+            width,
+            height,
+            seed,
+        } => {
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            for s in Scenario::NAMES {
+                for w in Weather::ALL {
+                    let img = synth::render(s, w, synth::DrawStyle::Shipped, seed, width, height);
+                    let path = out.join(format!("synthetic_{s}_{w}.jpg"));
+                    img.save(&path)
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                }
+            }
+            println!(
+                "wrote {} synthetic frames to {}",
+                Scenario::NAMES.len() * Weather::ALL.len(),
+                out.display()
+            );
+        }
     }
     Ok(())
 }

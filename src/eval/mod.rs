@@ -2,12 +2,16 @@
 //! scenario alignment, the driving score, and the `eval drive` experiment.
 
 mod alignment;
+mod alignment_eval;
 mod drive;
 mod instructions;
 mod metrics;
 mod score;
 
 pub use alignment::{command_alignment, more_conservative, param_alignment, style_hit};
+pub use alignment_eval::{
+    AlignmentItem, AlignmentReport, FrameSet, ModelPolicy, nearest_style, run_alignment,
+};
 pub use drive::{
     Decided, DriveContext, DriveOptions, DrivePolicy, DriveReport, FixedPolicy, TableRow,
     TripRecord, run_drive,

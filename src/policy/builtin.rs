@@ -65,11 +65,13 @@ impl PolicyModel for BuiltinModel {
         let reading = self.lexicon.read(&text);
         let mut notes = Vec::new();
 
-        // Where inside the style's interval: stronger words, further out.
-        let strength = (reading.score.abs() - 1.0).tanh() * 0.25;
+        // Where inside the style's interval: on the side nearest the moderate
+        // band (the smoothest way to honour the request), further out the
+        // stronger the words. 0 = conservative end, 1 = aggressive end.
+        let strength = 0.5 + 0.5 * (reading.score.abs() - 1.0).tanh();
         let mut t = match reading.style {
-            Style::Aggressive => 0.5 + strength,
-            Style::Conservative => 0.5 - strength,
+            Style::Aggressive => 0.25 + 0.25 * strength,
+            Style::Conservative => 0.75 - 0.25 * strength,
             Style::Moderate => 0.5 + 0.2 * reading.score.tanh(),
         };
         if reading.cues.is_empty() {

@@ -220,8 +220,12 @@ impl Lexicon {
         &self.file.history
     }
 
-    fn negated_before(&self, tokens: &[String], i: usize) -> bool {
-        let from = i.saturating_sub(self.file.negation_window);
+    /// A negator within the window before `i`, not already spent on an earlier
+    /// cue (`floor` = where the previous cue ended).
+    fn negated_before(&self, tokens: &[String], i: usize, floor: usize) -> bool {
+        let from = i
+            .saturating_sub(self.file.negation_window)
+            .max(floor.min(i));
         tokens[from..i]
             .iter()
             .any(|t| self.negators.contains(t) || t.ends_with("n't"))
@@ -247,11 +251,12 @@ impl Lexicon {
         let mut hits = Vec::new();
         let mut recognised = 0;
         let mut i = 0;
+        let mut floor = 0;
         while i < tokens.len() {
             if let Some((p, w, negatable)) =
                 self.cues.iter().find(|(p, _, _)| p.matches_at(&tokens, i))
             {
-                let negated = *negatable && self.negated_before(&tokens, i);
+                let negated = *negatable && self.negated_before(&tokens, i, floor);
                 let mut weight = *w * self.modifier_before(&tokens, i);
                 if negated {
                     weight = -weight * self.file.negation_factor;
@@ -264,10 +269,11 @@ impl Lexicon {
                     negated,
                 });
                 i += p.words.len();
+                floor = i;
                 continue;
             }
             if let Some(p) = self.moderate.iter().find(|p| p.matches_at(&tokens, i)) {
-                if !self.negated_before(&tokens, i) {
+                if !self.negated_before(&tokens, i, floor) {
                     ordinary += self.file.moderate_weight;
                 }
                 recognised += p.words.len();
@@ -277,6 +283,7 @@ impl Lexicon {
                     negated: false,
                 });
                 i += p.words.len();
+                floor = i;
                 continue;
             }
             i += 1;
@@ -306,7 +313,7 @@ impl Lexicon {
         let tokens = tokenize(text);
         let (mut aggressive, mut timid) = (0, 0);
         for i in 0..tokens.len() {
-            if self.negated_before(&tokens, i) {
+            if self.negated_before(&tokens, i, 0) {
                 continue;
             }
             if self.too_aggressive.iter().any(|p| p.matches_at(&tokens, i)) {

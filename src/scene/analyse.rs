@@ -27,10 +27,18 @@ pub enum SceneError {
 
 /// Loads a camera frame (PNG or JPEG) as RGB.
 pub fn load_frame(path: &Path) -> Result<RgbImage, SceneError> {
-    let img = image::open(path).map_err(|e| SceneError::Unreadable {
+    let unreadable = |reason: String| SceneError::Unreadable {
         path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+        reason,
+    };
+    let bytes = std::fs::read(path).map_err(|e| unreadable(e.to_string()))?;
+    // JPEG decoders fill a cut-off file with grey and say nothing; a frame
+    // that lost its end must not be judged as a scene.
+    let trimmed = bytes.trim_ascii_end();
+    if bytes.starts_with(&[0xFF, 0xD8]) && !trimmed.ends_with(&[0xFF, 0xD9]) {
+        return Err(unreadable("truncated JPEG (no end-of-image marker)".into()));
+    }
+    let img = image::load_from_memory(&bytes).map_err(|e| unreadable(e.to_string()))?;
     let rgb = img.to_rgb8();
     if rgb.width() < 16 || rgb.height() < 16 {
         return Err(SceneError::TooSmall {
