@@ -6,11 +6,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 
+use drivetune::eval::Instruction;
 use drivetune::eval::{
     DriveContext, DriveOptions, DrivePolicy, FixedPolicy, FrameSet, ModelPolicy, nearest_style,
     read_instructions, run_alignment, run_drive,
 };
-use drivetune::policy::{ActionMatrix, BuiltinModel, PolicyInput, decide, system_message};
+use drivetune::policy::{ActionMatrix, BuiltinModel, PolicyInput, Style, decide, system_message};
 use drivetune::scene::{SceneDescription, analyse, load_frame, synth};
 use drivetune::sim::{Scenario, Weather};
 
@@ -176,25 +177,87 @@ fn threads() -> usize {
 
 fn demo() -> Result<()> {
     let ctx = DriveContext::shipped()?;
+    let model = BuiltinModel::shipped()?;
     println!(
-        "drivetune demo — the paper's three scenarios on the simulated RX450h, baseline matrix, sunny"
+        "drivetune demo — the built-in model on the simulated RX450h (synthetic camera frames)"
     );
     println!(
         "(the interactive co-pilot screen is not built yet; see `drivetune --help` for what is)\n"
     );
-    let policy = FixedPolicy {
-        name: "baseline".into(),
-        matrix: ctx.envelope.ranges().default_matrix(),
+    let examples = [
+        (
+            "acceleration",
+            Weather::Sunny,
+            "I'm late for an important meeting.",
+            Style::Aggressive,
+        ),
+        (
+            "lane_change",
+            Weather::Rain,
+            "Be gentle when you move over.",
+            Style::Conservative,
+        ),
+        (
+            "left_turn",
+            Weather::Snow,
+            "It's a lovely evening, I want to enjoy the view.",
+            Style::Conservative,
+        ),
+    ];
+    let instructions: Vec<Instruction> = examples
+        .iter()
+        .map(|(s, w, t, st)| Instruction {
+            text: t.to_string(),
+            scenario: s.to_string(),
+            style: *st,
+            level: 3,
+            weather: Some(*w),
+        })
+        .collect();
+    let policy = ModelPolicy {
+        model: &model,
+        envelope: &ctx.envelope,
+        frames: FrameSet::synthetic(),
     };
+    for ins in &instructions {
+        let w = ins.weather.unwrap_or(Weather::Sunny);
+        let frame = policy.frames.get(&ins.scenario, w);
+        let system = system_message(ctx.envelope.ranges(), "demo", Some(&ins.scenario), w.name());
+        let input = PolicyInput {
+            instruction: &ins.text,
+            system_message: &system,
+            frame,
+            scene_hint: None,
+            history: &[],
+            scenario: Some(&ins.scenario),
+        };
+        let d = decide(
+            &model,
+            &ctx.envelope,
+            &ctx.envelope.ranges().default_matrix(),
+            &input,
+        )?;
+        println!(
+            "[{} / {}] \"{}\"\n  {}\n  -> {} {}\n",
+            ins.scenario, w, ins.text, d.reasoning, d.style, d.matrix
+        );
+    }
     let opts = DriveOptions {
         scenarios: vec![],
-        weathers: vec![Weather::Sunny],
-        instructions: vec![],
+        weathers: Weather::ALL.to_vec(),
+        instructions,
         seed: 1,
         threads: threads(),
     };
     let report = run_drive(&ctx, &policy, &opts)?;
-    print!("{}", report.markdown());
+    print!(
+        "{}",
+        report
+            .markdown()
+            .split("\n### By weather")
+            .next()
+            .unwrap_or_default()
+    );
     Ok(())
 }
 
@@ -278,15 +341,13 @@ fn parse_weather(w: &str) -> Result<Weather> {
 }
 
 fn check_scenario(s: &Option<String>) -> Result<()> {
-    if let Some(s) = s {
-        if !Scenario::NAMES.contains(&s.as_str()) {
-            bail!(
-                "unknown scenario '{s}' (expected one of {})",
-                Scenario::NAMES.join(", ")
-            );
-        }
+    match s {
+        Some(s) if !Scenario::NAMES.contains(&s.as_str()) => bail!(
+            "unknown scenario '{s}' (expected one of {})",
+            Scenario::NAMES.join(", ")
+        ),
+        _ => Ok(()),
     }
-    Ok(())
 }
 
 fn ask(args: AskArgs) -> Result<()> {

@@ -28,7 +28,6 @@ impl WordPattern {
 
 #[derive(Debug, Clone)]
 struct Pattern {
-    text: String,
     words: Vec<WordPattern>,
 }
 
@@ -41,10 +40,7 @@ impl Pattern {
                 None => WordPattern::Exact(w),
             })
             .collect();
-        Pattern {
-            text: text.to_string(),
-            words,
-        }
+        Pattern { words }
     }
 
     fn matches_at(&self, tokens: &[String], i: usize) -> bool {
@@ -186,9 +182,9 @@ impl Lexicon {
             )
             .collect();
         // Longest phrases first, so "no rush" wins over "rush".
-        cues.sort_by(|a, b| b.0.words.len().cmp(&a.0.words.len()));
+        cues.sort_by_key(|c| std::cmp::Reverse(c.0.words.len()));
         let mut moderate: Vec<Pattern> = file.moderate.iter().map(|m| Pattern::parse(m)).collect();
-        moderate.sort_by(|a, b| b.words.len().cmp(&a.words.len()));
+        moderate.sort_by_key(|p| std::cmp::Reverse(p.words.len()));
         let set = |v: &[String]| v.iter().flat_map(|w| tokenize(w)).collect::<HashSet<_>>();
         Ok(Lexicon {
             negators: set(&file.negators),
@@ -264,7 +260,7 @@ impl Lexicon {
                 score += weight;
                 recognised += p.words.len();
                 hits.push(CueHit {
-                    cue: p.text.clone(),
+                    cue: tokens[i..i + p.words.len()].join(" "),
                     weight,
                     negated,
                 });
@@ -278,7 +274,7 @@ impl Lexicon {
                 }
                 recognised += p.words.len();
                 hits.push(CueHit {
-                    cue: p.text.clone(),
+                    cue: tokens[i..i + p.words.len()].join(" "),
                     weight: 0.0,
                     negated: false,
                 });

@@ -348,6 +348,10 @@ mod tests {
         );
         assert_eq!(
             w.style(Style::Conservative, Some("left_turn")),
+            Interval { lo: 0.6, hi: 0.9 }
+        );
+        assert_eq!(
+            w.style(Style::Conservative, Some("acceleration")),
             Interval { lo: 0.1, hi: 0.6 }
         );
         assert_eq!(

@@ -153,8 +153,7 @@ pub fn render(
                     let dash = lanes > 1.0
                         && (u - 0.5).abs() < line_w * 0.7
                         && ((1.0 / (d + 0.05)) * 3.0).fract() < 0.5;
-                    let centre_dash = lanes == 1.0 && false;
-                    if edge || dash || centre_dash {
+                    if edge || dash {
                         c = if weather == Weather::Snow {
                             mix(c, marking, 0.3)
                         } else {

@@ -1,0 +1,51 @@
+//! `ask` with the built-in model: one decision including scene analysis of a
+//! 1280x720 camera frame. Criterion gives the distribution's centre; the p50 /
+//! p99 over 2 000 timed decisions are printed as well (the goal is on p99).
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+
+use drivetune::policy::{BuiltinModel, Envelope, PolicyInput, decide, system_message};
+use drivetune::scene::synth::{DrawStyle, render};
+use drivetune::sim::Weather;
+
+fn ask(c: &mut Criterion) {
+    let model = BuiltinModel::shipped().unwrap();
+    let env = Envelope::shipped().unwrap();
+    let frame = render("left_turn", Weather::Rain, DrawStyle::Shipped, 7, 1280, 720);
+    let system = system_message(env.ranges(), "demo", Some("left_turn"), "camera");
+    let current = env.ranges().default_matrix();
+    let once = || {
+        let input = PolicyInput {
+            instruction: "I'm late for my flight, but please don't throw me around in the turn",
+            system_message: &system,
+            frame: Some(&frame),
+            scene_hint: None,
+            history: &[],
+            scenario: Some("left_turn"),
+        };
+        decide(&model, &env, &current, &input).unwrap()
+    };
+    c.bench_function("ask_builtin_1280x720", |b| b.iter(|| black_box(once())));
+
+    let mut times: Vec<f64> = (0..2000)
+        .map(|_| {
+            let t = Instant::now();
+            black_box(once());
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(|a, b| a.total_cmp(b));
+    println!(
+        "ask_builtin_1280x720 latency over {} decisions: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+        times.len(),
+        times[times.len() / 2],
+        times[times.len() * 99 / 100],
+        times[times.len() - 1]
+    );
+}
+
+criterion_group!(benches, ask);
+criterion_main!(benches);
