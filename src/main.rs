@@ -64,6 +64,9 @@ struct AskArgs {
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
+    /// Also print the system message S the decision was made under.
+    #[arg(long)]
+    system: bool,
 }
 
 #[derive(Subcommand)]
@@ -100,7 +103,7 @@ struct AlignmentArgs {
     /// JSONL instruction file.
     #[arg(long, value_name = "FILE")]
     instructions: PathBuf,
-    /// `builtin` or `baseline`.
+    /// `builtin`, `baseline` or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
     #[arg(long, default_value = "builtin")]
     policy: String,
     #[arg(long)]
@@ -261,22 +264,27 @@ fn demo() -> Result<()> {
     Ok(())
 }
 
-fn eval_drive(args: DriveArgs) -> Result<()> {
-    let ctx = DriveContext::shipped()?;
-    let builtin = BuiltinModel::shipped()?;
-    let policy: Box<dyn DrivePolicy> = match args.policy.as_str() {
+/// `baseline`, `builtin` or a literal matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+fn policy_by_name<'a>(
+    name: &str,
+    ctx: &'a DriveContext,
+    builtin: &'a BuiltinModel,
+) -> Result<Box<dyn DrivePolicy + 'a>> {
+    Ok(match name {
         "baseline" => Box::new(FixedPolicy {
             name: "baseline".into(),
             matrix: ctx.envelope.ranges().default_matrix(),
         }),
         "builtin" => Box::new(ModelPolicy {
-            model: &builtin,
+            model: builtin,
             envelope: &ctx.envelope,
             frames: FrameSet::synthetic(),
         }),
         other => {
             let matrix: ActionMatrix = other.parse().with_context(|| {
-                format!("--policy '{other}' is neither 'baseline' nor a matrix kp,ki,kd,w_lat,w_heading,w_steer")
+                format!(
+                    "--policy '{other}' is neither 'baseline', 'builtin' nor a matrix kp,ki,kd,w_lat,w_heading,w_steer"
+                )
             })?;
             if !ctx.envelope.contains(&matrix) {
                 eprintln!(
@@ -288,7 +296,13 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
                 matrix,
             })
         }
-    };
+    })
+}
+
+fn eval_drive(args: DriveArgs) -> Result<()> {
+    let ctx = DriveContext::shipped()?;
+    let builtin = BuiltinModel::shipped()?;
+    let policy = policy_by_name(&args.policy, &ctx, &builtin)?;
     let weathers = args
         .weather
         .iter()
@@ -389,8 +403,15 @@ fn ask(args: AskArgs) -> Result<()> {
     )?;
     tracing::info!(style = %d.style, latency_ms = d.latency.as_secs_f64() * 1e3, "ask");
     if args.json {
-        println!("{}", serde_json::to_string(&d)?);
+        let mut v = serde_json::to_value(&d)?;
+        if args.system {
+            v["system_message"] = serde_json::Value::String(system.clone());
+        }
+        println!("{v}");
     } else {
+        if args.system {
+            println!("{system}\n");
+        }
         let m = &d.matrix;
         println!("{}", d.reasoning);
         println!("scene: {}", d.scene_description.text);
@@ -418,18 +439,7 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
         bail!("{} holds no instructions", args.instructions.display());
     }
     let builtin = BuiltinModel::shipped()?;
-    let policy: Box<dyn DrivePolicy> = match args.policy.as_str() {
-        "builtin" => Box::new(ModelPolicy {
-            model: &builtin,
-            envelope: &ctx.envelope,
-            frames: FrameSet::synthetic(),
-        }),
-        "baseline" => Box::new(FixedPolicy {
-            name: "baseline".into(),
-            matrix: ctx.envelope.ranges().default_matrix(),
-        }),
-        other => bail!("--policy '{other}': expected builtin or baseline"),
-    };
+    let policy = policy_by_name(&args.policy, &ctx, &builtin)?;
     let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {
         Some(nearest_style(&ctx.envelope, &ins.scenario, m))
     };

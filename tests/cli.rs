@@ -100,7 +100,10 @@ fn bad_arguments_are_clear_errors() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("neither 'baseline' nor a matrix"), "{err}");
+    assert!(
+        err.contains("neither 'baseline', 'builtin' nor a matrix"),
+        "{err}"
+    );
     let out = drivetune()
         .args(["eval", "drive", "--weather", "hail"])
         .output()
