@@ -17,6 +17,10 @@ pub const SYSTEM_PROMPT: (&str, &str) = (
     "prompts/system.md",
     include_str!("../assets/prompts/system.md"),
 );
+pub const DBC: (&str, &str) = (
+    "can/drivetune_dbw.dbc",
+    include_str!("../assets/can/drivetune_dbw.dbc"),
+);
 pub const CONTROLLER: (&str, &str) = (
     "control/controller.toml",
     include_str!("../assets/control/controller.toml"),

@@ -5,6 +5,7 @@
 //! paper onto these modules.
 
 pub mod assets;
+pub mod can;
 pub mod control;
 pub mod eval;
 pub mod policy;

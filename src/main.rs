@@ -43,6 +43,28 @@ enum Command {
     /// Camera frames: analyse one, or regenerate the synthetic set.
     #[command(subcommand)]
     Scene(SceneCommand),
+    /// CAN frames through the drive-by-wire DBC.
+    #[command(subcommand)]
+    Can(CanCommand),
+}
+
+#[derive(Subcommand)]
+enum CanCommand {
+    /// candump lines in (LOG or standard input) -> one decoded JSON object per frame out.
+    Decode {
+        /// DBC file (default: the shipped assets/can/drivetune_dbw.dbc).
+        #[arg(long)]
+        dbc: Option<PathBuf>,
+        log: Option<PathBuf>,
+    },
+    /// JSON lines {"message": NAME, "signals": {...}} on standard input -> candump lines out.
+    Encode {
+        #[arg(long)]
+        dbc: Option<PathBuf>,
+        /// Interface name written into the candump lines.
+        #[arg(long, default_value = "can0")]
+        interface: String,
+    },
 }
 
 #[derive(Args)]
@@ -171,6 +193,7 @@ fn main() -> Result<()> {
         Some(Command::Eval(EvalCommand::Alignment(args))) => eval_alignment(args),
         Some(Command::Ask(args)) => ask(args),
         Some(Command::Scene(cmd)) => scene(cmd),
+        Some(Command::Can(cmd)) => can(cmd),
     }
 }
 
@@ -508,6 +531,86 @@ fn scene(cmd: SceneCommand) -> Result<()> {
                 Scenario::NAMES.len() * Weather::ALL.len(),
                 out.display()
             );
+        }
+    }
+    Ok(())
+}
+
+fn load_dbc(path: &Option<PathBuf>) -> Result<drivetune::can::Dbc> {
+    Ok(match path {
+        Some(p) => drivetune::can::Dbc::read(p)?,
+        None => drivetune::can::Dbc::shipped()?,
+    })
+}
+
+/// Every input line gives one output line: a decoded frame, or an error object
+/// naming the line, so nothing is silently dropped.
+fn can(cmd: CanCommand) -> Result<()> {
+    use std::io::BufRead;
+    let mut out = std::io::stdout().lock();
+    match cmd {
+        CanCommand::Decode { dbc, log } => {
+            let dbc = load_dbc(&dbc)?;
+            let input: Box<dyn BufRead> = match &log {
+                Some(p) => Box::new(std::io::BufReader::new(
+                    std::fs::File::open(p)
+                        .with_context(|| format!("cannot open {}", p.display()))?,
+                )),
+                None => Box::new(std::io::stdin().lock()),
+            };
+            for (n, line) in input.lines().enumerate() {
+                let line = line?;
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let v = match drivetune::can::parse_line(&line) {
+                    Ok(lf) => match dbc.decode(&lf.frame) {
+                        Ok((m, signals)) => serde_json::json!({
+                            "timestamp": lf.timestamp, "interface": lf.interface,
+                            "id": lf.frame.id, "message": m.name, "signals": signals,
+                        }),
+                        Err(e) => {
+                            serde_json::json!({"line": n + 1, "id": lf.frame.id, "error": e.to_string()})
+                        }
+                    },
+                    Err(e) => serde_json::json!({"line": n + 1, "error": e.to_string()}),
+                };
+                writeln!(out, "{v}")?;
+            }
+        }
+        CanCommand::Encode { dbc, interface } => {
+            #[derive(serde::Deserialize)]
+            struct Request {
+                message: String,
+                #[serde(default)]
+                signals: std::collections::BTreeMap<String, f64>,
+                timestamp: Option<f64>,
+            }
+            let dbc = load_dbc(&dbc)?;
+            let mut failed = 0usize;
+            for (n, line) in std::io::stdin().lock().lines().enumerate() {
+                let line = line?;
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let frame = serde_json::from_str::<Request>(&line)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|r| Ok((r.timestamp, dbc.encode(&r.message, &r.signals)?)));
+                match frame {
+                    Ok((ts, f)) => writeln!(
+                        out,
+                        "{}",
+                        drivetune::can::format_line(ts.unwrap_or(n as f64 * 0.01), &interface, &f)
+                    )?,
+                    Err(e) => {
+                        failed += 1;
+                        eprintln!("line {}: {e}", n + 1);
+                    }
+                }
+            }
+            if failed > 0 {
+                bail!("{failed} line(s) could not be encoded");
+            }
         }
     }
     Ok(())

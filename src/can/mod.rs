@@ -1,0 +1,9 @@
+//! Drive-by-wire over CAN: the DBC that defines the messages, and a codec that
+//! turns physical signal values into frame bytes and back exactly as the DBC
+//! says (bit position, length, byte order, signedness, factor and offset).
+
+mod candump;
+mod dbc;
+
+pub use candump::{CandumpError, LoggedFrame, format_line, parse_line};
+pub use dbc::{CanFrame, Dbc, DbcError, MessageDef, SignalDef};
