@@ -21,6 +21,10 @@ pub const DBC: (&str, &str) = (
     "can/drivetune_dbw.dbc",
     include_str!("../assets/can/drivetune_dbw.dbc"),
 );
+pub const SAFETY: (&str, &str) = (
+    "vehicle/safety.toml",
+    include_str!("../assets/vehicle/safety.toml"),
+);
 pub const CONTROLLER: (&str, &str) = (
     "control/controller.toml",
     include_str!("../assets/control/controller.toml"),

@@ -11,3 +11,4 @@ pub mod eval;
 pub mod policy;
 pub mod scene;
 pub mod sim;
+pub mod vehicle;

@@ -85,7 +85,11 @@ fn bit_positions(s: &SignalDef) -> Vec<u32> {
         let mut pos = s.start_bit;
         for _ in 0..s.size {
             out.push(pos);
-            pos = if pos.is_multiple_of(8) { pos + 15 } else { pos - 1 };
+            pos = if pos.is_multiple_of(8) {
+                pos + 15
+            } else {
+                pos - 1
+            };
         }
     }
     out

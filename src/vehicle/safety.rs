@@ -1,0 +1,426 @@
+//! Like openpilot's panda safety: one small module that knows the limits
+//! (acceleration, its rate, steering angle and rate), the rolling counter and
+//! the checksum, and nothing else. Planners and models cannot reach around it:
+//! command frames are only built here.
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+use thiserror::Error;
+
+use crate::assets::{self, AssetError};
+use crate::can::{CanFrame, Dbc, DbcError};
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct SafetyLimits {
+    pub accel_min: f64,
+    pub accel_max: f64,
+    pub accel_rate_max: f64,
+    pub steer_max: f64,
+    pub steer_rate_max: f64,
+}
+
+impl SafetyLimits {
+    pub fn shipped() -> Result<SafetyLimits, AssetError> {
+        let l: SafetyLimits = assets::parse_toml(assets::SAFETY)?;
+        let ok = l.accel_min < 0.0
+            && l.accel_max > 0.0
+            && l.accel_rate_max > 0.0
+            && l.steer_max > 0.0
+            && l.steer_rate_max > 0.0;
+        if !ok {
+            return Err(AssetError::Invalid {
+                path: assets::SAFETY.0.into(),
+                message: "limits must be positive (accel_min negative)".into(),
+            });
+        }
+        Ok(l)
+    }
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum SafetyError {
+    #[error("the vehicle does not report ready: engaging is refused")]
+    NotReady,
+    #[error("not engaged: no commands are sent")]
+    NotEngaged,
+    #[error("the action matrix in force violated the safety envelope: commands are refused")]
+    EnvelopeViolated,
+    #[error("command {0} is not a finite number")]
+    NonFinite(&'static str),
+    #[error("DBC error: {0}")]
+    Dbc(String),
+}
+
+impl From<DbcError> for SafetyError {
+    fn from(e: DbcError) -> Self {
+        SafetyError::Dbc(e.to_string())
+    }
+}
+
+/// The checksum every counted frame carries: the bitwise NOT of the sum of
+/// the ID's two low bytes and every data byte except the checksum byte (the
+/// last byte of the frame in our DBC), modulo 256.
+pub fn checksum(id: u32, data: &[u8], checksum_byte: usize) -> u8 {
+    let mut sum = (id & 0xFF) + ((id >> 8) & 0xFF);
+    for (i, b) in data.iter().enumerate() {
+        if i != checksum_byte {
+            sum += *b as u32;
+        }
+    }
+    !(sum as u8)
+}
+
+fn checksum_byte(dbc: &Dbc, id: u32) -> Option<usize> {
+    let m = dbc.message_by_id(id).ok()?;
+    let s = m.signals.iter().find(|s| s.name == "CHECKSUM")?;
+    // Our DBC keeps CHECKSUM as one whole byte; its byte index:
+    Some((s.start_bit / 8) as usize)
+}
+
+pub struct SafetyLayer {
+    dbc: Dbc,
+    limits: SafetyLimits,
+    counter: u8,
+    ready: bool,
+    engaged: bool,
+    last_accel: f64,
+    last_steer: f64,
+}
+
+impl SafetyLayer {
+    pub fn new(dbc: Dbc, limits: SafetyLimits) -> SafetyLayer {
+        SafetyLayer {
+            dbc,
+            limits,
+            counter: 0,
+            ready: false,
+            engaged: false,
+            last_accel: 0.0,
+            last_steer: 0.0,
+        }
+    }
+
+    pub fn limits(&self) -> &SafetyLimits {
+        &self.limits
+    }
+
+    pub fn engaged(&self) -> bool {
+        self.engaged
+    }
+
+    /// Feedback from the DBW node: whether it is ready to be engaged, and the
+    /// steering angle it has now (the start of the rate limit).
+    pub fn on_status(&mut self, ready: bool, steer_now: f64) {
+        self.ready = ready;
+        if !ready {
+            self.engaged = false;
+        }
+        if !self.engaged && steer_now.is_finite() {
+            self.last_steer = steer_now;
+        }
+    }
+
+    fn frame(
+        &mut self,
+        name: &str,
+        mut values: BTreeMap<String, f64>,
+    ) -> Result<CanFrame, SafetyError> {
+        values.insert("COUNTER".into(), self.counter as f64);
+        let mut f = self.dbc.encode(name, &values)?;
+        if let Some(cb) = checksum_byte(&self.dbc, f.id) {
+            f.data[cb] = checksum(f.id, &f.data, cb);
+        }
+        Ok(f)
+    }
+
+    /// Asks the DBW node to engage; refused unless it reports ready.
+    pub fn engage(&mut self) -> Result<CanFrame, SafetyError> {
+        if !self.ready {
+            return Err(SafetyError::NotReady);
+        }
+        self.engaged = true;
+        self.last_accel = 0.0;
+        let f = self.frame(
+            "DBW_ENABLE",
+            BTreeMap::from([("ENABLE_REQ".to_string(), 1.0)]),
+        )?;
+        self.counter = (self.counter + 1) % 16;
+        Ok(f)
+    }
+
+    /// Disengages (takeover, fault, stop): always allowed.
+    pub fn disengage(&mut self) -> Result<CanFrame, SafetyError> {
+        self.engaged = false;
+        let f = self.frame(
+            "DBW_ENABLE",
+            BTreeMap::from([("DISABLE_REQ".to_string(), 1.0)]),
+        )?;
+        self.counter = (self.counter + 1) % 16;
+        Ok(f)
+    }
+
+    /// The command frames for one control period: acceleration (or brake) and
+    /// steering, limited in value and rate. `envelope_ok` is false when the
+    /// matrix in force failed the envelope: nothing is sent then.
+    pub fn commands(
+        &mut self,
+        accel: f64,
+        steer: f64,
+        dt: f64,
+        envelope_ok: bool,
+    ) -> Result<Vec<CanFrame>, SafetyError> {
+        if !self.engaged {
+            return Err(SafetyError::NotEngaged);
+        }
+        if !envelope_ok {
+            return Err(SafetyError::EnvelopeViolated);
+        }
+        if !accel.is_finite() {
+            return Err(SafetyError::NonFinite("acceleration"));
+        }
+        if !steer.is_finite() {
+            return Err(SafetyError::NonFinite("steering"));
+        }
+        let l = self.limits.clone();
+        let dt = dt.clamp(1e-3, 1.0);
+        let a = accel.clamp(l.accel_min, l.accel_max).clamp(
+            self.last_accel - l.accel_rate_max * dt,
+            self.last_accel + l.accel_rate_max * dt,
+        );
+        let s = steer.clamp(-l.steer_max, l.steer_max).clamp(
+            self.last_steer - l.steer_rate_max * dt,
+            self.last_steer + l.steer_rate_max * dt,
+        );
+        self.last_accel = a;
+        self.last_steer = s;
+        let (throttle, brake) = if a >= 0.0 { (a, 0.0) } else { (0.0, -a) };
+        let frames = vec![
+            self.frame(
+                "ACCEL_CMD",
+                BTreeMap::from([
+                    ("ACCEL_CMD".to_string(), throttle),
+                    ("ACCEL_ENABLE".to_string(), 1.0),
+                ]),
+            )?,
+            self.frame(
+                "BRAKE_CMD",
+                BTreeMap::from([
+                    ("BRAKE_DECEL_CMD".to_string(), brake),
+                    ("BRAKE_ENABLE".to_string(), 1.0),
+                ]),
+            )?,
+            self.frame(
+                "STEER_CMD",
+                BTreeMap::from([
+                    ("STEER_ANGLE_CMD".to_string(), s),
+                    ("STEER_RATE_LIMIT".to_string(), l.steer_rate_max),
+                    ("STEER_ENABLE".to_string(), 1.0),
+                ]),
+            )?,
+        ];
+        self.counter = (self.counter + 1) % 16;
+        Ok(frames)
+    }
+}
+
+/// Why an incoming frame was dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum FrameFault {
+    UnknownId,
+    WrongLength,
+    BadChecksum,
+    StaleCounter,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum FrameCheck {
+    Accepted(BTreeMap<String, f64>),
+    Dropped(FrameFault),
+}
+
+/// Checks every incoming frame: known ID, length, checksum, and a counter that
+/// moved on since the last frame of that ID. Faults are counted, not fatal.
+pub struct RxChecker {
+    dbc: Dbc,
+    last_counter: BTreeMap<u32, u8>,
+    pub faults: BTreeMap<FrameFault, u64>,
+}
+
+impl RxChecker {
+    pub fn new(dbc: Dbc) -> RxChecker {
+        RxChecker {
+            dbc,
+            last_counter: BTreeMap::new(),
+            faults: BTreeMap::new(),
+        }
+    }
+
+    pub fn check(&mut self, frame: &CanFrame) -> FrameCheck {
+        let verdict = self.verdict(frame);
+        if let FrameCheck::Dropped(f) = &verdict {
+            *self.faults.entry(*f).or_default() += 1;
+        }
+        verdict
+    }
+
+    fn verdict(&mut self, frame: &CanFrame) -> FrameCheck {
+        let values = match self.dbc.decode(frame) {
+            Ok((_, v)) => v,
+            Err(DbcError::Length { .. }) => return FrameCheck::Dropped(FrameFault::WrongLength),
+            Err(_) => return FrameCheck::Dropped(FrameFault::UnknownId),
+        };
+        if let Some(cb) = checksum_byte(&self.dbc, frame.id)
+            && frame.data[cb] != checksum(frame.id, &frame.data, cb)
+        {
+            return FrameCheck::Dropped(FrameFault::BadChecksum);
+        }
+        if let Some(&c) = values.get("COUNTER") {
+            let c = c as u8;
+            if self.last_counter.get(&frame.id) == Some(&c) {
+                return FrameCheck::Dropped(FrameFault::StaleCounter);
+            }
+            self.last_counter.insert(frame.id, c);
+        }
+        FrameCheck::Accepted(values)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layer() -> SafetyLayer {
+        SafetyLayer::new(Dbc::shipped().unwrap(), SafetyLimits::shipped().unwrap())
+    }
+
+    fn decoded(f: &CanFrame) -> BTreeMap<String, f64> {
+        Dbc::shipped().unwrap().decode(f).unwrap().1
+    }
+
+    #[test]
+    fn engages_only_when_ready() {
+        let mut s = layer();
+        assert_eq!(s.engage().unwrap_err(), SafetyError::NotReady);
+        assert_eq!(
+            s.commands(1.0, 0.0, 0.02, true).unwrap_err(),
+            SafetyError::NotEngaged
+        );
+        s.on_status(true, 0.0);
+        let f = s.engage().unwrap();
+        assert_eq!(decoded(&f)["ENABLE_REQ"], 1.0);
+        assert!(s.engaged());
+        s.on_status(false, 0.0);
+        assert!(!s.engaged(), "losing ready disengages");
+    }
+
+    #[test]
+    fn limits_value_and_rate_of_every_command() {
+        let mut s = layer();
+        s.on_status(true, 0.0);
+        s.engage().unwrap();
+        // A wild request: 50 m/s^2 and 2 rad of steering in one 20 ms period.
+        let frames = s.commands(50.0, 2.0, 0.02, true).unwrap();
+        let a = decoded(&frames[0])["ACCEL_CMD"];
+        let st = decoded(&frames[2])["STEER_ANGLE_CMD"];
+        assert!(
+            (a - 0.2).abs() < 1e-3,
+            "accel rate-limited to 10 m/s^3 * 0.02 s: {a}"
+        );
+        assert!(
+            (st - 0.008).abs() < 1e-3,
+            "steer rate-limited to 0.4 rad/s * 0.02 s: {st}"
+        );
+        for _ in 0..500 {
+            s.commands(50.0, 2.0, 0.02, true).unwrap();
+        }
+        let frames = s.commands(50.0, 2.0, 0.02, true).unwrap();
+        assert!((decoded(&frames[0])["ACCEL_CMD"] - 3.0).abs() < 1e-3);
+        assert!((decoded(&frames[2])["STEER_ANGLE_CMD"] - 0.45).abs() < 1e-3);
+        // Braking goes out as a positive deceleration on BRAKE_CMD.
+        for _ in 0..500 {
+            s.commands(-9.0, 0.0, 0.02, true).unwrap();
+        }
+        let frames = s.commands(-9.0, 0.0, 0.02, true).unwrap();
+        assert_eq!(decoded(&frames[0])["ACCEL_CMD"], 0.0);
+        assert!((decoded(&frames[1])["BRAKE_DECEL_CMD"] - 5.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn refuses_non_finite_and_envelope_violations() {
+        let mut s = layer();
+        s.on_status(true, 0.0);
+        s.engage().unwrap();
+        assert_eq!(
+            s.commands(f64::NAN, 0.0, 0.02, true).unwrap_err(),
+            SafetyError::NonFinite("acceleration")
+        );
+        assert_eq!(
+            s.commands(0.0, f64::INFINITY, 0.02, true).unwrap_err(),
+            SafetyError::NonFinite("steering")
+        );
+        assert_eq!(
+            s.commands(0.0, 0.0, 0.02, false).unwrap_err(),
+            SafetyError::EnvelopeViolated
+        );
+    }
+
+    #[test]
+    fn counter_rolls_and_checksums_verify() {
+        let mut s = layer();
+        s.on_status(true, 0.0);
+        s.engage().unwrap();
+        let mut rx = RxChecker::new(Dbc::shipped().unwrap());
+        let mut counters = vec![];
+        for _ in 0..20 {
+            let frames = s.commands(0.5, 0.01, 0.02, true).unwrap();
+            counters.push(decoded(&frames[2])["COUNTER"] as u8);
+            for f in &frames {
+                assert!(matches!(rx.check(f), FrameCheck::Accepted(_)), "{f:?}");
+            }
+        }
+        assert_eq!(counters[..3], [1, 2, 3]);
+        assert!(counters.contains(&0), "wraps at 16");
+        assert!(rx.faults.is_empty());
+    }
+
+    #[test]
+    fn bad_frames_are_dropped_and_counted() {
+        let mut s = layer();
+        s.on_status(true, 0.0);
+        s.engage().unwrap();
+        let mut rx = RxChecker::new(Dbc::shipped().unwrap());
+        let good = s.commands(0.5, 0.0, 0.02, true).unwrap().remove(0);
+        assert!(matches!(rx.check(&good), FrameCheck::Accepted(_)));
+        // The same frame again: its counter did not move.
+        assert_eq!(
+            rx.check(&good),
+            FrameCheck::Dropped(FrameFault::StaleCounter)
+        );
+        let mut corrupt = s.commands(0.5, 0.0, 0.02, true).unwrap().remove(0);
+        corrupt.data[0] ^= 0x01;
+        assert_eq!(
+            rx.check(&corrupt),
+            FrameCheck::Dropped(FrameFault::BadChecksum)
+        );
+        let short = CanFrame {
+            id: good.id,
+            extended: false,
+            data: vec![0; 3],
+        };
+        assert_eq!(
+            rx.check(&short),
+            FrameCheck::Dropped(FrameFault::WrongLength)
+        );
+        let unknown = CanFrame {
+            id: 0x7AB,
+            extended: false,
+            data: vec![0; 8],
+        };
+        assert_eq!(
+            rx.check(&unknown),
+            FrameCheck::Dropped(FrameFault::UnknownId)
+        );
+        assert_eq!(rx.faults.values().sum::<u64>(), 4);
+    }
+}
