@@ -4,6 +4,7 @@
 
 mod candump;
 mod dbc;
+pub mod transport;
 
 pub use candump::{CandumpError, LoggedFrame, format_line, parse_line};
 pub use dbc::{CanFrame, Dbc, DbcError, MessageDef, SignalDef};
