@@ -1,17 +1,12 @@
 //! The `drivetune` binary as a user runs it.
 
-use std::process::Command;
+mod common;
 
-fn drivetune() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_drivetune"));
-    let dir = std::env::temp_dir().join(format!("drivetune-cli-test-{}", std::process::id()));
-    c.arg("--data-dir").arg(dir);
-    c
-}
+use common::drivetune;
 
 #[test]
 fn eval_drive_json_is_one_object_with_the_table() {
-    let out = drivetune()
+    let out = drivetune("cli")
         .args([
             "eval",
             "drive",
@@ -47,7 +42,7 @@ fn eval_drive_json_is_one_object_with_the_table() {
 fn eval_drive_with_a_matrix_and_instructions_writes_all_outputs() {
     let out_dir = tempfile::tempdir().unwrap();
     let instructions = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/instructions/dev.jsonl");
-    let out = drivetune()
+    let out = drivetune("cli")
         .args([
             "eval",
             "drive",
@@ -94,7 +89,7 @@ fn eval_drive_with_a_matrix_and_instructions_writes_all_outputs() {
 
 #[test]
 fn bad_arguments_are_clear_errors() {
-    let out = drivetune()
+    let out = drivetune("cli")
         .args(["eval", "drive", "--policy", "fast"])
         .output()
         .unwrap();
@@ -104,17 +99,17 @@ fn bad_arguments_are_clear_errors() {
         err.contains("neither 'baseline', 'builtin' nor a matrix"),
         "{err}"
     );
-    let out = drivetune()
+    let out = drivetune("cli")
         .args(["eval", "drive", "--weather", "hail"])
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown weather"));
-    let out = drivetune()
+    let out = drivetune("cli")
         .args(["eval", "drive", "--scenario", "roundabout"])
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown scenario"));
-    let out = drivetune()
+    let out = drivetune("cli")
         .args(["eval", "drive", "--instructions", "/nonexistent.jsonl"])
         .output()
         .unwrap();

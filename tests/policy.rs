@@ -1,7 +1,9 @@
 //! The policy engine as a whole: the built-in model on the shipped instruction
 //! set, scenario alignment, and `drivetune ask` on good and bad input.
 
-use std::process::Command;
+mod common;
+
+use common::drivetune;
 
 use drivetune::eval::{
     DriveContext, DrivePolicy, FrameSet, ModelPolicy, more_conservative, nearest_style,
@@ -83,15 +85,8 @@ fn builtin_is_more_conservative_in_adverse_weather() {
     assert!(rate >= 90.0, "{rate}");
 }
 
-fn drivetune() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_drivetune"));
-    let dir = std::env::temp_dir().join(format!("drivetune-policy-test-{}", std::process::id()));
-    c.arg("--data-dir").arg(dir);
-    c
-}
-
 fn ask_json(args: &[&str]) -> serde_json::Value {
-    let out = drivetune()
+    let out = drivetune("policy")
         .arg("ask")
         .args(args)
         .arg("--json")
@@ -135,7 +130,7 @@ fn ask_bad_input_is_clear_and_never_leaves_the_envelope() {
         assert!(env.contains(&m), "{text}");
     }
     // Empty instruction: an error that says what to do.
-    let out = drivetune().args(["ask", "   "]).output().unwrap();
+    let out = drivetune("policy").args(["ask", "   "]).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("instruction is empty"));
     // Unreadable, truncated and 1x1 images.
@@ -156,7 +151,7 @@ fn ask_bad_input_is_clear_and_never_leaves_the_envelope() {
         (&tiny, "1x1"),
         (&text_file, "cannot read image"),
     ] {
-        let out = drivetune()
+        let out = drivetune("policy")
             .args(["ask", "go"])
             .arg("--image")
             .arg(path)

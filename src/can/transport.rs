@@ -80,6 +80,14 @@ pub fn open(spec: &LinkSpec) -> Result<Box<dyn CanTransport>, TransportError> {
     })
 }
 
+/// A read that ended because nothing arrived in time.
+fn is_timeout(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+    )
+}
+
 /// Our datagram: CAN ID as u32 big-endian (bit 31 = extended), DLC, data.
 pub fn to_datagram(f: &CanFrame) -> Vec<u8> {
     let id = f.id | if f.extended { 1 << 31 } else { 0 };
@@ -178,14 +186,7 @@ impl CanTransport for UdpLink {
                 }
                 from_datagram(&buf[..n]).map(Some)
             }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                Ok(None)
-            }
+            Err(e) if is_timeout(&e) => Ok(None),
             // Linux reports an ICMP "port unreachable" from an earlier send here.
             Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => Ok(None),
             Err(e) => Err(TransportError::Udp {
@@ -290,14 +291,7 @@ impl CanTransport for SocketCanLink {
                 }))
             }
             Ok(_) => Ok(None),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                Ok(None)
-            }
+            Err(e) if is_timeout(&e) => Ok(None),
             Err(e) => Err(TransportError::Io(e.to_string())),
         }
     }
