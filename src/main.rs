@@ -4,6 +4,19 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+
+/// Standard output that a closed pipe (`drivetune ... | head`) ends quietly
+/// instead of panicking.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        let _ = write!(std::io::stdout(), $($arg)*);
+    }};
+}
 use clap::{Args, Parser, Subcommand};
 
 use drivetune::eval::Instruction;
@@ -204,10 +217,8 @@ fn threads() -> usize {
 fn demo() -> Result<()> {
     let ctx = DriveContext::shipped()?;
     let model = BuiltinModel::shipped()?;
-    println!(
-        "drivetune demo — the built-in model on the simulated RX450h (synthetic camera frames)"
-    );
-    println!(
+    outln!("drivetune demo — the built-in model on the simulated RX450h (synthetic camera frames)");
+    outln!(
         "(the interactive co-pilot screen is not built yet; see `drivetune --help` for what is)\n"
     );
     let examples = [
@@ -248,7 +259,8 @@ fn demo() -> Result<()> {
     for ins in &instructions {
         let w = ins.weather.unwrap_or(Weather::Sunny);
         let frame = policy.frames.get(&ins.scenario, w);
-        let system = system_message(ctx.envelope.ranges(), "demo", Some(&ins.scenario), w.name());
+        let seen = frame.map_or_else(|| "no camera frame".to_string(), |f| analyse(f).0.text);
+        let system = system_message(ctx.envelope.ranges(), "demo", Some(&ins.scenario), &seen);
         let input = PolicyInput {
             instruction: &ins.text,
             system_message: &system,
@@ -263,9 +275,14 @@ fn demo() -> Result<()> {
             &ctx.envelope.ranges().default_matrix(),
             &input,
         )?;
-        println!(
+        outln!(
             "[{} / {}] \"{}\"\n  {}\n  -> {} {}\n",
-            ins.scenario, w, ins.text, d.reasoning, d.style, d.matrix
+            ins.scenario,
+            w,
+            ins.text,
+            d.reasoning,
+            d.style,
+            d.matrix
         );
     }
     let opts = DriveOptions {
@@ -276,7 +293,7 @@ fn demo() -> Result<()> {
         threads: threads(),
     };
     let report = run_drive(&ctx, &policy, &opts)?;
-    print!(
+    out!(
         "{}",
         report
             .markdown()
@@ -430,27 +447,32 @@ fn ask(args: AskArgs) -> Result<()> {
         if args.system {
             v["system_message"] = serde_json::Value::String(system.clone());
         }
-        println!("{v}");
+        outln!("{v}");
     } else {
         if args.system {
-            println!("{system}\n");
+            outln!("{system}\n");
         }
         let m = &d.matrix;
-        println!("{}", d.reasoning);
-        println!("scene: {}", d.scene_description.text);
-        println!("style: {}", d.style);
-        println!("matrix: [[Kp {:.3}  Ki {:.3}  Kd {:.3}]", m.kp, m.ki, m.kd);
-        println!(
+        outln!("{}", d.reasoning);
+        outln!("scene: {}", d.scene_description.text);
+        outln!("style: {}", d.style);
+        outln!("matrix: [[Kp {:.3}  Ki {:.3}  Kd {:.3}]", m.kp, m.ki, m.kd);
+        outln!(
             "         [W_l {:.3}  W_h {:.3}  W_s {:.3}]]",
-            m.w_lat, m.w_heading, m.w_steer
+            m.w_lat,
+            m.w_heading,
+            m.w_steer
         );
         for c in &d.clamps {
-            println!(
+            outln!(
                 "clamp: {} {:?}: proposed {} -> {}",
-                c.param, c.reason, c.proposed, c.applied
+                c.param,
+                c.reason,
+                c.proposed,
+                c.applied
             );
         }
-        println!("latency: {:.2} ms", d.latency.as_secs_f64() * 1e3);
+        outln!("latency: {:.2} ms", d.latency.as_secs_f64() * 1e3);
     }
     Ok(())
 }
@@ -474,25 +496,34 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
         &instructions,
     );
     if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+        outln!("{}", serde_json::to_string(&report)?);
     } else {
-        println!("| level | n | command alignment | style hit % | style accuracy % |");
-        println!("|---|--:|--:|--:|--:|");
+        outln!("| level | n | command alignment | style hit % | style accuracy % |");
+        outln!("|---|--:|--:|--:|--:|");
         for (level, s) in &report.summary.by_level {
-            println!(
+            outln!(
                 "| {level} | {} | {:.1} | {:.1} | {:.1} |",
-                s.n, s.mean_command_alignment, s.style_hit_rate, s.style_accuracy
+                s.n,
+                s.mean_command_alignment,
+                s.style_hit_rate,
+                s.style_accuracy
             );
         }
         let s = &report.summary;
-        println!(
+        outln!(
             "| all | {} | {:.1} | {:.1} | {:.1} |",
-            s.n, s.mean_command_alignment, s.style_hit_rate, s.style_accuracy
+            s.n,
+            s.mean_command_alignment,
+            s.style_hit_rate,
+            s.style_accuracy
         );
         for i in report.items.iter().filter(|i| !i.style_hit) {
-            println!(
+            outln!(
                 "miss: [{}] \"{}\" expected {}, got {:?}",
-                i.level, i.text, i.style_expected, i.style
+                i.level,
+                i.text,
+                i.style_expected,
+                i.style
             );
         }
     }
@@ -505,9 +536,9 @@ fn scene(cmd: SceneCommand) -> Result<()> {
             let frame = load_frame(&path)?;
             let (d, f) = analyse(&frame);
             if json {
-                println!("{}", serde_json::json!({"scene": d, "features": f}));
+                outln!("{}", serde_json::json!({"scene": d, "features": f}));
             } else {
-                println!("{}", d.text);
+                outln!("{}", d.text);
             }
         }
         SceneCommand::Render {
@@ -526,7 +557,7 @@ fn scene(cmd: SceneCommand) -> Result<()> {
                         .with_context(|| format!("cannot write {}", path.display()))?;
                 }
             }
-            println!(
+            outln!(
                 "wrote {} synthetic frames to {}",
                 Scenario::NAMES.len() * Weather::ALL.len(),
                 out.display()

@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::{Decided, DrivePolicy, Instruction, ScoreWeights, command_alignment, style_hit};
 use crate::policy::{ActionMatrix, Envelope, PolicyInput, PolicyModel, Style, system_message};
+use crate::scene::analyse;
 use crate::scene::synth::{DrawStyle, render};
 use crate::sim::{Scenario, Weather};
 
@@ -59,7 +60,8 @@ impl DrivePolicy for ModelPolicy<'_> {
         let started = std::time::Instant::now();
         let text = instruction.map_or("", |i| i.text.as_str());
         let frame = self.frames.get(scenario, weather);
-        let scene_text = format!("{weather}");
+        // S carries what the camera shows, never the simulator's ground truth.
+        let scene_text = frame.map_or_else(|| "no camera frame".to_string(), |f| analyse(f).0.text);
         let system = system_message(
             self.envelope.ranges(),
             "evaluation passenger",
