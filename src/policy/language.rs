@@ -43,6 +43,13 @@ impl Pattern {
         Pattern { words }
     }
 
+    fn prefixes(&self) -> usize {
+        self.words
+            .iter()
+            .filter(|w| matches!(w, WordPattern::Prefix(_)))
+            .count()
+    }
+
     fn matches_at(&self, tokens: &[String], i: usize) -> bool {
         !self.words.is_empty()
             && i + self.words.len() <= tokens.len()
@@ -55,10 +62,12 @@ impl Pattern {
 }
 
 /// Lower-case words; letters, digits, apostrophes and a trailing `*` survive.
+/// Clause breaks (`,.;:!?`) become a `|` token: negation does not reach across them.
 pub fn tokenize(text: &str) -> Vec<String> {
     text.to_lowercase()
         .replace(['\u{2019}', '\u{2018}'], "'")
-        .split(|c: char| !(c.is_alphanumeric() || c == '\'' || c == '*'))
+        .replace([',', '.', ';', ':', '!', '?'], " | ")
+        .split(|c: char| !(c.is_alphanumeric() || c == '\'' || c == '*' || c == '|'))
         .filter(|w| !w.is_empty())
         .map(|w| w.trim_matches('\'').to_string())
         .filter(|w| !w.is_empty())
@@ -71,6 +80,7 @@ struct LexiconFile {
     negation_factor: f64,
     hedge_factor: f64,
     intensifier_factor: f64,
+    too_factor: f64,
     aggressive_threshold: f64,
     conservative_threshold: f64,
     negators: Vec<String>,
@@ -181,8 +191,9 @@ impl Lexicon {
                     .map(|(k, w)| (Pattern::parse(k), *w, false)),
             )
             .collect();
-        // Longest phrases first, so "no rush" wins over "rush".
-        cues.sort_by_key(|c| std::cmp::Reverse(c.0.words.len()));
+        // Longest phrases first, so "no rush" wins over "rush"; at equal length
+        // exact words before families, so "slowpoke" wins over "slow*".
+        cues.sort_by_key(|c| (std::cmp::Reverse(c.0.words.len()), c.0.prefixes()));
         let mut moderate: Vec<Pattern> = file.moderate.iter().map(|m| Pattern::parse(m)).collect();
         moderate.sort_by_key(|p| std::cmp::Reverse(p.words.len()));
         let set = |v: &[String]| v.iter().flat_map(|w| tokenize(w)).collect::<HashSet<_>>();
@@ -222,9 +233,15 @@ impl Lexicon {
         let from = i
             .saturating_sub(self.file.negation_window)
             .max(floor.min(i));
-        tokens[from..i]
-            .iter()
-            .any(|t| self.negators.contains(t) || t.ends_with("n't"))
+        for t in tokens[from..i].iter().rev() {
+            if t == "|" || t == "but" {
+                return false;
+            }
+            if self.negators.contains(t) || t.ends_with("n't") {
+                return true;
+            }
+        }
+        false
     }
 
     fn modifier_before(&self, tokens: &[String], i: usize) -> f64 {
@@ -252,9 +269,12 @@ impl Lexicon {
             if let Some((p, w, negatable)) =
                 self.cues.iter().find(|(p, _, _)| p.matches_at(&tokens, i))
             {
-                let negated = *negatable && self.negated_before(&tokens, i, floor);
+                let too = *negatable && i > 0 && tokens[i - 1] == "too";
+                let negated = *negatable && !too && self.negated_before(&tokens, i, floor);
                 let mut weight = *w * self.modifier_before(&tokens, i);
-                if negated {
+                if too {
+                    weight = -weight * self.file.too_factor;
+                } else if negated {
                     weight = -weight * self.file.negation_factor;
                 }
                 score += weight;
