@@ -115,3 +115,25 @@ fn bad_arguments_are_clear_errors() {
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.jsonl"));
 }
+
+#[test]
+fn the_demo_runs_with_no_arguments_and_no_model_files() {
+    let out = drivetune("cli").output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("read it as aggressive") && text.contains("read it as conservative"),
+        "{text}"
+    );
+    assert!(text.contains("| left_turn | builtin |"), "{text}");
+    // Nothing but the program's own output on the terminal: logs go to the data folder.
+    assert!(
+        out.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
