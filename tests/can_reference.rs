@@ -29,5 +29,6 @@ fn codec_agrees_with_cantools_and_python_can() {
         String::from_utf8_lossy(&out.stderr)
     );
     eprintln!("{stdout}");
-    assert!(stdout.contains("agree with drivetune on 1800 frames"));
+    let n = drivetune::can::Dbc::shipped().unwrap().messages().len();
+    assert!(stdout.contains(&format!("agree with drivetune on {} frames", 200 * n)), "{stdout}");
 }
