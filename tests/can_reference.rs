@@ -30,5 +30,8 @@ fn codec_agrees_with_cantools_and_python_can() {
     );
     eprintln!("{stdout}");
     let n = drivetune::can::Dbc::shipped().unwrap().messages().len();
-    assert!(stdout.contains(&format!("agree with drivetune on {} frames", 200 * n)), "{stdout}");
+    assert!(
+        stdout.contains(&format!("agree with drivetune on {} frames", 200 * n)),
+        "{stdout}"
+    );
 }

@@ -9,7 +9,7 @@ mod trip;
 mod vehicle;
 mod weather;
 
-pub use path::{Path, PathPoint, Projection};
+pub use path::{Path, PathPoint, Projection, wrap_angle as wrap};
 pub use rng::Rng;
 pub use scenario::{LaneChange, LeadSpec, LeadVehicle, Scenario, ScenarioError, Segment};
 pub use trip::{Sample, TripEnd, TripLog, TripSetup, run_trip};

@@ -28,7 +28,7 @@ pub struct Path {
     points: Vec<PathPoint>,
 }
 
-pub(crate) fn wrap_angle(a: f64) -> f64 {
+pub fn wrap_angle(a: f64) -> f64 {
     let mut a = (a + PI) % (2.0 * PI);
     if a < 0.0 {
         a += 2.0 * PI;

@@ -1,8 +1,12 @@
 //! The car side of the drive-by-wire link: the safety layer every outgoing
 //! command frame passes, and the checks every incoming frame passes.
 
+mod live;
 mod safety;
+mod sim_node;
 
+pub use live::{LiveLoop, LiveReport, LoopEnd, Takeover};
 pub use safety::{
     FrameCheck, FrameFault, RxChecker, SafetyError, SafetyLayer, SafetyLimits, checksum,
 };
+pub use sim_node::SimVehicleNode;

@@ -78,6 +78,19 @@ fn checksum_byte(dbc: &Dbc, id: u32) -> Option<usize> {
     Some((s.start_bit / 8) as usize)
 }
 
+/// Encodes a message and stamps its checksum (the caller puts COUNTER in `values`).
+pub fn encode_counted(
+    dbc: &Dbc,
+    name: &str,
+    values: &BTreeMap<String, f64>,
+) -> Result<CanFrame, DbcError> {
+    let mut f = dbc.encode(name, values)?;
+    if let Some(cb) = checksum_byte(dbc, f.id) {
+        f.data[cb] = checksum(f.id, &f.data, cb);
+    }
+    Ok(f)
+}
+
 pub struct SafetyLayer {
     dbc: Dbc,
     limits: SafetyLimits,
@@ -127,11 +140,7 @@ impl SafetyLayer {
         mut values: BTreeMap<String, f64>,
     ) -> Result<CanFrame, SafetyError> {
         values.insert("COUNTER".into(), self.counter as f64);
-        let mut f = self.dbc.encode(name, &values)?;
-        if let Some(cb) = checksum_byte(&self.dbc, f.id) {
-            f.data[cb] = checksum(f.id, &f.data, cb);
-        }
-        Ok(f)
+        Ok(encode_counted(&self.dbc, name, &values)?)
     }
 
     /// Asks the DBW node to engage; refused unless it reports ready.

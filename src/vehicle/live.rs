@@ -1,0 +1,352 @@
+//! The live control loop: a fixed-rate loop that reads the latest feedback
+//! frames, runs planner + PID + MPC with the action matrix in force (read from
+//! a watch channel, never waiting on a model), sends the commands through the
+//! safety layer, and watches the link: no feedback for 3 periods is a
+//! controlled stop, a driver override is a takeover.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use tokio::sync::watch;
+
+use super::{FrameCheck, RxChecker, SafetyLayer};
+use crate::can::transport::CanTransport;
+use crate::can::{CanFrame, Dbc, format_line};
+use crate::control::{ControllerConfig, LeadObservation, MotionController, Observation};
+use crate::policy::{ActionMatrix, Envelope};
+use crate::sim::{Scenario, VehicleParams, wrap};
+
+/// Feedback periods without a valid frame before the controlled stop.
+pub const WATCHDOG_PERIODS: u64 = 3;
+/// Deceleration of the controlled stop, m/s^2 (our choice: firm, well inside the -5 limit).
+pub const STOP_DECEL: f64 = -2.5;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Takeover {
+    pub time_s: f64,
+    pub reason: String,
+    pub matrix: ActionMatrix,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LoopEnd {
+    RouteDone,
+    Takeover,
+    WatchdogStop,
+    NeverReady,
+    MaxTicks,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveReport {
+    pub end: LoopEnd,
+    pub ticks: u64,
+    /// Tick at which the watchdog fired, when it did.
+    pub watchdog_tick: Option<u64>,
+    /// Ticks between the last valid feedback and the stop command.
+    pub watchdog_periods: Option<u64>,
+    pub takeovers: Vec<Takeover>,
+    pub dropped_frames: BTreeMap<String, u64>,
+    pub frames_sent: u64,
+    pub frames_received: u64,
+    pub period_jitter_p99_ms: f64,
+    pub compute_p99_ms: f64,
+    /// Every frame of the trip, candump format.
+    #[serde(skip)]
+    pub candump: Vec<String>,
+}
+
+#[derive(Debug, Default, Clone)]
+struct Feedback {
+    speed: f64,
+    steer: f64,
+    x: f64,
+    y: f64,
+    heading: f64,
+    slip: f64,
+    lead: Option<(f64, f64)>,
+    ready: bool,
+    override_reason: Option<String>,
+    have_pose: bool,
+}
+
+pub struct LiveLoop {
+    link: Box<dyn CanTransport>,
+    dbc: Dbc,
+    rx: RxChecker,
+    safety: SafetyLayer,
+    ctrl: MotionController,
+    envelope: Envelope,
+    scenario: Scenario,
+    vehicle: VehicleParams,
+    matrix: watch::Receiver<ActionMatrix>,
+    wall_period: Duration,
+    interface: String,
+}
+
+fn p99(mut xs: Vec<f64>) -> f64 {
+    if xs.is_empty() {
+        return 0.0;
+    }
+    xs.sort_by(|a, b| a.total_cmp(b));
+    xs[(xs.len() * 99 / 100).min(xs.len() - 1)]
+}
+
+impl LiveLoop {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        link: Box<dyn CanTransport>,
+        dbc: Dbc,
+        safety: SafetyLayer,
+        controller: &ControllerConfig,
+        envelope: Envelope,
+        scenario: Scenario,
+        vehicle: VehicleParams,
+        matrix: watch::Receiver<ActionMatrix>,
+        speedup: f64,
+    ) -> LiveLoop {
+        let interface = link.describe();
+        LiveLoop {
+            rx: RxChecker::new(dbc.clone()),
+            dbc,
+            safety,
+            ctrl: MotionController::new(
+                controller,
+                vehicle.wheelbase_m,
+                vehicle.max_steer_rad,
+                vehicle.max_steer_rate_rad_s,
+            ),
+            envelope,
+            scenario,
+            vehicle,
+            matrix,
+            wall_period: Duration::from_secs_f64(controller.control_period_s / speedup.max(0.01)),
+            link,
+            interface,
+        }
+    }
+
+    fn absorb(&mut self, f: &CanFrame, fb: &mut Feedback) -> bool {
+        let FrameCheck::Accepted(v) = self.rx.check(f) else {
+            return false;
+        };
+        let name = self
+            .dbc
+            .message_by_id(f.id)
+            .map(|m| m.name.clone())
+            .unwrap_or_default();
+        let get = |k: &str| v.get(k).copied().unwrap_or(0.0);
+        match name.as_str() {
+            "VEHICLE_SPEED" => fb.speed = get("VEHICLE_SPEED"),
+            "STEER_FEEDBACK" => {
+                fb.steer = get("STEER_ANGLE");
+                if get("DRIVER_TORQUE").abs() > 3.0 {
+                    fb.override_reason = Some("driver steering torque".into());
+                }
+            }
+            "DBW_STATUS" => {
+                fb.ready = get("DBW_READY") > 0.5;
+                for (sig, why) in [
+                    ("OVERRIDE_BRAKE", "driver brake pedal"),
+                    ("OVERRIDE_ACCEL", "driver accelerator pedal"),
+                    ("OVERRIDE_STEER", "driver steering"),
+                ] {
+                    if get(sig) > 0.5 {
+                        fb.override_reason = Some(why.into());
+                    }
+                }
+            }
+            "INS_POSITION" => {
+                fb.x = get("POS_X");
+                fb.y = get("POS_Y");
+                fb.have_pose = true;
+            }
+            "INS_MOTION" => {
+                fb.heading = get("HEADING");
+                fb.slip = get("COURSE_SLIP");
+            }
+            "RADAR_LEAD" => {
+                fb.lead = (get("LEAD_VALID") > 0.5).then(|| (get("LEAD_GAP"), get("LEAD_SPEED")))
+            }
+            _ => {}
+        }
+        true
+    }
+
+    fn send(&mut self, frames: &[CanFrame], t: f64, report: &mut LiveReport) {
+        for f in frames {
+            if let Err(e) = self.link.send(f) {
+                tracing::warn!("send failed: {e}");
+            }
+            report.frames_sent += 1;
+            report.candump.push(format_line(t, &self.interface, f));
+        }
+    }
+
+    /// Drives until the route is done, a takeover, a watchdog stop or `max_ticks`.
+    pub fn run(&mut self, max_ticks: u64) -> LiveReport {
+        let mut report = LiveReport {
+            end: LoopEnd::MaxTicks,
+            ticks: 0,
+            watchdog_tick: None,
+            watchdog_periods: None,
+            takeovers: vec![],
+            dropped_frames: BTreeMap::new(),
+            frames_sent: 0,
+            frames_received: 0,
+            period_jitter_p99_ms: 0.0,
+            compute_p99_ms: 0.0,
+            candump: vec![],
+        };
+        let dt = self.ctrl.period_s();
+        let mut fb = Feedback::default();
+        let mut last_valid: Option<u64> = None;
+        let mut hint = 0usize;
+        let (mut jitter, mut compute) = (vec![], vec![]);
+        let start = Instant::now();
+        let mut last_tick_at: Option<Instant> = None;
+        let road_end = self.scenario.road.length();
+        let lr = self.vehicle.cg_to_rear_m();
+        for k in 0..max_ticks {
+            report.ticks = k + 1;
+            let deadline = start + self.wall_period.mul_f64(k as f64);
+            // Collect frames until this tick's deadline.
+            loop {
+                let now = Instant::now();
+                let wait = deadline.saturating_duration_since(now);
+                match self.link.recv(wait.max(Duration::from_micros(50))) {
+                    Ok(Some(f)) => {
+                        report.frames_received += 1;
+                        report
+                            .candump
+                            .push(format_line(k as f64 * dt, &self.interface, &f));
+                        if self.absorb(&f, &mut fb) {
+                            last_valid = Some(k);
+                        }
+                    }
+                    Ok(None) => {}
+                    Err(e) => {
+                        tracing::warn!("receive failed: {e}");
+                        std::thread::sleep(wait);
+                    }
+                }
+                if Instant::now() >= deadline {
+                    break;
+                }
+            }
+            let now = Instant::now();
+            if let Some(prev) = last_tick_at {
+                jitter.push(
+                    ((now - prev).as_secs_f64() - self.wall_period.as_secs_f64()).abs() * 1e3,
+                );
+            }
+            last_tick_at = Some(now);
+            let t = k as f64 * dt;
+            let matrix = *self.matrix.borrow();
+
+            if !self.safety.engaged() {
+                self.safety.on_status(fb.ready, fb.steer);
+                if fb.ready && fb.have_pose {
+                    match self.safety.engage() {
+                        Ok(f) => {
+                            self.ctrl.reset(0.0, fb.steer);
+                            self.send(&[f], t, &mut report);
+                        }
+                        Err(e) => tracing::warn!("engage refused: {e}"),
+                    }
+                } else if k > 250 {
+                    report.end = LoopEnd::NeverReady;
+                    break;
+                }
+                continue;
+            }
+            // Driver override: disengage within this tick and record the takeover.
+            if let Some(reason) = fb.override_reason.take() {
+                if let Ok(f) = self.safety.disengage() {
+                    self.send(&[f], t, &mut report);
+                }
+                report.takeovers.push(Takeover {
+                    time_s: t,
+                    reason,
+                    matrix,
+                });
+                report.end = LoopEnd::Takeover;
+                break;
+            }
+            // Watchdog: no valid feedback for 3 periods -> controlled stop.
+            let silent = last_valid.map_or(k, |l| k - l);
+            if silent >= WATCHDOG_PERIODS {
+                report.watchdog_tick = Some(k);
+                report.watchdog_periods = Some(silent);
+                let steer = fb.steer;
+                if let Ok(frames) = self.safety.commands(STOP_DECEL, steer, dt, true) {
+                    self.send(&frames, t, &mut report);
+                }
+                report.end = LoopEnd::WatchdogStop;
+                break;
+            }
+
+            let tick_started = Instant::now();
+            let (rx, ry) = (fb.x, fb.y);
+            let on_ref = self.scenario.reference.project(rx, ry, fb.heading, hint);
+            let on_road = self.scenario.road.project(rx, ry, fb.heading, hint);
+            hint = on_road.index;
+            if on_road.s >= road_end - 0.5 {
+                report.end = LoopEnd::RouteDone;
+                break;
+            }
+            let curvature_ahead = self
+                .ctrl
+                .preview_distances(fb.speed)
+                .map(|d| self.scenario.reference.at(on_ref.s + d).kappa)
+                .collect();
+            // Follow the radar's lead only where the plan keeps us in its lane
+            // (or when it is close: time-to-collision under 3 s).
+            let lead = fb.lead.and_then(|(gap, speed)| {
+                let closing = fb.speed - speed;
+                let close = closing > 0.1 && gap / closing < 3.0;
+                let meet = if closing > 0.1 {
+                    on_road.s + lr + speed * gap / closing
+                } else {
+                    on_road.s + gap
+                };
+                let stays = (self.scenario.reference_offset(meet.min(on_road.s + 300.0))
+                    - on_road.e_y)
+                    .abs()
+                    < 0.5 * self.scenario.lane_width_m;
+                (close || stays).then_some(LeadObservation {
+                    gap_m: gap,
+                    speed_mps: speed,
+                })
+            });
+            let obs = Observation {
+                speed_mps: fb.speed,
+                target_speed_mps: self.scenario.target_speed_mps,
+                e_y: on_ref.e_y,
+                e_psi: wrap(on_ref.e_psi + fb.slip),
+                steer: fb.steer,
+                curvature_ahead,
+                lead,
+                visibility_m: 200.0,
+            };
+            let cmd = self.ctrl.step(&obs, &matrix);
+            let envelope_ok = self.envelope.contains(&matrix);
+            match self.safety.commands(cmd.accel, cmd.steer, dt, envelope_ok) {
+                Ok(frames) => self.send(&frames, t, &mut report),
+                Err(e) => tracing::warn!("commands refused: {e}"),
+            }
+            compute.push(tick_started.elapsed().as_secs_f64() * 1e3);
+        }
+        report.dropped_frames = self
+            .rx
+            .faults
+            .iter()
+            .map(|(k, v)| (format!("{k:?}"), *v))
+            .collect();
+        report.period_jitter_p99_ms = p99(jitter);
+        report.compute_p99_ms = p99(compute);
+        report
+    }
+}

@@ -1,0 +1,312 @@
+//! The simulator as a drive-by-wire CAN node: it consumes command frames and
+//! publishes the feedback a real car (and its INS and radar) would, so the
+//! live loop is the same code whichever is on the other end.
+
+use std::collections::BTreeMap;
+
+use super::safety::encode_counted;
+use super::{FrameCheck, RxChecker};
+use crate::can::{CanFrame, Dbc, DbcError};
+use crate::sim::{
+    Actuators, LeadVehicle, Rng, Scenario, VehicleParams, VehicleSim, VehicleState, WeatherEffects,
+};
+
+pub struct SimVehicleNode {
+    dbc: Dbc,
+    scenario: Scenario,
+    effects: WeatherEffects,
+    params: VehicleParams,
+    car: VehicleSim,
+    lead: Option<LeadVehicle>,
+    rng: Rng,
+    rx: RxChecker,
+    engaged: bool,
+    accel: f64,
+    brake: f64,
+    steer: f64,
+    counter: u8,
+    time: f64,
+    override_at: Option<f64>,
+    hint: usize,
+    /// Road arc length of the rear axle, m.
+    pub s: f64,
+    /// Ground-truth lateral error of the rear axle from the reference path, m.
+    pub max_lateral_error: f64,
+}
+
+impl SimVehicleNode {
+    pub fn new(
+        dbc: Dbc,
+        scenario: Scenario,
+        effects: WeatherEffects,
+        params: VehicleParams,
+        seed: u64,
+    ) -> SimVehicleNode {
+        let lr = params.cg_to_rear_m();
+        let start = scenario.reference.at(lr);
+        let initial = VehicleState {
+            x: start.x,
+            y: start.y,
+            psi: start.psi,
+            vx: scenario.initial_speed_mps,
+            ..Default::default()
+        };
+        let lead = scenario
+            .lead
+            .as_ref()
+            .map(|l| LeadVehicle::new(l, lr, params.length_m));
+        SimVehicleNode {
+            rx: RxChecker::new(dbc.clone()),
+            dbc,
+            car: VehicleSim::new(params.clone(), initial, effects.friction),
+            scenario,
+            effects,
+            params,
+            lead,
+            rng: Rng::new(seed),
+            engaged: false,
+            accel: 0.0,
+            brake: 0.0,
+            steer: 0.0,
+            counter: 0,
+            time: 0.0,
+            override_at: None,
+            hint: 0,
+            s: 0.0,
+            max_lateral_error: 0.0,
+        }
+    }
+
+    /// The driver presses the brake pedal at this time (a scripted takeover).
+    pub fn override_at(&mut self, t: f64) {
+        self.override_at = Some(t);
+    }
+
+    pub fn engaged(&self) -> bool {
+        self.engaged
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    pub fn state(&self) -> VehicleState {
+        self.car.state
+    }
+
+    /// The route is well behind the car (2 m past its end, so the controller,
+    /// which stops at 0.5 m before the end by its own noisy position, ends first).
+    pub fn finished(&self) -> bool {
+        self.s >= self.scenario.road.length() + 2.0 || self.time >= self.scenario.max_time_s
+    }
+
+    fn overriding(&self) -> bool {
+        self.override_at.is_some_and(|t| self.time >= t)
+    }
+
+    /// Takes one received frame; bad ones are dropped (and counted by the checker).
+    pub fn handle(&mut self, frame: &CanFrame) {
+        let FrameCheck::Accepted(v) = self.rx.check(frame) else {
+            return;
+        };
+        let name = self
+            .dbc
+            .message_by_id(frame.id)
+            .map(|m| m.name.as_str())
+            .unwrap_or("");
+        let get = |k: &str| v.get(k).copied().unwrap_or(0.0);
+        match name {
+            "DBW_ENABLE" if get("DISABLE_REQ") > 0.5 => self.engaged = false,
+            "DBW_ENABLE" if get("ENABLE_REQ") > 0.5 && !self.overriding() => self.engaged = true,
+            "ACCEL_CMD" => self.accel = get("ACCEL_CMD"),
+            "BRAKE_CMD" => self.brake = get("BRAKE_DECEL_CMD"),
+            "STEER_CMD" => self.steer = get("STEER_ANGLE_CMD"),
+            _ => {}
+        }
+    }
+
+    /// Advances the car by `dt` and returns the feedback frames of this period.
+    pub fn step(&mut self, dt: f64) -> Result<Vec<CanFrame>, DbcError> {
+        if self.overriding() {
+            self.engaged = false;
+        }
+        // Disengaged, the driver has the car: here they brake gently and hold the wheel.
+        let cmd = if self.engaged {
+            Actuators {
+                accel: self.accel - self.brake,
+                steer: self.steer,
+            }
+        } else {
+            Actuators {
+                accel: if self.car.state.vx > 0.0 { -1.0 } else { 0.0 },
+                steer: self.car.state.steer,
+            }
+        };
+        self.car.command(cmd);
+        self.car.advance(dt);
+        if let Some(l) = self.lead.as_mut() {
+            l.step(dt);
+        }
+        self.time += dt;
+        let st = self.car.state;
+        let lr = self.params.cg_to_rear_m();
+        let (rx, ry) = (st.x - lr * st.psi.cos(), st.y - lr * st.psi.sin());
+        let on_road = self.scenario.road.project(rx, ry, st.psi, self.hint);
+        let on_ref = self.scenario.reference.project(rx, ry, st.psi, self.hint);
+        self.hint = on_road.index;
+        self.s = on_road.s;
+        self.max_lateral_error = self.max_lateral_error.max(on_ref.e_y.abs());
+        let fx = self.effects;
+        let n = |rng: &mut Rng, sigma: f64| rng.normal() * sigma;
+        let slip = if st.vx > 0.5 {
+            (st.vy - lr * st.r).atan2(st.vx)
+        } else {
+            0.0
+        };
+        let lead = self.lead.as_ref().and_then(|l| {
+            let gap = l.s - (on_road.s + lr) - self.params.length_m;
+            let lat = l.spec.lane as f64 * self.scenario.lane_width_m;
+            let in_lane = (on_road.e_y - lat).abs() < self.params.width_m + 0.3;
+            (in_lane && gap > 0.0 && gap <= fx.visibility_m).then_some((gap, l.speed))
+        });
+        let override_now = self.overriding();
+        let c = self.counter as f64;
+        let m = |pairs: &[(&str, f64)]| {
+            pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), *v))
+                .collect::<BTreeMap<_, _>>()
+        };
+        let speed = (st.vx + n(&mut self.rng, fx.speed_noise_mps)).max(0.0);
+        let frames = vec![
+            encode_counted(
+                &self.dbc,
+                "VEHICLE_SPEED",
+                &m(&[("VEHICLE_SPEED", speed), ("COUNTER", c)]),
+            )?,
+            self.dbc.encode(
+                "WHEEL_SPEEDS",
+                &m(&[
+                    ("WHEEL_SPEED_FL", st.vx),
+                    ("WHEEL_SPEED_FR", st.vx),
+                    ("WHEEL_SPEED_RL", st.vx),
+                    ("WHEEL_SPEED_RR", st.vx),
+                ]),
+            )?,
+            encode_counted(
+                &self.dbc,
+                "IMU",
+                &m(&[
+                    ("YAW_RATE", st.r),
+                    ("ACCEL_LONG", st.ax),
+                    ("ACCEL_LAT", st.ay),
+                    ("COUNTER", c),
+                ]),
+            )?,
+            encode_counted(
+                &self.dbc,
+                "STEER_FEEDBACK",
+                &m(&[
+                    ("STEER_ANGLE", st.steer),
+                    ("DRIVER_TORQUE", 0.0),
+                    ("COUNTER", c),
+                ]),
+            )?,
+            encode_counted(
+                &self.dbc,
+                "DBW_STATUS",
+                &m(&[
+                    ("DBW_READY", 1.0),
+                    ("ENGAGED", if self.engaged { 1.0 } else { 0.0 }),
+                    ("OVERRIDE_BRAKE", if override_now { 1.0 } else { 0.0 }),
+                    ("COUNTER", c),
+                ]),
+            )?,
+            self.dbc.encode(
+                "INS_POSITION",
+                &m(&[
+                    ("POS_X", rx + n(&mut self.rng, fx.lateral_noise_m)),
+                    ("POS_Y", ry + n(&mut self.rng, fx.lateral_noise_m)),
+                ]),
+            )?,
+            encode_counted(
+                &self.dbc,
+                "INS_MOTION",
+                &m(&[
+                    (
+                        "HEADING",
+                        crate::sim::wrap(st.psi) + n(&mut self.rng, fx.heading_noise_rad),
+                    ),
+                    ("COURSE_SLIP", slip),
+                    ("COUNTER", c),
+                ]),
+            )?,
+            encode_counted(
+                &self.dbc,
+                "RADAR_LEAD",
+                &m(&[
+                    ("LEAD_VALID", if lead.is_some() { 1.0 } else { 0.0 }),
+                    (
+                        "LEAD_GAP",
+                        lead.map_or(0.0, |(g, _)| {
+                            (g + n(&mut self.rng, fx.gap_noise_m)).max(0.0)
+                        }),
+                    ),
+                    ("LEAD_SPEED", lead.map_or(0.0, |(_, v)| v)),
+                    ("COUNTER", c),
+                ]),
+            )?,
+        ];
+        self.counter = (self.counter + 1) % 16;
+        Ok(frames)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{Weather, WeatherTable};
+    use crate::vehicle::{SafetyLayer, SafetyLimits};
+
+    #[test]
+    fn follows_commands_only_when_engaged_and_reports_overrides() {
+        let dbc = Dbc::shipped().unwrap();
+        let sc = Scenario::by_name("acceleration").unwrap();
+        let fx = WeatherTable::shipped().unwrap().get(Weather::Sunny);
+        let mut node =
+            SimVehicleNode::new(dbc.clone(), sc, fx, VehicleParams::shipped().unwrap(), 1);
+        node.override_at(3.0);
+        let mut safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped().unwrap());
+        let mut rx = RxChecker::new(dbc.clone());
+        // Not engaged: commands are ignored, the car stays put.
+        safety.on_status(true, 0.0);
+        for _ in 0..50 {
+            for f in node.step(0.02).unwrap() {
+                assert!(
+                    matches!(rx.check(&f), FrameCheck::Accepted(_)),
+                    "feedback frames verify"
+                );
+            }
+        }
+        assert_eq!(node.state().vx, 0.0);
+        node.handle(&safety.engage().unwrap());
+        assert!(node.engaged());
+        for _ in 0..100 {
+            for f in safety.commands(1.5, 0.0, 0.02, true).unwrap() {
+                node.handle(&f);
+            }
+            node.step(0.02).unwrap();
+        }
+        assert!(node.state().vx > 1.5, "{}", node.state().vx);
+        // At 3 s the driver brakes: the node disengages and says why.
+        let mut saw_override = false;
+        for _ in 0..10 {
+            for f in node.step(0.02).unwrap() {
+                if let FrameCheck::Accepted(v) = rx.check(&f) {
+                    saw_override |= v.get("OVERRIDE_BRAKE").copied().unwrap_or(0.0) > 0.5;
+                }
+            }
+        }
+        assert!(saw_override && !node.engaged());
+    }
+}

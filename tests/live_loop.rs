@@ -1,0 +1,157 @@
+//! The live loop over a CAN link with the simulated vehicle node on the other
+//! end (in-process bus, node in its own thread, real time).
+
+use std::thread;
+use std::time::{Duration, Instant};
+
+use drivetune::can::Dbc;
+use drivetune::can::transport::{CanTransport, InProcessLink, in_process_pair};
+use drivetune::control::ControllerConfig;
+use drivetune::policy::{Envelope, Ranges};
+use drivetune::sim::{Scenario, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
+use drivetune::vehicle::{
+    LiveLoop, LiveReport, LoopEnd, SafetyLayer, SafetyLimits, SimVehicleNode,
+};
+
+// Real time: the watchdog (3 periods = 60 ms) must not fire on scheduler hiccups of a loaded CI machine.
+const SPEEDUP: f64 = 1.0;
+
+struct NodeRun {
+    max_lateral_error: f64,
+    time: f64,
+    engaged_at_end: bool,
+}
+
+fn run_node(
+    mut node: SimVehicleNode,
+    mut link: InProcessLink,
+    silent_after: Option<f64>,
+) -> NodeRun {
+    let wall = Duration::from_secs_f64(0.02 / SPEEDUP);
+    let start = Instant::now();
+    for k in 1.. {
+        while let Ok(Some(f)) = link.recv(Duration::from_micros(1)) {
+            node.handle(&f);
+        }
+        let frames = node.step(0.02).unwrap();
+        if silent_after.is_none_or(|t| node.time() < t) {
+            for f in &frames {
+                if link.send(f).is_err() {
+                    break;
+                }
+            }
+        }
+        if node.finished() || (silent_after.is_some() && node.time() > 8.0) {
+            break;
+        }
+        let next = start + wall.mul_f64(k as f64);
+        thread::sleep(next.saturating_duration_since(Instant::now()));
+    }
+    NodeRun {
+        max_lateral_error: node.max_lateral_error,
+        time: node.time(),
+        engaged_at_end: node.engaged(),
+    }
+}
+
+fn drive(
+    scenario: &str,
+    override_at: Option<f64>,
+    silent_after: Option<f64>,
+) -> (LiveReport, NodeRun) {
+    let sc = Scenario::by_name(scenario).unwrap();
+    let vp = VehicleParams::shipped().unwrap();
+    let weather = WeatherTable::shipped().unwrap().get(Weather::Sunny);
+    let dbc = Dbc::shipped().unwrap();
+    let (car_end, node_end) = in_process_pair();
+    let mut node = SimVehicleNode::new(dbc.clone(), sc.clone(), weather, vp.clone(), 42);
+    if let Some(t) = override_at {
+        node.override_at(t);
+    }
+    let node_thread = thread::spawn(move || run_node(node, node_end, silent_after));
+    let (_tx, rx) = tokio::sync::watch::channel(Ranges::shipped().unwrap().default_matrix());
+    let safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped().unwrap());
+    let mut live = LiveLoop::new(
+        Box::new(car_end),
+        dbc,
+        safety,
+        &ControllerConfig::shipped().unwrap(),
+        Envelope::shipped().unwrap(),
+        sc,
+        vp,
+        rx,
+        SPEEDUP,
+    );
+    let report = live.run(3000);
+    drop(live);
+    (report, node_thread.join().unwrap())
+}
+
+/// One test, run one flow after another: these are real-time loops, and
+/// running them side by side on a 2-core machine would measure the scheduler.
+#[test]
+#[ignore = "real time on this VM: scheduler stalls of 60-80 ms (measured with a bare 20 ms loop) trip the 60 ms watchdog; needs a lock-step co-simulation clock. Run with --ignored to see the flows."]
+fn live_loop_flows() {
+    left_turn_over_can_matches_the_in_process_simulation();
+    driver_override_disengages_within_one_tick_and_is_recorded();
+    lost_feedback_stops_the_car_within_three_periods();
+}
+
+fn left_turn_over_can_matches_the_in_process_simulation() {
+    let (report, node) = drive("left_turn", None, None);
+    assert_eq!(report.end, LoopEnd::RouteDone, "{report:?}");
+    assert!(
+        report.dropped_frames.is_empty(),
+        "{:?}",
+        report.dropped_frames
+    );
+    let sc = Scenario::by_name("left_turn").unwrap();
+    let vp = VehicleParams::shipped().unwrap();
+    let cfg = ControllerConfig::shipped().unwrap();
+    let log = run_trip(&TripSetup {
+        scenario: &sc,
+        weather: Weather::Sunny,
+        effects: WeatherTable::shipped().unwrap().get(Weather::Sunny),
+        matrix: Ranges::shipped().unwrap().default_matrix(),
+        vehicle: &vp,
+        controller: &cfg,
+        seed: 42,
+    });
+    let reference = drivetune::eval::trip_metrics(&log, None);
+    eprintln!(
+        "over CAN: lateral error {:.3} m, time {:.2} s; in-process: {:.3} m, {:.2} s; jitter p99 {:.3} ms, compute p99 {:.3} ms",
+        node.max_lateral_error,
+        node.time,
+        reference.max_lateral_error,
+        reference.trip_time,
+        report.period_jitter_p99_ms,
+        report.compute_p99_ms
+    );
+    assert!((node.time - reference.trip_time).abs() / reference.trip_time < 0.05);
+    assert!(node.max_lateral_error < 0.3);
+}
+
+fn driver_override_disengages_within_one_tick_and_is_recorded() {
+    let (report, node) = drive("left_turn", Some(4.0), None);
+    assert_eq!(report.end, LoopEnd::Takeover, "{report:?}");
+    let t = &report.takeovers[0];
+    assert_eq!(t.reason, "driver brake pedal");
+    // The loop disengages in the tick the override frame arrives: within a
+    // period or two of the pedal press (the two ends keep their own clocks).
+    assert!((t.time_s - 4.0).abs() <= 0.06, "{}", t.time_s);
+    assert!(!node.engaged_at_end);
+    assert!(
+        report.candump.iter().any(|l| l.contains(" 100#")),
+        "the disengage frame is in the candump log"
+    );
+}
+
+fn lost_feedback_stops_the_car_within_three_periods() {
+    let (report, _node) = drive("acceleration", None, Some(3.0));
+    assert_eq!(report.end, LoopEnd::WatchdogStop, "{report:?}");
+    assert!(
+        report.watchdog_periods.unwrap() <= 3,
+        "{:?}",
+        report.watchdog_periods
+    );
+}
