@@ -1,5 +1,6 @@
 //! The live loop over a CAN link with the simulated vehicle node on the other
-//! end (in-process bus, node in its own thread, real time).
+//! end (in-process bus, node in its own thread, lock-step co-simulation: the
+//! host's scheduling stalls of 60-80 ms would otherwise trip the 60 ms watchdog).
 
 use std::thread;
 use std::time::{Duration, Instant};
@@ -10,10 +11,10 @@ use drivetune::control::ControllerConfig;
 use drivetune::policy::{Envelope, Ranges};
 use drivetune::sim::{Scenario, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
 use drivetune::vehicle::{
-    LiveLoop, LiveReport, LoopEnd, SafetyLayer, SafetyLimits, SimVehicleNode,
+    LiveLoop, LiveReport, LoopEnd, Pacing, SafetyLayer, SafetyLimits, SimVehicleNode,
 };
 
-// Real time: the watchdog (3 periods = 60 ms) must not fire on scheduler hiccups of a loaded CI machine.
+// Lock-step co-simulation paces the loop; the wall period only matters in real time.
 const SPEEDUP: f64 = 1.0;
 
 struct NodeRun {
@@ -22,35 +23,53 @@ struct NodeRun {
     engaged_at_end: bool,
 }
 
+/// The node's side of the lock-step co-simulation: each step waits for the
+/// loop's commands of the tick (STEER_CMD is the last of them), then advances
+/// the car and answers with the feedback frames.
 fn run_node(
     mut node: SimVehicleNode,
     mut link: InProcessLink,
     silent_after: Option<f64>,
 ) -> NodeRun {
-    let wall = Duration::from_secs_f64(0.02 / SPEEDUP);
-    let start = Instant::now();
-    for k in 1.. {
-        while let Ok(Some(f)) = link.recv(Duration::from_micros(1)) {
-            node.handle(&f);
+    let steer_cmd = Dbc::shipped().unwrap().message("STEER_CMD").unwrap().id;
+    let done = |node: &SimVehicleNode| NodeRun {
+        max_lateral_error: node.max_lateral_error,
+        time: node.time(),
+        engaged_at_end: node.engaged(),
+    };
+    loop {
+        let patience = if node.engaged() {
+            Duration::from_secs(2)
+        } else {
+            Duration::from_millis(5)
+        };
+        let until = Instant::now() + patience;
+        loop {
+            match link.recv(until.saturating_duration_since(Instant::now())) {
+                Ok(Some(f)) => {
+                    node.handle(&f);
+                    if f.id == steer_cmd {
+                        break;
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => return done(&node),
+            }
+            if Instant::now() >= until {
+                break;
+            }
         }
         let frames = node.step(0.02).unwrap();
         if silent_after.is_none_or(|t| node.time() < t) {
             for f in &frames {
                 if link.send(f).is_err() {
-                    break;
+                    return done(&node);
                 }
             }
         }
-        if node.finished() || (silent_after.is_some() && node.time() > 8.0) {
-            break;
+        if node.finished() {
+            return done(&node);
         }
-        let next = start + wall.mul_f64(k as f64);
-        thread::sleep(next.saturating_duration_since(Instant::now()));
-    }
-    NodeRun {
-        max_lateral_error: node.max_lateral_error,
-        time: node.time(),
-        engaged_at_end: node.engaged(),
     }
 }
 
@@ -71,7 +90,7 @@ fn drive(
     let node_thread = thread::spawn(move || run_node(node, node_end, silent_after));
     let (_tx, rx) = tokio::sync::watch::channel(Ranges::shipped().unwrap().default_matrix());
     let safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped().unwrap());
-    let mut live = LiveLoop::new(
+    let live = LiveLoop::new(
         Box::new(car_end),
         dbc,
         safety,
@@ -82,15 +101,16 @@ fn drive(
         rx,
         SPEEDUP,
     );
+    let mut live = live.with_pacing(Pacing::Lockstep {
+        timeout: Duration::from_millis(200),
+    });
     let report = live.run(3000);
     drop(live);
     (report, node_thread.join().unwrap())
 }
 
-/// One test, run one flow after another: these are real-time loops, and
-/// running them side by side on a 2-core machine would measure the scheduler.
+/// One test, run one flow after another (each flow has two threads).
 #[test]
-#[ignore = "real time on this VM: scheduler stalls of 60-80 ms (measured with a bare 20 ms loop) trip the 60 ms watchdog; needs a lock-step co-simulation clock. Run with --ignored to see the flows."]
 fn live_loop_flows() {
     left_turn_over_can_matches_the_in_process_simulation();
     driver_override_disengages_within_one_tick_and_is_recorded();
@@ -127,8 +147,13 @@ fn left_turn_over_can_matches_the_in_process_simulation() {
         report.period_jitter_p99_ms,
         report.compute_p99_ms
     );
-    assert!((node.time - reference.trip_time).abs() / reference.trip_time < 0.05);
-    assert!(node.max_lateral_error < 0.3);
+    // Same physics and controller, a CAN link in between (one period of
+    // latency, signal quantisation, noise on the INS pose instead of on the
+    // errors): within a few percent.
+    assert!((node.time - reference.trip_time).abs() / reference.trip_time < 0.02);
+    let rel =
+        (node.max_lateral_error - reference.max_lateral_error).abs() / reference.max_lateral_error;
+    assert!(rel < 0.10, "lateral error differs by {:.1} %", rel * 100.0);
 }
 
 fn driver_override_disengages_within_one_tick_and_is_recorded() {

@@ -22,6 +22,17 @@ pub const WATCHDOG_PERIODS: u64 = 3;
 /// Deceleration of the controlled stop, m/s^2 (our choice: firm, well inside the -5 limit).
 pub const STOP_DECEL: f64 = -2.5;
 
+/// How ticks are paced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pacing {
+    /// A fixed rate against the wall clock: the car.
+    RealTime,
+    /// Co-simulation: a tick starts when the node's DBW_STATUS frame (the
+    /// last of each of its steps) arrives; `timeout` without one counts as a
+    /// period with no feedback. Immune to the host's scheduling stalls.
+    Lockstep { timeout: Duration },
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Takeover {
     pub time_s: f64,
@@ -84,6 +95,8 @@ pub struct LiveLoop {
     matrix: watch::Receiver<ActionMatrix>,
     wall_period: Duration,
     interface: String,
+    pacing: Pacing,
+    status_id: u32,
 }
 
 fn p99(mut xs: Vec<f64>) -> f64 {
@@ -108,7 +121,10 @@ impl LiveLoop {
         speedup: f64,
     ) -> LiveLoop {
         let interface = link.describe();
+        let status_id = dbc.message("DBW_STATUS").map_or(u32::MAX, |m| m.id);
         LiveLoop {
+            pacing: Pacing::RealTime,
+            status_id,
             rx: RxChecker::new(dbc.clone()),
             dbc,
             safety,
@@ -126,6 +142,11 @@ impl LiveLoop {
             link,
             interface,
         }
+    }
+
+    pub fn with_pacing(mut self, pacing: Pacing) -> LiveLoop {
+        self.pacing = pacing;
+        self
     }
 
     fn absorb(&mut self, f: &CanFrame, fb: &mut Feedback) -> bool {
@@ -211,8 +232,13 @@ impl LiveLoop {
         let lr = self.vehicle.cg_to_rear_m();
         for k in 0..max_ticks {
             report.ticks = k + 1;
-            let deadline = start + self.wall_period.mul_f64(k as f64);
-            // Collect frames until this tick's deadline.
+            let tick_begin = Instant::now();
+            let deadline = match self.pacing {
+                Pacing::RealTime => start + self.wall_period.mul_f64(k as f64),
+                Pacing::Lockstep { timeout } => tick_begin + timeout,
+            };
+            // Collect frames until this tick's deadline (real time) or the
+            // node's end-of-step frame (lock-step).
             loop {
                 let now = Instant::now();
                 let wait = deadline.saturating_duration_since(now);
@@ -224,6 +250,11 @@ impl LiveLoop {
                             .push(format_line(k as f64 * dt, &self.interface, &f));
                         if self.absorb(&f, &mut fb) {
                             last_valid = Some(k);
+                            if matches!(self.pacing, Pacing::Lockstep { .. })
+                                && f.id == self.status_id
+                            {
+                                break;
+                            }
                         }
                     }
                     Ok(None) => {}
@@ -237,7 +268,8 @@ impl LiveLoop {
                 }
             }
             let now = Instant::now();
-            if let Some(prev) = last_tick_at {
+            // Period jitter means something only against the wall clock.
+            if let (Some(prev), Pacing::RealTime) = (last_tick_at, self.pacing) {
                 jitter.push(
                     ((now - prev).as_secs_f64() - self.wall_period.as_secs_f64()).abs() * 1e3,
                 );

@@ -5,7 +5,7 @@ mod live;
 mod safety;
 mod sim_node;
 
-pub use live::{LiveLoop, LiveReport, LoopEnd, Takeover};
+pub use live::{LiveLoop, LiveReport, LoopEnd, Pacing, Takeover};
 pub use safety::{
     FrameCheck, FrameFault, RxChecker, SafetyError, SafetyLayer, SafetyLimits, checksum,
 };

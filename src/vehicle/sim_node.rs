@@ -212,16 +212,6 @@ impl SimVehicleNode {
                     ("COUNTER", c),
                 ]),
             )?,
-            encode_counted(
-                &self.dbc,
-                "DBW_STATUS",
-                &m(&[
-                    ("DBW_READY", 1.0),
-                    ("ENGAGED", if self.engaged { 1.0 } else { 0.0 }),
-                    ("OVERRIDE_BRAKE", if override_now { 1.0 } else { 0.0 }),
-                    ("COUNTER", c),
-                ]),
-            )?,
             self.dbc.encode(
                 "INS_POSITION",
                 &m(&[
@@ -256,7 +246,18 @@ impl SimVehicleNode {
                     ("COUNTER", c),
                 ]),
             )?,
+            encode_counted(
+                &self.dbc,
+                "DBW_STATUS",
+                &m(&[
+                    ("DBW_READY", 1.0),
+                    ("ENGAGED", if self.engaged { 1.0 } else { 0.0 }),
+                    ("OVERRIDE_BRAKE", if override_now { 1.0 } else { 0.0 }),
+                    ("COUNTER", c),
+                ]),
+            )?,
         ];
+        // DBW_STATUS comes last: in lock-step co-simulation it closes the step.
         self.counter = (self.counter + 1) % 16;
         Ok(frames)
     }
