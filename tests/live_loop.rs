@@ -3,15 +3,15 @@
 //! host's scheduling stalls of 60-80 ms would otherwise trip the 60 ms watchdog).
 
 use std::thread;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use drivetune::can::Dbc;
-use drivetune::can::transport::{CanTransport, InProcessLink, in_process_pair};
+use drivetune::can::transport::in_process_pair;
 use drivetune::control::ControllerConfig;
 use drivetune::policy::{Envelope, Ranges};
 use drivetune::sim::{Scenario, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
 use drivetune::vehicle::{
-    LiveLoop, LiveReport, LoopEnd, Pacing, SafetyLayer, SafetyLimits, SimVehicleNode,
+    LiveLoop, LiveReport, LoopEnd, Pacing, SafetyLayer, SafetyLimits, SimVehicleNode, run_lockstep,
 };
 
 // Lock-step co-simulation paces the loop; the wall period only matters in real time.
@@ -21,56 +21,6 @@ struct NodeRun {
     max_lateral_error: f64,
     time: f64,
     engaged_at_end: bool,
-}
-
-/// The node's side of the lock-step co-simulation: each step waits for the
-/// loop's commands of the tick (STEER_CMD is the last of them), then advances
-/// the car and answers with the feedback frames.
-fn run_node(
-    mut node: SimVehicleNode,
-    mut link: InProcessLink,
-    silent_after: Option<f64>,
-) -> NodeRun {
-    let steer_cmd = Dbc::shipped().unwrap().message("STEER_CMD").unwrap().id;
-    let done = |node: &SimVehicleNode| NodeRun {
-        max_lateral_error: node.max_lateral_error,
-        time: node.time(),
-        engaged_at_end: node.engaged(),
-    };
-    loop {
-        let patience = if node.engaged() {
-            Duration::from_secs(2)
-        } else {
-            Duration::from_millis(5)
-        };
-        let until = Instant::now() + patience;
-        loop {
-            match link.recv(until.saturating_duration_since(Instant::now())) {
-                Ok(Some(f)) => {
-                    node.handle(&f);
-                    if f.id == steer_cmd {
-                        break;
-                    }
-                }
-                Ok(None) => break,
-                Err(_) => return done(&node),
-            }
-            if Instant::now() >= until {
-                break;
-            }
-        }
-        let frames = node.step(0.02).unwrap();
-        if silent_after.is_none_or(|t| node.time() < t) {
-            for f in &frames {
-                if link.send(f).is_err() {
-                    return done(&node);
-                }
-            }
-        }
-        if node.finished() {
-            return done(&node);
-        }
-    }
 }
 
 fn drive(
@@ -87,7 +37,15 @@ fn drive(
     if let Some(t) = override_at {
         node.override_at(t);
     }
-    let node_thread = thread::spawn(move || run_node(node, node_end, silent_after));
+    let node_thread = thread::spawn(move || {
+        let mut link = node_end;
+        let node = run_lockstep(node, &mut link, silent_after);
+        NodeRun {
+            max_lateral_error: node.max_lateral_error,
+            time: node.time(),
+            engaged_at_end: node.engaged(),
+        }
+    });
     let (_tx, rx) = tokio::sync::watch::channel(Ranges::shipped().unwrap().default_matrix());
     let safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped().unwrap());
     let live = LiveLoop::new(

@@ -4,12 +4,16 @@
 
 use std::collections::BTreeMap;
 
+use std::time::{Duration, Instant};
+
 use super::safety::encode_counted;
 use super::{FrameCheck, RxChecker};
+use crate::can::transport::CanTransport;
 use crate::can::{CanFrame, Dbc, DbcError};
 use crate::sim::{
     Actuators, LeadVehicle, Rng, Scenario, VehicleParams, VehicleSim, VehicleState, WeatherEffects,
 };
+use crate::sim::{Sample, TripEnd, TripLog};
 
 pub struct SimVehicleNode {
     dbc: Dbc,
@@ -32,6 +36,8 @@ pub struct SimVehicleNode {
     pub s: f64,
     /// Ground-truth lateral error of the rear axle from the reference path, m.
     pub max_lateral_error: f64,
+    /// Ground truth per step, for the same metrics as `eval drive`.
+    pub samples: Vec<Sample>,
 }
 
 impl SimVehicleNode {
@@ -74,6 +80,34 @@ impl SimVehicleNode {
             hint: 0,
             s: 0.0,
             max_lateral_error: 0.0,
+            samples: Vec::new(),
+        }
+    }
+
+    /// The trip so far as a log the evaluation's metric functions read.
+    pub fn trip_log(
+        &self,
+        matrix: crate::policy::ActionMatrix,
+        weather: crate::sim::Weather,
+    ) -> TripLog {
+        let end = if self.s >= self.scenario.road.length() - 0.5 {
+            TripEnd::Completed
+        } else {
+            TripEnd::Timeout
+        };
+        TripLog {
+            scenario: self.scenario.name.clone(),
+            weather,
+            matrix,
+            period_s: self
+                .samples
+                .windows(2)
+                .next()
+                .map_or(0.02, |w| w[1].t - w[0].t),
+            samples: self.samples.clone(),
+            end,
+            mpc_failures: 0,
+            mpc_solve_time_max: std::time::Duration::ZERO,
         }
     }
 
@@ -142,12 +176,15 @@ impl SimVehicleNode {
                 steer: self.car.state.steer,
             }
         };
-        self.car.command(cmd);
-        self.car.advance(dt);
-        if let Some(l) = self.lead.as_mut() {
-            l.step(dt);
+        // dt = 0 publishes the current state without running scenario time.
+        if dt > 0.0 {
+            self.car.command(cmd);
+            self.car.advance(dt);
+            if let Some(l) = self.lead.as_mut() {
+                l.step(dt);
+            }
+            self.time += dt;
         }
-        self.time += dt;
         let st = self.car.state;
         let lr = self.params.cg_to_rear_m();
         let (rx, ry) = (st.x - lr * st.psi.cos(), st.y - lr * st.psi.sin());
@@ -156,6 +193,32 @@ impl SimVehicleNode {
         self.hint = on_road.index;
         self.s = on_road.s;
         self.max_lateral_error = self.max_lateral_error.max(on_ref.e_y.abs());
+        let truth_gap = self.lead.as_ref().and_then(|l| {
+            let gap = l.s - (on_road.s + lr) - self.params.length_m;
+            let lat = l.spec.lane as f64 * self.scenario.lane_width_m;
+            ((on_road.e_y - lat).abs() < self.params.width_m + 0.3 && gap > -self.params.length_m)
+                .then_some((gap, st.vx - l.speed))
+        });
+        let (sin_e, cos_e) = on_road.e_psi.sin_cos();
+        if dt > 0.0 {
+            self.samples.push(Sample {
+                t: self.time,
+                s: on_road.s,
+                vx: st.vx,
+                vy: st.vy,
+                v_lateral: st.vx * sin_e + (st.vy - lr * st.r) * cos_e,
+                ax: st.ax,
+                ay: st.ay,
+                steer: st.steer,
+                accel_cmd: cmd.accel,
+                steer_cmd: cmd.steer,
+                v_ref: 0.0,
+                e_y: on_ref.e_y,
+                road_lateral: on_road.e_y,
+                lead_gap: truth_gap.map(|g| g.0),
+                closing_speed: truth_gap.map(|g| g.1),
+            });
+        }
         let fx = self.effects;
         let n = |rng: &mut Rng, sigma: f64| rng.normal() * sigma;
         let slip = if st.vx > 0.5 {
@@ -260,6 +323,58 @@ impl SimVehicleNode {
         // DBW_STATUS comes last: in lock-step co-simulation it closes the step.
         self.counter = (self.counter + 1) % 16;
         Ok(frames)
+    }
+}
+
+/// Runs the node against a link in lock-step with a `LiveLoop` in
+/// `Pacing::Lockstep`: each step waits for the loop's commands of the tick
+/// (STEER_CMD is the last of them), then advances the car and answers with
+/// the feedback. Until the loop engages, scenario time does not run. The node
+/// goes silent (keeps driving, sends nothing) from `silent_after` seconds;
+/// it returns when the route is done or the link closes.
+pub fn run_lockstep(
+    mut node: SimVehicleNode,
+    link: &mut dyn CanTransport,
+    silent_after: Option<f64>,
+) -> SimVehicleNode {
+    let steer_cmd = node.dbc.message("STEER_CMD").map_or(u32::MAX, |m| m.id);
+    loop {
+        let engaged = node.engaged();
+        let patience = if engaged {
+            Duration::from_secs(2)
+        } else {
+            Duration::from_millis(5)
+        };
+        let until = Instant::now() + patience;
+        loop {
+            match link.recv(until.saturating_duration_since(Instant::now())) {
+                Ok(Some(f)) => {
+                    node.handle(&f);
+                    if f.id == steer_cmd {
+                        break;
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => return node,
+            }
+            if Instant::now() >= until {
+                break;
+            }
+        }
+        let dt = if engaged || node.engaged() { 0.02 } else { 0.0 };
+        let Ok(frames) = node.step(dt) else {
+            return node;
+        };
+        if silent_after.is_none_or(|t| node.time() < t) {
+            for f in &frames {
+                if link.send(f).is_err() {
+                    return node;
+                }
+            }
+        }
+        if node.finished() {
+            return node;
+        }
     }
 }
 
