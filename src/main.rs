@@ -59,6 +59,55 @@ enum Command {
     /// CAN frames through the drive-by-wire DBC.
     #[command(subcommand)]
     Can(CanCommand),
+    /// Headless trip: engage, drive the scenario's route over a CAN link, print the metrics, write the candump log.
+    Drive(DriveTripArgs),
+    /// Simulators.
+    #[command(subcommand)]
+    Sim(SimCommand),
+}
+
+#[derive(Args)]
+struct DriveTripArgs {
+    /// CAN link: udp:HOST:PORT (a `drivetune sim vehicle` elsewhere) or socketcan:IFACE. Default: --sim.
+    #[arg(long)]
+    can: Option<String>,
+    /// Drive the built-in simulated vehicle over an in-process CAN bus (the default).
+    #[arg(long)]
+    sim: bool,
+    #[arg(long, default_value = "left_turn")]
+    scenario: String,
+    #[arg(long, default_value = "sunny")]
+    weather: String,
+    /// The action matrix kp,ki,kd,w_lat,w_heading,w_steer (default: the baseline).
+    #[arg(long)]
+    matrix: Option<String>,
+    /// Pace ticks by the simulator's steps instead of the wall clock (co-simulation).
+    #[arg(long)]
+    lockstep: bool,
+    /// Where the candump log goes (default: <data dir>/trips/<scenario>-<unix time>.log).
+    #[arg(long)]
+    log: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum SimCommand {
+    /// The simulated vehicle as a CAN node: consumes commands, publishes feedback.
+    Vehicle {
+        /// Where to listen, e.g. udp-listen:127.0.0.1:47000.
+        #[arg(long)]
+        can: String,
+        #[arg(long, default_value = "left_turn")]
+        scenario: String,
+        #[arg(long, default_value = "sunny")]
+        weather: String,
+        /// Inject a driver brake-pedal override at this time, s.
+        #[arg(long)]
+        override_at: Option<f64>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
 }
 
 #[derive(Subcommand)]
@@ -207,6 +256,14 @@ fn main() -> Result<()> {
         Some(Command::Ask(args)) => ask(args),
         Some(Command::Scene(cmd)) => scene(cmd),
         Some(Command::Can(cmd)) => can(cmd),
+        Some(Command::Drive(args)) => drive_trip(args, &dir),
+        Some(Command::Sim(SimCommand::Vehicle {
+            can,
+            scenario,
+            weather,
+            override_at,
+            seed,
+        })) => sim_vehicle(&can, &scenario, &weather, override_at, seed),
     }
 }
 
@@ -643,6 +700,144 @@ fn can(cmd: CanCommand) -> Result<()> {
                 bail!("{failed} line(s) could not be encoded");
             }
         }
+    }
+    Ok(())
+}
+
+fn sim_vehicle(
+    link: &str,
+    scenario: &str,
+    weather: &str,
+    override_at: Option<f64>,
+    seed: u64,
+) -> Result<()> {
+    use drivetune::can::transport::{LinkSpec, open};
+    let spec: LinkSpec = link.parse()?;
+    let mut link = open(&spec)?;
+    let w = parse_weather(weather)?;
+    let mut node = drivetune::vehicle::SimVehicleNode::new(
+        drivetune::can::Dbc::shipped()?,
+        Scenario::by_name(scenario)?,
+        drivetune::sim::WeatherTable::shipped()?.get(w),
+        drivetune::sim::VehicleParams::shipped()?,
+        seed,
+    );
+    if let Some(t) = override_at {
+        node.override_at(t);
+    }
+    eprintln!(
+        "simulated vehicle on {} ({scenario}, {w}); waiting for a controller",
+        link.describe()
+    );
+    let node = drivetune::vehicle::run_lockstep(node, link.as_mut(), None);
+    let m =
+        drivetune::eval::trip_metrics(&node.trip_log(ActionMatrix::from_fn(|_| f64::NAN), w), None);
+    outln!(
+        "{}",
+        serde_json::json!({"time_s": node.time(), "metrics": m})
+    );
+    Ok(())
+}
+
+fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
+    use drivetune::can::transport::{LinkSpec, in_process_pair, open};
+    use drivetune::vehicle::{
+        LiveLoop, Pacing, SafetyLayer, SafetyLimits, SimVehicleNode, run_lockstep,
+    };
+    let ctx = DriveContext::shipped()?;
+    let scenario = Scenario::by_name(&args.scenario)?;
+    let w = parse_weather(&args.weather)?;
+    let matrix = match &args.matrix {
+        Some(m) => {
+            ctx.envelope
+                .apply(
+                    &ctx.envelope.ranges().default_matrix(),
+                    &m.parse::<ActionMatrix>()?,
+                )
+                .matrix
+        }
+        None => ctx.envelope.ranges().default_matrix(),
+    };
+    let dbc = drivetune::can::Dbc::shipped()?;
+    let (_tx, rx) = tokio::sync::watch::channel(matrix);
+    let mut node_thread = None;
+    let link: Box<dyn drivetune::can::transport::CanTransport> = match (&args.can, args.sim) {
+        (Some(spec), false) => open(&spec.parse::<LinkSpec>()?)?,
+        (Some(_), true) => bail!("give either --sim or --can, not both"),
+        (None, _) => {
+            let (car, mut vehicle) = in_process_pair();
+            let node = SimVehicleNode::new(
+                dbc.clone(),
+                scenario.clone(),
+                ctx.weather.get(w),
+                ctx.vehicle.clone(),
+                1,
+            );
+            node_thread = Some(std::thread::spawn(move || {
+                run_lockstep(node, &mut vehicle, None)
+            }));
+            Box::new(car)
+        }
+    };
+    let pacing = if args.lockstep || node_thread.is_some() {
+        Pacing::Lockstep {
+            timeout: std::time::Duration::from_millis(500),
+        }
+    } else {
+        Pacing::RealTime
+    };
+    let safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped()?);
+    let mut live = LiveLoop::new(
+        link,
+        dbc,
+        safety,
+        &ctx.controller,
+        ctx.envelope.clone(),
+        scenario.clone(),
+        ctx.vehicle.clone(),
+        rx,
+        1.0,
+    )
+    .with_pacing(pacing);
+    let max_ticks = (scenario.max_time_s / ctx.controller.control_period_s) as u64 + 500;
+    let report = live.run(max_ticks);
+    drop(live);
+    let metrics = match node_thread.map(|h| h.join()) {
+        Some(Ok(node)) => Some(drivetune::eval::trip_metrics(
+            &node.trip_log(matrix, w),
+            None,
+        )),
+        Some(Err(_)) => bail!("the simulated vehicle thread failed"),
+        None => None,
+    };
+    let log_path = match &args.log {
+        Some(p) => p.clone(),
+        None => {
+            let secs = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            data_dir
+                .join("trips")
+                .join(format!("{}-{secs}.log", scenario.name))
+        }
+    };
+    if let Some(parent) = log_path.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    std::fs::write(&log_path, report.candump.join("\n") + "\n")
+        .with_context(|| format!("cannot write {}", log_path.display()))?;
+    let summary = serde_json::json!({
+        "end": report.end, "ticks": report.ticks, "takeovers": report.takeovers,
+        "watchdog_periods": report.watchdog_periods, "dropped_frames": report.dropped_frames,
+        "frames_sent": report.frames_sent, "frames_received": report.frames_received,
+        "period_jitter_p99_ms": report.period_jitter_p99_ms, "compute_p99_ms": report.compute_p99_ms,
+        "metrics": metrics, "candump_log": log_path.display().to_string(),
+    });
+    if args.json {
+        outln!("{summary}");
+    } else {
+        outln!("{}", serde_json::to_string_pretty(&summary)?);
     }
     Ok(())
 }

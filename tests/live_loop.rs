@@ -138,3 +138,104 @@ fn lost_feedback_stops_the_car_within_three_periods() {
         report.watchdog_periods
     );
 }
+
+#[test]
+fn a_trip_over_udp_with_the_simulator_in_another_process_matches_in_process() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let bin = env!("CARGO_BIN_EXE_drivetune");
+    let data = tempfile::tempdir().unwrap();
+    for scenario in Scenario::NAMES {
+        let mut sim = Command::new(bin)
+            .args(["--data-dir"])
+            .arg(data.path())
+            .args([
+                "sim",
+                "vehicle",
+                "--can",
+                "udp-listen:127.0.0.1:0",
+                "--scenario",
+                scenario,
+                "--seed",
+                "42",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut first = String::new();
+        BufReader::new(sim.stderr.take().unwrap())
+            .read_line(&mut first)
+            .unwrap();
+        let addr = first
+            .split("udp-listen:")
+            .nth(1)
+            .unwrap()
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .to_string();
+        let log = data.path().join(format!("{scenario}.log"));
+        let out = Command::new(bin)
+            .args(["--data-dir"])
+            .arg(data.path())
+            .args([
+                "drive",
+                "--can",
+                &format!("udp:{addr}"),
+                "--scenario",
+                scenario,
+                "--lockstep",
+                "--json",
+                "--log",
+            ])
+            .arg(&log)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(report["end"], "route_done", "{scenario}: {report}");
+        let sim_out = sim.wait_with_output().unwrap();
+        let sim_json: serde_json::Value = serde_json::from_slice(&sim_out.stdout).unwrap();
+        let over_udp = &sim_json["metrics"];
+        // The same trip in-process.
+        let sc = Scenario::by_name(scenario).unwrap();
+        let vp = VehicleParams::shipped().unwrap();
+        let cfg = ControllerConfig::shipped().unwrap();
+        let log_in = run_trip(&TripSetup {
+            scenario: &sc,
+            weather: Weather::Sunny,
+            effects: WeatherTable::shipped().unwrap().get(Weather::Sunny),
+            matrix: Ranges::shipped().unwrap().default_matrix(),
+            vehicle: &vp,
+            controller: &cfg,
+            seed: 42,
+        });
+        let m = drivetune::eval::trip_metrics(&log_in, None);
+        // Relative tolerance, with an absolute floor for values near zero
+        // (a 1 cm lateral error on a straight road is sensor noise).
+        let close = |name: &str, ours: f64, rel: f64, floor: f64| {
+            let theirs = over_udp[name].as_f64().unwrap();
+            eprintln!("{scenario} {name}: udp {theirs:.4} in-process {ours:.4}");
+            assert!(
+                (theirs - ours).abs() <= (rel * ours.abs()).max(floor),
+                "{scenario} {name}: {theirs} vs {ours}"
+            );
+        };
+        close("trip_time", m.trip_time, 0.02, 0.0);
+        close("max_lateral_error", m.max_lateral_error, 0.10, 0.02);
+        close("sv_x", m.sv_x, 0.05, 0.01);
+        close("mean_abs_ay", m.mean_abs_ay, 0.05, 0.02);
+        if let Some(ttc) = m.min_ttc {
+            close("min_ttc", ttc, 0.05, 0.0);
+        }
+        assert!(
+            std::fs::metadata(&log).unwrap().len() > 1000,
+            "candump log written"
+        );
+    }
+}

@@ -279,6 +279,9 @@ impl LiveLoop {
             let matrix = *self.matrix.borrow();
 
             if !self.safety.engaged() {
+                if let Ok(f) = self.safety.heartbeat() {
+                    self.send(&[f], t, &mut report);
+                }
                 self.safety.on_status(fb.ready, fb.steer);
                 if fb.ready && fb.have_pose {
                     match self.safety.engage() {

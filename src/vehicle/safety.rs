@@ -158,6 +158,14 @@ impl SafetyLayer {
         Ok(f)
     }
 
+    /// While not engaged the controller still says it is alive (ENABLE_REQ and
+    /// DISABLE_REQ both 0), so the DBW node and a UDP peer learn of it.
+    pub fn heartbeat(&mut self) -> Result<CanFrame, SafetyError> {
+        let f = self.frame("DBW_ENABLE", BTreeMap::new())?;
+        self.counter = (self.counter + 1) % 16;
+        Ok(f)
+    }
+
     /// Disengages (takeover, fault, stop): always allowed.
     pub fn disengage(&mut self) -> Result<CanFrame, SafetyError> {
         self.engaged = false;

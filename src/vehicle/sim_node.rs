@@ -354,6 +354,9 @@ pub fn run_lockstep(
                         break;
                     }
                 }
+                // Engaged and no commands within the patience: the controller
+                // is gone (a real DBW node's command timeout); the trip is over.
+                Ok(None) if engaged => return node,
                 Ok(None) => break,
                 Err(_) => return node,
             }
