@@ -23,6 +23,23 @@ struct NodeRun {
     engaged_at_end: bool,
 }
 
+/// The same trip in-process (baseline matrix, sunny, seed 42), for comparison.
+fn in_process(scenario: &str) -> drivetune::eval::TripMetrics {
+    let sc = Scenario::by_name(scenario).unwrap();
+    let vp = VehicleParams::shipped().unwrap();
+    let cfg = ControllerConfig::shipped().unwrap();
+    let log = run_trip(&TripSetup {
+        scenario: &sc,
+        weather: Weather::Sunny,
+        effects: WeatherTable::shipped().unwrap().get(Weather::Sunny),
+        matrix: Ranges::shipped().unwrap().default_matrix(),
+        vehicle: &vp,
+        controller: &cfg,
+        seed: 42,
+    });
+    drivetune::eval::trip_metrics(&log, None)
+}
+
 fn drive(
     scenario: &str,
     override_at: Option<f64>,
@@ -83,19 +100,7 @@ fn left_turn_over_can_matches_the_in_process_simulation() {
         "{:?}",
         report.dropped_frames
     );
-    let sc = Scenario::by_name("left_turn").unwrap();
-    let vp = VehicleParams::shipped().unwrap();
-    let cfg = ControllerConfig::shipped().unwrap();
-    let log = run_trip(&TripSetup {
-        scenario: &sc,
-        weather: Weather::Sunny,
-        effects: WeatherTable::shipped().unwrap().get(Weather::Sunny),
-        matrix: Ranges::shipped().unwrap().default_matrix(),
-        vehicle: &vp,
-        controller: &cfg,
-        seed: 42,
-    });
-    let reference = drivetune::eval::trip_metrics(&log, None);
+    let reference = in_process("left_turn");
     eprintln!(
         "over CAN: lateral error {:.3} m, time {:.2} s; in-process: {:.3} m, {:.2} s; jitter p99 {:.3} ms, compute p99 {:.3} ms",
         node.max_lateral_error,
@@ -203,19 +208,7 @@ fn a_trip_over_udp_with_the_simulator_in_another_process_matches_in_process() {
         let sim_json: serde_json::Value = serde_json::from_slice(&sim_out.stdout).unwrap();
         let over_udp = &sim_json["metrics"];
         // The same trip in-process.
-        let sc = Scenario::by_name(scenario).unwrap();
-        let vp = VehicleParams::shipped().unwrap();
-        let cfg = ControllerConfig::shipped().unwrap();
-        let log_in = run_trip(&TripSetup {
-            scenario: &sc,
-            weather: Weather::Sunny,
-            effects: WeatherTable::shipped().unwrap().get(Weather::Sunny),
-            matrix: Ranges::shipped().unwrap().default_matrix(),
-            vehicle: &vp,
-            controller: &cfg,
-            seed: 42,
-        });
-        let m = drivetune::eval::trip_metrics(&log_in, None);
+        let m = in_process(scenario);
         // Relative tolerance, with an absolute floor for values near zero
         // (a 1 cm lateral error on a straight road is sensor noise).
         let close = |name: &str, ours: f64, rel: f64, floor: f64| {

@@ -159,6 +159,19 @@ impl Scenario {
         lane_offset(s, &self.lane_changes, self.lane_width_m)
     }
 
+    /// Where the car starts: rear axle at the beginning of the route, on the
+    /// reference path, at the scenario's initial speed.
+    pub fn initial_state(&self, vehicle: &super::VehicleParams) -> super::VehicleState {
+        let start = self.reference.at(vehicle.cg_to_rear_m());
+        super::VehicleState {
+            x: start.x,
+            y: start.y,
+            psi: start.psi,
+            vx: self.initial_speed_mps,
+            ..Default::default()
+        }
+    }
+
     /// Lateral limits of the paved road relative to the lane-0 centre.
     pub fn road_edges(&self) -> (f64, f64) {
         (

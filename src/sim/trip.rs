@@ -79,16 +79,7 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
     let vp = setup.vehicle;
     let fx = setup.effects;
     let mut rng = Rng::new(setup.seed);
-    // The rear axle starts at the beginning of the route.
-    let start = sc.reference.at(vp.cg_to_rear_m());
-    let initial = VehicleState {
-        x: start.x,
-        y: start.y,
-        psi: start.psi,
-        vx: sc.initial_speed_mps,
-        ..Default::default()
-    };
-    let mut car = VehicleSim::new(vp.clone(), initial, fx.friction);
+    let mut car = VehicleSim::new(vp.clone(), sc.initial_state(vp), fx.friction);
     let mut ctrl = MotionController::new(
         setup.controller,
         vp.wheelbase_m,

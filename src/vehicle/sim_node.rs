@@ -49,14 +49,7 @@ impl SimVehicleNode {
         seed: u64,
     ) -> SimVehicleNode {
         let lr = params.cg_to_rear_m();
-        let start = scenario.reference.at(lr);
-        let initial = VehicleState {
-            x: start.x,
-            y: start.y,
-            psi: start.psi,
-            vx: scenario.initial_speed_mps,
-            ..Default::default()
-        };
+        let initial = scenario.initial_state(&params);
         let lead = scenario
             .lead
             .as_ref()
