@@ -2,31 +2,21 @@
 
 mod common;
 
-use common::drivetune;
+use common::{drivetune, json_output};
 
 #[test]
 fn eval_drive_json_is_one_object_with_the_table() {
-    let out = drivetune("cli")
-        .args([
-            "eval",
-            "drive",
-            "--policy",
-            "baseline",
-            "--scenario",
-            "left_turn",
-            "--weather",
-            "sunny,snow",
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value =
-        serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+    let v = json_output(drivetune("cli").args([
+        "eval",
+        "drive",
+        "--policy",
+        "baseline",
+        "--scenario",
+        "left_turn",
+        "--weather",
+        "sunny,snow",
+        "--json",
+    ]));
     assert_eq!(v["policy"], "baseline");
     assert_eq!(v["trips"].as_array().unwrap().len(), 2);
     assert_eq!(v["rows"][0]["scenario"], "left_turn");

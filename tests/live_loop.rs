@@ -2,9 +2,12 @@
 //! end (in-process bus, node in its own thread, lock-step co-simulation: the
 //! host's scheduling stalls of 60-80 ms would otherwise trip the 60 ms watchdog).
 
+mod common;
+
 use std::thread;
 use std::time::Duration;
 
+use common::json_output;
 use drivetune::can::Dbc;
 use drivetune::can::transport::in_process_pair;
 use drivetune::control::ControllerConfig;
@@ -181,28 +184,22 @@ fn a_trip_over_udp_with_the_simulator_in_another_process_matches_in_process() {
             .unwrap()
             .to_string();
         let log = data.path().join(format!("{scenario}.log"));
-        let out = Command::new(bin)
-            .args(["--data-dir"])
-            .arg(data.path())
-            .args([
-                "drive",
-                "--can",
-                &format!("udp:{addr}"),
-                "--scenario",
-                scenario,
-                "--lockstep",
-                "--json",
-                "--log",
-            ])
-            .arg(&log)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let report = json_output(
+            Command::new(bin)
+                .args(["--data-dir"])
+                .arg(data.path())
+                .args([
+                    "drive",
+                    "--can",
+                    &format!("udp:{addr}"),
+                    "--scenario",
+                    scenario,
+                    "--lockstep",
+                    "--json",
+                    "--log",
+                ])
+                .arg(&log),
         );
-        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(report["end"], "route_done", "{scenario}: {report}");
         let sim_out = sim.wait_with_output().unwrap();
         let sim_json: serde_json::Value = serde_json::from_slice(&sim_out.stdout).unwrap();

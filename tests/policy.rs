@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::drivetune;
+use common::{drivetune, json_output};
 
 use drivetune::eval::{
     DriveContext, DrivePolicy, FrameSet, ModelPolicy, more_conservative, nearest_style,
@@ -86,18 +86,7 @@ fn builtin_is_more_conservative_in_adverse_weather() {
 }
 
 fn ask_json(args: &[&str]) -> serde_json::Value {
-    let out = drivetune("policy")
-        .arg("ask")
-        .args(args)
-        .arg("--json")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    json_output(drivetune("policy").arg("ask").args(args).arg("--json"))
 }
 
 #[test]

@@ -1,4 +1,5 @@
-//! Helpers shared by the whole-flow tests.
+//! Helpers shared by the whole-flow tests (each test binary uses some of them).
+#![allow(dead_code)]
 
 use std::process::Command;
 
@@ -9,4 +10,15 @@ pub fn drivetune(tag: &str) -> Command {
     let dir = std::env::temp_dir().join(format!("drivetune-{tag}-test-{}", std::process::id()));
     c.arg("--data-dir").arg(dir);
     c
+}
+
+/// Runs a command that must succeed and print one JSON object.
+pub fn json_output(cmd: &mut Command) -> serde_json::Value {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
 }
