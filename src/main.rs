@@ -94,6 +94,10 @@ struct DriveTripArgs {
 #[derive(Subcommand)]
 enum SimCommand {
     /// The simulated vehicle as a CAN node: consumes commands, publishes feedback.
+    ///
+    /// On demand, standard input takes one command a line: `override brake`,
+    /// `override accel`, `override steer` (the driver takes that control) or
+    /// `release` (the driver lets go).
     Vehicle {
         /// Where to listen, e.g. udp-listen:127.0.0.1:47000.
         #[arg(long)]
@@ -107,6 +111,13 @@ enum SimCommand {
         override_at: Option<f64>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Step no faster than the wall clock (50 Hz), as a real car would.
+        #[arg(long)]
+        real_time: bool,
+        /// Also send a bad-checksum, a stale-counter, a wrong-length and an
+        /// unknown-ID frame with every step (fault injection).
+        #[arg(long)]
+        inject_faults: bool,
     },
 }
 
@@ -126,6 +137,19 @@ enum CanCommand {
         /// Interface name written into the candump lines.
         #[arg(long, default_value = "can0")]
         interface: String,
+    },
+    /// Play a candump log (LOG or standard input) onto a CAN link with its recorded timing.
+    Replay {
+        /// Where the frames go: udp:HOST:PORT or socketcan:IFACE.
+        #[arg(long)]
+        can: String,
+        /// Time scale: 1 = as recorded, 2 = twice as fast, 0 = as fast as the link takes them.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Only the frames logged on this interface.
+        #[arg(long)]
+        interface: Option<String>,
+        log: Option<PathBuf>,
     },
 }
 
@@ -263,7 +287,19 @@ fn main() -> Result<()> {
             weather,
             override_at,
             seed,
-        })) => sim_vehicle(&can, &scenario, &weather, override_at, seed),
+            real_time,
+            inject_faults,
+        })) => sim_vehicle(
+            &can,
+            &scenario,
+            &weather,
+            SimNodeFlags {
+                override_at,
+                seed,
+                real_time,
+                inject_faults,
+            },
+        ),
     }
 }
 
@@ -631,6 +667,15 @@ fn load_dbc(path: &Option<PathBuf>) -> Result<drivetune::can::Dbc> {
     })
 }
 
+fn log_or_stdin(log: &Option<PathBuf>) -> Result<Box<dyn std::io::BufRead>> {
+    Ok(match log {
+        Some(p) => Box::new(std::io::BufReader::new(
+            std::fs::File::open(p).with_context(|| format!("cannot open {}", p.display()))?,
+        )),
+        None => Box::new(std::io::stdin().lock()),
+    })
+}
+
 /// Every input line gives one output line: a decoded frame, or an error object
 /// naming the line, so nothing is silently dropped.
 fn can(cmd: CanCommand) -> Result<()> {
@@ -639,14 +684,7 @@ fn can(cmd: CanCommand) -> Result<()> {
     match cmd {
         CanCommand::Decode { dbc, log } => {
             let dbc = load_dbc(&dbc)?;
-            let input: Box<dyn BufRead> = match &log {
-                Some(p) => Box::new(std::io::BufReader::new(
-                    std::fs::File::open(p)
-                        .with_context(|| format!("cannot open {}", p.display()))?,
-                )),
-                None => Box::new(std::io::stdin().lock()),
-            };
-            for (n, line) in input.lines().enumerate() {
+            for (n, line) in log_or_stdin(&log)?.lines().enumerate() {
                 let line = line?;
                 if line.trim().is_empty() {
                     continue;
@@ -700,18 +738,46 @@ fn can(cmd: CanCommand) -> Result<()> {
                 bail!("{failed} line(s) could not be encoded");
             }
         }
+        CanCommand::Replay {
+            can,
+            speed,
+            interface,
+            log,
+        } => {
+            use drivetune::can::transport::{LinkSpec, open};
+            if !(speed >= 0.0 && speed.is_finite()) {
+                bail!("--speed must be a finite number >= 0, got {speed}");
+            }
+            let mut link = open(&can.parse::<LinkSpec>()?)?;
+            let stats = drivetune::can::replay(
+                log_or_stdin(&log)?,
+                link.as_mut(),
+                speed,
+                interface.as_deref(),
+            )?;
+            for (line, why) in &stats.skipped {
+                eprintln!("line {line} skipped: {why}");
+            }
+            writeln!(
+                out,
+                "{}",
+                serde_json::json!({"sent": stats.sent, "skipped": stats.skipped_total, "span_s": stats.span_s})
+            )?;
+        }
     }
     Ok(())
 }
 
-fn sim_vehicle(
-    link: &str,
-    scenario: &str,
-    weather: &str,
+struct SimNodeFlags {
     override_at: Option<f64>,
     seed: u64,
-) -> Result<()> {
+    real_time: bool,
+    inject_faults: bool,
+}
+
+fn sim_vehicle(link: &str, scenario: &str, weather: &str, flags: SimNodeFlags) -> Result<()> {
     use drivetune::can::transport::{LinkSpec, open};
+    use drivetune::vehicle::{NodeCommand, NodeRunOptions};
     let spec: LinkSpec = link.parse()?;
     let mut link = open(&spec)?;
     let w = parse_weather(weather)?;
@@ -720,21 +786,47 @@ fn sim_vehicle(
         Scenario::by_name(scenario)?,
         drivetune::sim::WeatherTable::shipped()?.get(w),
         drivetune::sim::VehicleParams::shipped()?,
-        seed,
+        flags.seed,
     );
-    if let Some(t) = override_at {
+    if let Some(t) = flags.override_at {
         node.override_at(t);
     }
+    if flags.inject_faults {
+        node.inject_faults();
+    }
+    // Overrides on demand: one command a line on standard input.
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::stdin().lock().lines().map_while(Result::ok) {
+            match line.parse::<NodeCommand>() {
+                Ok(cmd) => {
+                    if tx.send(cmd).is_err() {
+                        break;
+                    }
+                }
+                Err(e) => eprintln!("{e}"),
+            }
+        }
+    });
     eprintln!(
         "simulated vehicle on {} ({scenario}, {w}); waiting for a controller",
         link.describe()
     );
-    let node = drivetune::vehicle::run_lockstep(node, link.as_mut(), None);
+    let node = drivetune::vehicle::run_lockstep(
+        node,
+        link.as_mut(),
+        NodeRunOptions {
+            real_time: flags.real_time,
+            commands: Some(rx),
+            ..NodeRunOptions::default()
+        },
+    );
     let m =
         drivetune::eval::trip_metrics(&node.trip_log(ActionMatrix::from_fn(|_| f64::NAN), w), None);
     outln!(
         "{}",
-        serde_json::json!({"time_s": node.time(), "metrics": m})
+        serde_json::json!({"time_s": node.time(), "override_began_s": node.override_began, "metrics": m})
     );
     Ok(())
 }
@@ -774,7 +866,7 @@ fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
                 1,
             );
             node_thread = Some(std::thread::spawn(move || {
-                run_lockstep(node, &mut vehicle, None)
+                run_lockstep(node, &mut vehicle, Default::default())
             }));
             Box::new(car)
         }
@@ -829,7 +921,7 @@ fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
         .with_context(|| format!("cannot write {}", log_path.display()))?;
     let summary = serde_json::json!({
         "end": report.end, "ticks": report.ticks, "takeovers": report.takeovers,
-        "watchdog_periods": report.watchdog_periods, "dropped_frames": report.dropped_frames,
+        "watchdog_periods": report.watchdog_periods, "stop_commands": report.stop_commands, "dropped_frames": report.dropped_frames,
         "frames_sent": report.frames_sent, "frames_received": report.frames_received,
         "period_jitter_p99_ms": report.period_jitter_p99_ms, "compute_p99_ms": report.compute_p99_ms,
         "metrics": metrics, "candump_log": log_path.display().to_string(),

@@ -127,3 +127,40 @@ fn the_demo_runs_with_no_arguments_and_no_model_files() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn can_replay_plays_a_candump_log_onto_a_udp_link() {
+    use drivetune::can::transport::{CanTransport, UdpLink};
+    use std::time::Duration;
+    let mut listener = UdpLink::listen("127.0.0.1:0".parse().unwrap()).unwrap();
+    let addr = listener.local_addr().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("trip.log");
+    let mut text = String::new();
+    for i in 0..50u32 {
+        text.push_str(&format!(
+            "({:.6}) can0 {:03X}#{:02X}00\n",
+            5.0 + i as f64 * 0.002,
+            0x100 + i,
+            i
+        ));
+    }
+    text.push_str("this line is not a frame\n");
+    std::fs::write(&log, text).unwrap();
+    let out = json_output(
+        drivetune("replay")
+            .args(["can", "replay", "--speed", "0", "--can"])
+            .arg(format!("udp:{addr}"))
+            .arg(&log),
+    );
+    assert_eq!(out["sent"], 50, "{out}");
+    assert_eq!(out["skipped"], 1, "{out}");
+    let ids: Vec<u32> = std::iter::from_fn(|| listener.recv(Duration::from_millis(200)).unwrap())
+        .map(|f| f.id)
+        .collect();
+    assert_eq!(
+        ids,
+        (0..50).map(|i| 0x100 + i).collect::<Vec<_>>(),
+        "same frames, same order"
+    );
+}

@@ -4,17 +4,20 @@
 
 mod common;
 
+use std::io::{BufRead, BufReader, Write};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
 use std::thread;
 use std::time::Duration;
 
-use common::json_output;
 use drivetune::can::Dbc;
 use drivetune::can::transport::in_process_pair;
 use drivetune::control::ControllerConfig;
 use drivetune::policy::{Envelope, Ranges};
 use drivetune::sim::{Scenario, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
 use drivetune::vehicle::{
-    LiveLoop, LiveReport, LoopEnd, Pacing, SafetyLayer, SafetyLimits, SimVehicleNode, run_lockstep,
+    LiveLoop, LiveReport, LoopEnd, NodeRunOptions, Pacing, SafetyLayer, SafetyLimits,
+    SimVehicleNode, run_lockstep,
 };
 
 // Lock-step co-simulation paces the loop; the wall period only matters in real time.
@@ -59,7 +62,14 @@ fn drive(
     }
     let node_thread = thread::spawn(move || {
         let mut link = node_end;
-        let node = run_lockstep(node, &mut link, silent_after);
+        let node = run_lockstep(
+            node,
+            &mut link,
+            NodeRunOptions {
+                silent_after,
+                ..NodeRunOptions::default()
+            },
+        );
         NodeRun {
             max_lateral_error: node.max_lateral_error,
             time: node.time(),
@@ -147,62 +157,85 @@ fn lost_feedback_stops_the_car_within_three_periods() {
     );
 }
 
+/// `drivetune sim vehicle` in its own process on an ephemeral UDP port; its
+/// first line on standard error names the address.
+fn spawn_sim(data: &Path, scenario: &str, extra: &[&str]) -> (Child, String) {
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_drivetune"))
+        .args(["--data-dir"])
+        .arg(data)
+        .args([
+            "sim",
+            "vehicle",
+            "--can",
+            "udp-listen:127.0.0.1:0",
+            "--scenario",
+            scenario,
+            "--seed",
+            "42",
+        ])
+        .args(extra)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(sim.stderr.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    let addr = first
+        .split("udp-listen:")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .to_string();
+    (sim, addr)
+}
+
+/// `drivetune drive` against a simulator at `addr`, lock-step, in the background.
+fn spawn_drive(data: &Path, addr: &str, scenario: &str, log: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_drivetune"))
+        .args(["--data-dir"])
+        .arg(data)
+        .args([
+            "drive",
+            "--can",
+            &format!("udp:{addr}"),
+            "--scenario",
+            scenario,
+            "--lockstep",
+            "--json",
+            "--log",
+        ])
+        .arg(log)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn json_of(child: Child) -> serde_json::Value {
+    let out = child.wait_with_output().unwrap();
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{e}: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
 #[test]
 fn a_trip_over_udp_with_the_simulator_in_another_process_matches_in_process() {
-    use std::io::{BufRead, BufReader};
-    use std::process::{Command, Stdio};
-    let bin = env!("CARGO_BIN_EXE_drivetune");
     let data = tempfile::tempdir().unwrap();
     for scenario in Scenario::NAMES {
-        let mut sim = Command::new(bin)
-            .args(["--data-dir"])
-            .arg(data.path())
-            .args([
-                "sim",
-                "vehicle",
-                "--can",
-                "udp-listen:127.0.0.1:0",
-                "--scenario",
-                scenario,
-                "--seed",
-                "42",
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut first = String::new();
-        BufReader::new(sim.stderr.take().unwrap())
-            .read_line(&mut first)
-            .unwrap();
-        let addr = first
-            .split("udp-listen:")
-            .nth(1)
-            .unwrap()
-            .split_whitespace()
-            .next()
-            .unwrap()
-            .to_string();
+        let (sim, addr) = spawn_sim(data.path(), scenario, &[]);
         let log = data.path().join(format!("{scenario}.log"));
-        let report = json_output(
-            Command::new(bin)
-                .args(["--data-dir"])
-                .arg(data.path())
-                .args([
-                    "drive",
-                    "--can",
-                    &format!("udp:{addr}"),
-                    "--scenario",
-                    scenario,
-                    "--lockstep",
-                    "--json",
-                    "--log",
-                ])
-                .arg(&log),
-        );
+        let report = json_of(spawn_drive(data.path(), &addr, scenario, &log));
         assert_eq!(report["end"], "route_done", "{scenario}: {report}");
-        let sim_out = sim.wait_with_output().unwrap();
-        let sim_json: serde_json::Value = serde_json::from_slice(&sim_out.stdout).unwrap();
+        let sim_json = json_of(sim);
         let over_udp = &sim_json["metrics"];
         // The same trip in-process.
         let m = in_process(scenario);
@@ -228,4 +261,90 @@ fn a_trip_over_udp_with_the_simulator_in_another_process_matches_in_process() {
             "candump log written"
         );
     }
+}
+
+#[test]
+fn killing_the_simulator_process_mid_trip_stops_the_car_within_three_periods() {
+    let data = tempfile::tempdir().unwrap();
+    // The simulator keeps wall-clock time, so the trip is still under way
+    // when it dies.
+    let (mut sim, addr) = spawn_sim(data.path(), "acceleration", &["--real-time"]);
+    let log = data.path().join("killed.log");
+    let drive = spawn_drive(data.path(), &addr, "acceleration", &log);
+    thread::sleep(Duration::from_millis(1500));
+    sim.kill().unwrap(); // SIGKILL: no goodbye frame
+    sim.wait().unwrap();
+    let report = json_of(drive);
+    assert_eq!(report["end"], "watchdog_stop", "{report}");
+    let periods = report["watchdog_periods"].as_u64().unwrap();
+    assert!(periods <= 3, "{report}");
+    // After it, the loop ramps the command down to a firm, bounded stop and
+    // holds it, steering held: the last command in the trip's log brakes.
+    assert!(report["stop_commands"].as_u64().unwrap() > 10, "{report}");
+    let dbc = Dbc::shipped().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    let last = |message: &str, signal: &str| {
+        text.lines()
+            .rev()
+            .filter_map(|l| drivetune::can::parse_line(l).ok())
+            .find_map(|l| match dbc.decode(&l.frame) {
+                Ok((m, v)) if m.name == message => Some(v[signal]),
+                _ => None,
+            })
+            .unwrap()
+    };
+    assert_eq!(last("ACCEL_CMD", "ACCEL_CMD"), 0.0);
+    let decel = last("BRAKE_CMD", "BRAKE_DECEL_CMD");
+    assert!((decel - 2.5).abs() < 0.05, "stop deceleration {decel}");
+}
+
+#[test]
+fn an_override_asked_for_on_demand_disengages_within_one_tick() {
+    let data = tempfile::tempdir().unwrap();
+    let (mut sim, addr) = spawn_sim(data.path(), "left_turn", &["--real-time"]);
+    let log = data.path().join("override.log");
+    let drive = spawn_drive(data.path(), &addr, "left_turn", &log);
+    thread::sleep(Duration::from_millis(1500));
+    // The safety driver grabs the wheel.
+    writeln!(sim.stdin.take().unwrap(), "override steer").unwrap();
+    let report = json_of(drive);
+    assert_eq!(report["end"], "takeover", "{report}");
+    let takeover = &report["takeovers"][0];
+    assert_eq!(takeover["reason"], "driver steering", "{report}");
+    let sim_json = json_of(sim);
+    let began = sim_json["override_began_s"].as_f64().unwrap();
+    let seen = takeover["time_s"].as_f64().unwrap();
+    // Within one tick of the node's step that reported it (the ends keep their own clocks).
+    assert!(began > 0.5, "the override came mid-trip: {began}");
+    assert!(
+        (seen - began).abs() <= 0.06,
+        "override at {began} s, takeover at {seen} s"
+    );
+}
+
+#[test]
+fn bad_frames_are_dropped_and_counted_while_the_trip_goes_on() {
+    let data = tempfile::tempdir().unwrap();
+    let (sim, addr) = spawn_sim(data.path(), "left_turn", &["--inject-faults"]);
+    let log = data.path().join("faults.log");
+    let report = json_of(spawn_drive(data.path(), &addr, "left_turn", &log));
+    assert_eq!(report["end"], "route_done", "{report}");
+    let dropped = &report["dropped_frames"];
+    let ticks = report["ticks"].as_u64().unwrap();
+    for kind in ["BadChecksum", "StaleCounter", "WrongLength", "UnknownId"] {
+        let n = dropped[kind].as_u64().unwrap_or(0);
+        // One of each per simulator step: about one per tick.
+        assert!(
+            n + 10 >= ticks,
+            "{kind}: {n} dropped over {ticks} ticks: {report}"
+        );
+    }
+    let m = in_process("left_turn");
+    let sim_json = json_of(sim);
+    let t = sim_json["metrics"]["trip_time"].as_f64().unwrap();
+    assert!(
+        (t - m.trip_time).abs() / m.trip_time < 0.02,
+        "{t} vs {}",
+        m.trip_time
+    );
 }

@@ -4,7 +4,9 @@
 
 mod candump;
 mod dbc;
+mod replay;
 pub mod transport;
 
 pub use candump::{CandumpError, LoggedFrame, format_line, parse_line};
 pub use dbc::{CanFrame, Dbc, DbcError, MessageDef, SignalDef};
+pub use replay::{ReplayError, ReplayStats, replay};

@@ -21,6 +21,10 @@ use crate::sim::{Scenario, VehicleParams, wrap};
 pub const WATCHDOG_PERIODS: u64 = 3;
 /// Deceleration of the controlled stop, m/s^2 (our choice: firm, well inside the -5 limit).
 pub const STOP_DECEL: f64 = -2.5;
+/// The longest the loop keeps commanding a stop without feedback, s (our
+/// choice: a stop from 130 km/h at 2.5 m/s^2 takes 14.4 s; past that the DBW
+/// node's own command timeout has long taken over).
+const STOP_MAX_S: f64 = 15.0;
 
 /// How ticks are paced.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,6 +62,9 @@ pub struct LiveReport {
     pub watchdog_tick: Option<u64>,
     /// Ticks between the last valid feedback and the stop command.
     pub watchdog_periods: Option<u64>,
+    /// Stop commands sent after the watchdog fired (ramp at the jerk limit,
+    /// then hold until the last known speed would be zero).
+    pub stop_commands: u64,
     pub takeovers: Vec<Takeover>,
     pub dropped_frames: BTreeMap<String, u64>,
     pub frames_sent: u64,
@@ -206,6 +213,33 @@ impl LiveLoop {
         }
     }
 
+    /// Without feedback: ramp the acceleration down to `STOP_DECEL` at the
+    /// safety layer's rate limit, steering held, and keep commanding it until
+    /// the last known speed would have reached zero. Nothing is read: there
+    /// is nobody to listen to.
+    fn controlled_stop(&mut self, speed: f64, steer: f64, t0: f64, report: &mut LiveReport) {
+        let dt = self.ctrl.period_s();
+        let rate = self.safety.limits().accel_rate_max.max(1e-3);
+        let ramp_s = (self.safety.last_accel() - STOP_DECEL).max(0.0) / rate;
+        let stop_s = (ramp_s + speed.max(0.0) / -STOP_DECEL).min(STOP_MAX_S);
+        let ticks = (stop_s / dt).ceil() as u64 + 1;
+        let start = Instant::now();
+        for i in 0..ticks {
+            if self.pacing == Pacing::RealTime {
+                let due = start + self.wall_period.mul_f64(i as f64);
+                std::thread::sleep(due.saturating_duration_since(Instant::now()));
+            }
+            match self.safety.commands(STOP_DECEL, steer, dt, true) {
+                Ok(frames) => self.send(&frames, t0 + i as f64 * dt, report),
+                Err(e) => {
+                    tracing::warn!("stop command refused: {e}");
+                    break;
+                }
+            }
+            report.stop_commands += 1;
+        }
+    }
+
     /// Drives until the route is done, a takeover, a watchdog stop or `max_ticks`.
     pub fn run(&mut self, max_ticks: u64) -> LiveReport {
         let mut report = LiveReport {
@@ -213,6 +247,7 @@ impl LiveLoop {
             ticks: 0,
             watchdog_tick: None,
             watchdog_periods: None,
+            stop_commands: 0,
             takeovers: vec![],
             dropped_frames: BTreeMap::new(),
             frames_sent: 0,
@@ -315,10 +350,7 @@ impl LiveLoop {
             if silent >= WATCHDOG_PERIODS {
                 report.watchdog_tick = Some(k);
                 report.watchdog_periods = Some(silent);
-                let steer = fb.steer;
-                if let Ok(frames) = self.safety.commands(STOP_DECEL, steer, dt, true) {
-                    self.send(&frames, t, &mut report);
-                }
+                self.controlled_stop(fb.speed, fb.steer, t, &mut report);
                 report.end = LoopEnd::WatchdogStop;
                 break;
             }

@@ -9,4 +9,4 @@ pub use live::{LiveLoop, LiveReport, LoopEnd, Pacing, Takeover};
 pub use safety::{
     FrameCheck, FrameFault, RxChecker, SafetyError, SafetyLayer, SafetyLimits, checksum,
 };
-pub use sim_node::{SimVehicleNode, run_lockstep};
+pub use sim_node::{NodeCommand, NodeRunOptions, OverrideKind, SimVehicleNode, run_lockstep};

@@ -118,6 +118,11 @@ impl SafetyLayer {
         &self.limits
     }
 
+    /// The acceleration last commanded (after the limits), m/s^2.
+    pub fn last_accel(&self) -> f64 {
+        self.last_accel
+    }
+
     pub fn engaged(&self) -> bool {
         self.engaged
     }

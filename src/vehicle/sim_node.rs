@@ -4,6 +4,7 @@
 
 use std::collections::BTreeMap;
 
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use super::safety::encode_counted;
@@ -14,6 +15,64 @@ use crate::sim::{
     Actuators, LeadVehicle, Rng, Scenario, VehicleParams, VehicleSim, VehicleState, WeatherEffects,
 };
 use crate::sim::{Sample, TripEnd, TripLog};
+
+/// Which control the driver takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OverrideKind {
+    Brake,
+    Accel,
+    Steer,
+}
+
+impl std::str::FromStr for OverrideKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim() {
+            "brake" => Ok(OverrideKind::Brake),
+            "accel" | "accelerator" => Ok(OverrideKind::Accel),
+            "steer" | "steering" => Ok(OverrideKind::Steer),
+            other => Err(format!(
+                "unknown override '{other}' (brake, accel or steer)"
+            )),
+        }
+    }
+}
+
+/// What can be asked of a running node from outside (a keyboard, a test, a
+/// simulated passenger): the driver takes a control, or lets go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NodeCommand {
+    Override(OverrideKind),
+    Release,
+}
+
+impl std::str::FromStr for NodeCommand {
+    type Err = String;
+    /// `override brake|accel|steer` or `release`.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let mut words = s.split_whitespace();
+        match (words.next(), words.next(), words.next()) {
+            (Some("release"), None, None) => Ok(NodeCommand::Release),
+            (Some("override"), Some(kind), None) => Ok(NodeCommand::Override(kind.parse()?)),
+            _ => Err(format!(
+                "unknown command '{}' (override brake|accel|steer, or release)",
+                s.trim()
+            )),
+        }
+    }
+}
+
+/// How `run_lockstep` runs the node.
+#[derive(Debug, Default)]
+pub struct NodeRunOptions {
+    /// Go silent (keep driving, send nothing) from this scenario time, s.
+    pub silent_after: Option<f64>,
+    /// Never step faster than the wall clock (a stand-in for a real car's
+    /// timing; lock-step alone runs as fast as both ends can).
+    pub real_time: bool,
+    /// Commands taken between steps.
+    pub commands: Option<mpsc::Receiver<NodeCommand>>,
+}
 
 pub struct SimVehicleNode {
     dbc: Dbc,
@@ -31,7 +90,13 @@ pub struct SimVehicleNode {
     counter: u8,
     time: f64,
     override_at: Option<f64>,
+    /// The control the driver has taken right now, if any.
+    pressed: Option<OverrideKind>,
+    /// Send one frame of every fault kind with each step (the loop must drop them).
+    inject_faults: bool,
     hint: usize,
+    /// Scenario time at which the driver first took a control, s.
+    pub override_began: Option<f64>,
     /// Road arc length of the rear axle, m.
     pub s: f64,
     /// Ground-truth lateral error of the rear axle from the reference path, m.
@@ -70,7 +135,10 @@ impl SimVehicleNode {
             counter: 0,
             time: 0.0,
             override_at: None,
+            pressed: None,
+            inject_faults: false,
             hint: 0,
+            override_began: None,
             s: 0.0,
             max_lateral_error: 0.0,
             samples: Vec::new(),
@@ -109,6 +177,23 @@ impl SimVehicleNode {
         self.override_at = Some(t);
     }
 
+    /// The driver takes a control now (on demand).
+    pub fn press(&mut self, kind: OverrideKind) {
+        self.pressed = Some(kind);
+    }
+
+    /// The driver lets go; a scripted override that has begun also ends.
+    pub fn release(&mut self) {
+        self.pressed = None;
+        self.override_at = None;
+    }
+
+    /// With each step, also send a frame with a bad checksum, a repeated
+    /// (stale) counter, a wrong length and an unknown ID.
+    pub fn inject_faults(&mut self) {
+        self.inject_faults = true;
+    }
+
     pub fn engaged(&self) -> bool {
         self.engaged
     }
@@ -127,8 +212,11 @@ impl SimVehicleNode {
         self.s >= self.scenario.road.length() + 2.0 || self.time >= self.scenario.max_time_s
     }
 
-    fn overriding(&self) -> bool {
-        self.override_at.is_some_and(|t| self.time >= t)
+    fn overriding(&self) -> Option<OverrideKind> {
+        self.pressed.or(self
+            .override_at
+            .is_some_and(|t| self.time >= t)
+            .then_some(OverrideKind::Brake))
     }
 
     /// Takes one received frame; bad ones are dropped (and counted by the checker).
@@ -144,7 +232,9 @@ impl SimVehicleNode {
         let get = |k: &str| v.get(k).copied().unwrap_or(0.0);
         match name {
             "DBW_ENABLE" if get("DISABLE_REQ") > 0.5 => self.engaged = false,
-            "DBW_ENABLE" if get("ENABLE_REQ") > 0.5 && !self.overriding() => self.engaged = true,
+            "DBW_ENABLE" if get("ENABLE_REQ") > 0.5 && self.overriding().is_none() => {
+                self.engaged = true
+            }
             "ACCEL_CMD" => self.accel = get("ACCEL_CMD"),
             "BRAKE_CMD" => self.brake = get("BRAKE_DECEL_CMD"),
             "STEER_CMD" => self.steer = get("STEER_ANGLE_CMD"),
@@ -154,7 +244,8 @@ impl SimVehicleNode {
 
     /// Advances the car by `dt` and returns the feedback frames of this period.
     pub fn step(&mut self, dt: f64) -> Result<Vec<CanFrame>, DbcError> {
-        if self.overriding() {
+        if self.overriding().is_some() {
+            self.override_began.get_or_insert(self.time);
             self.engaged = false;
         }
         // Disengaged, the driver has the car: here they brake gently and hold the wheel.
@@ -226,6 +317,7 @@ impl SimVehicleNode {
             (in_lane && gap > 0.0 && gap <= fx.visibility_m).then_some((gap, l.speed))
         });
         let override_now = self.overriding();
+        let flag = |k: OverrideKind| if override_now == Some(k) { 1.0 } else { 0.0 };
         let c = self.counter as f64;
         let m = |pairs: &[(&str, f64)]| {
             pairs
@@ -234,7 +326,7 @@ impl SimVehicleNode {
                 .collect::<BTreeMap<_, _>>()
         };
         let speed = (st.vx + n(&mut self.rng, fx.speed_noise_mps)).max(0.0);
-        let frames = vec![
+        let mut frames = vec![
             encode_counted(
                 &self.dbc,
                 "VEHICLE_SPEED",
@@ -264,7 +356,7 @@ impl SimVehicleNode {
                 "STEER_FEEDBACK",
                 &m(&[
                     ("STEER_ANGLE", st.steer),
-                    ("DRIVER_TORQUE", 0.0),
+                    ("DRIVER_TORQUE", 5.0 * flag(OverrideKind::Steer)),
                     ("COUNTER", c),
                 ]),
             )?,
@@ -308,30 +400,76 @@ impl SimVehicleNode {
                 &m(&[
                     ("DBW_READY", 1.0),
                     ("ENGAGED", if self.engaged { 1.0 } else { 0.0 }),
-                    ("OVERRIDE_BRAKE", if override_now { 1.0 } else { 0.0 }),
+                    ("OVERRIDE_BRAKE", flag(OverrideKind::Brake)),
+                    ("OVERRIDE_ACCEL", flag(OverrideKind::Accel)),
+                    ("OVERRIDE_STEER", flag(OverrideKind::Steer)),
                     ("COUNTER", c),
                 ]),
             )?,
         ];
+        if self.inject_faults {
+            let status = frames.pop();
+            let faulty = bad_frames(&frames);
+            frames.extend(faulty);
+            frames.extend(status);
+        }
         // DBW_STATUS comes last: in lock-step co-simulation it closes the step.
         self.counter = (self.counter + 1) % 16;
         Ok(frames)
     }
 }
 
+/// One frame of each fault kind, made from this step's good frames (which
+/// have already gone out, so a copy's counter is stale).
+fn bad_frames(good: &[CanFrame]) -> Vec<CanFrame> {
+    let mut out = Vec::new();
+    if let Some(speed) = good.first() {
+        let mut bad_sum = speed.clone();
+        bad_sum.data[0] ^= 0x01;
+        out.push(bad_sum);
+        let mut short = speed.clone();
+        short.data.pop();
+        out.push(short);
+    }
+    if let Some(imu) = good.get(2) {
+        out.push(imu.clone());
+    }
+    out.push(CanFrame {
+        id: 0x7AB,
+        extended: false,
+        data: vec![0xDE, 0xAD, 0xBE, 0xEF],
+    });
+    out
+}
+
 /// Runs the node against a link in lock-step with a `LiveLoop` in
 /// `Pacing::Lockstep`: each step waits for the loop's commands of the tick
 /// (STEER_CMD is the last of them), then advances the car and answers with
-/// the feedback. Until the loop engages, scenario time does not run. The node
-/// goes silent (keeps driving, sends nothing) from `silent_after` seconds;
-/// it returns when the route is done or the link closes.
+/// the feedback. Until the loop engages, scenario time does not run. It
+/// returns when the route is done, the controller has gone quiet or the link
+/// closes.
 pub fn run_lockstep(
     mut node: SimVehicleNode,
     link: &mut dyn CanTransport,
-    silent_after: Option<f64>,
+    options: NodeRunOptions,
 ) -> SimVehicleNode {
     let steer_cmd = node.dbc.message("STEER_CMD").map_or(u32::MAX, |m| m.id);
+    let mut next_step = Instant::now();
+    let mut last_heard = Instant::now();
+    let mut ever_engaged = false;
     loop {
+        ever_engaged |= node.engaged();
+        // Once a trip has begun, a controller that says nothing for this long
+        // is gone (after a takeover it stops sending too).
+        if ever_engaged && last_heard.elapsed() > Duration::from_secs(2) {
+            return node;
+        }
+        while let Some(cmd) = options.commands.as_ref().and_then(|c| c.try_recv().ok()) {
+            match cmd {
+                NodeCommand::Override(kind) => node.press(kind),
+                NodeCommand::Release => node.release(),
+            }
+        }
         let engaged = node.engaged();
         let patience = if engaged {
             Duration::from_secs(2)
@@ -342,6 +480,7 @@ pub fn run_lockstep(
         loop {
             match link.recv(until.saturating_duration_since(Instant::now())) {
                 Ok(Some(f)) => {
+                    last_heard = Instant::now();
                     node.handle(&f);
                     if f.id == steer_cmd {
                         break;
@@ -358,10 +497,16 @@ pub fn run_lockstep(
             }
         }
         let dt = if engaged || node.engaged() { 0.02 } else { 0.0 };
+        if options.real_time && dt > 0.0 {
+            next_step += Duration::from_secs_f64(dt);
+            std::thread::sleep(next_step.saturating_duration_since(Instant::now()));
+        } else {
+            next_step = Instant::now();
+        }
         let Ok(frames) = node.step(dt) else {
             return node;
         };
-        if silent_after.is_none_or(|t| node.time() < t) {
+        if options.silent_after.is_none_or(|t| node.time() < t) {
             for f in &frames {
                 if link.send(f).is_err() {
                     return node;
