@@ -41,6 +41,14 @@ pub const EVAL_WEIGHTS: (&str, &str) = (
     "eval/weights.toml",
     include_str!("../assets/eval/weights.toml"),
 );
+pub const EMBEDDER: (&str, &str) = (
+    "memory/embedder.toml",
+    include_str!("../assets/memory/embedder.toml"),
+);
+pub const PRESETS: (&str, &str) = (
+    "memory/presets.toml",
+    include_str!("../assets/memory/presets.toml"),
+);
 pub const SCENARIOS: [(&str, &str); 3] = [
     (
         "scenarios/acceleration.toml",

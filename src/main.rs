@@ -19,6 +19,9 @@ macro_rules! out {
 }
 use clap::{Args, Parser, Subcommand};
 
+mod commands;
+use commands::memory::{MemoryArgs, MemoryCommand};
+
 use drivetune::eval::Instruction;
 use drivetune::eval::{
     DriveContext, DriveOptions, DrivePolicy, FixedPolicy, FrameSet, ModelPolicy, nearest_style,
@@ -42,8 +45,42 @@ struct Cli {
     /// Where logs and passenger data live (default: $DRIVETUNE_DATA_DIR, else $XDG_DATA_HOME/drivetune, else ~/.local/share/drivetune).
     #[arg(long, global = true, value_name = "DIR")]
     data_dir: Option<PathBuf>,
+    #[command(flatten)]
+    memory: MemoryArgs,
+    #[command(flatten)]
+    copilot: CopilotArgs,
     #[command(subcommand)]
     command: Option<Command>,
+}
+
+/// The co-pilot screen (no subcommand). Speech: not in this build, typed
+/// instructions only.
+#[derive(Args)]
+struct CopilotArgs {
+    /// The passenger (profiles/NAME.toml or <data dir>/profiles/NAME.toml).
+    #[arg(long, default_value = "demo")]
+    user: String,
+    /// Scenario the simulated vehicle drives.
+    #[arg(long, default_value = "left_turn")]
+    scenario: String,
+    /// Weather of the simulated drive.
+    #[arg(long, default_value = "sunny")]
+    weather: String,
+    /// Vehicle link: udp:HOST:PORT or socketcan:IFACE (default: the simulated vehicle in-process, --sim).
+    #[arg(long, value_name = "LINK")]
+    can: Option<String>,
+    /// The simulated vehicle in-process (the default).
+    #[arg(long)]
+    sim: bool,
+    /// The policy backend (only the built-in model in this build).
+    #[arg(long, default_value = "builtin", value_parser = ["builtin"])]
+    model: String,
+    /// No colours (also when NO_COLOR is set).
+    #[arg(long)]
+    no_color: bool,
+    /// Print the headless demo instead of the screen (also when standard output is not a terminal).
+    #[arg(long)]
+    headless: bool,
 }
 
 #[derive(Subcommand)]
@@ -64,6 +101,9 @@ enum Command {
     /// Simulators.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// A passenger's memory: list, show, search, rate, forget, export, import, reembed.
+    #[command(subcommand)]
+    Memory(MemoryCommand),
 }
 
 #[derive(Args)]
@@ -166,9 +206,16 @@ struct AskArgs {
     /// The weather when there is no image (sunny, rain, fog, snow, night).
     #[arg(long)]
     weather: Option<String>,
-    /// Passenger name used in the system message.
+    /// The passenger: their profile (profiles/NAME.toml or <data dir>/profiles/NAME.toml) sets the
+    /// starting matrix, and their memory's most similar entries are the decision's history.
     #[arg(long, default_value = "demo")]
     user: String,
+    /// Retrieved history entries (top-k by instruction similarity).
+    #[arg(long, default_value_t = 3)]
+    k: usize,
+    /// Store the decision in the passenger's memory (rate it later with `memory rate`).
+    #[arg(long)]
+    remember: bool,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -274,10 +321,11 @@ fn main() -> Result<()> {
     let dir = data_dir(cli.data_dir);
     let _guard = init_logging(&dir);
     match cli.command {
-        None => demo(),
+        None => copilot(&cli.copilot, &cli.memory, &dir),
         Some(Command::Eval(EvalCommand::Drive(args))) => eval_drive(args),
         Some(Command::Eval(EvalCommand::Alignment(args))) => eval_alignment(args),
-        Some(Command::Ask(args)) => ask(args),
+        Some(Command::Ask(args)) => ask(args, &cli.memory, &dir),
+        Some(Command::Memory(cmd)) => commands::memory::run(cmd, &cli.memory, &dir),
         Some(Command::Scene(cmd)) => scene(cmd),
         Some(Command::Can(cmd)) => can(cmd),
         Some(Command::Drive(args)) => drive_trip(args, &dir),
@@ -307,12 +355,40 @@ fn threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
+fn copilot(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
+    use std::io::IsTerminal;
+    if args.headless || !std::io::stdout().is_terminal() {
+        return demo();
+    }
+    check_scenario(&Some(args.scenario.clone()))?;
+    let link = match (&args.can, args.sim) {
+        (Some(_), true) => bail!("give either --sim or --can, not both"),
+        (Some(l), false) => Some(l.parse::<drivetune::can::transport::LinkSpec>()?),
+        (None, _) => None,
+    };
+    let cfg = drivetune::tui::AppConfig {
+        user: args.user.clone(),
+        scenario: args.scenario.clone(),
+        weather: parse_weather(&args.weather)?,
+        data_dir: data_dir.to_path_buf(),
+        memory_uri: memory.uri(data_dir),
+        embedder: memory.embedder()?,
+        link,
+        color: !args.no_color && std::env::var_os("NO_COLOR").is_none(),
+        frame_rate_hz: 30.0,
+        k: 3,
+    };
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(drivetune::tui::run(cfg))?;
+    Ok(())
+}
+
 fn demo() -> Result<()> {
     let ctx = DriveContext::shipped()?;
     let model = BuiltinModel::shipped()?;
     outln!("drivetune demo — the built-in model on the simulated RX450h (synthetic camera frames)");
     outln!(
-        "(the interactive co-pilot screen is not built yet; see `drivetune --help` for what is)\n"
+        "(standard output is not a terminal, so this is the headless demo; in a terminal `drivetune` opens the co-pilot screen)\n"
     );
     let examples = [
         (
@@ -497,10 +573,12 @@ fn check_scenario(s: &Option<String>) -> Result<()> {
     }
 }
 
-fn ask(args: AskArgs) -> Result<()> {
+fn ask(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
+    use drivetune::memory::{MemoryEntry, Presets, Profile};
     check_scenario(&args.scenario)?;
     let ctx = DriveContext::shipped()?;
     let model = BuiltinModel::shipped()?;
+    let profile = Profile::load(&args.user, &data_dir.join("profiles"), &Presets::shipped()?)?;
     let frame = match &args.image {
         Some(p) => Some(load_frame(p)?),
         None => None,
@@ -516,27 +594,45 @@ fn ask(args: AskArgs) -> Result<()> {
     };
     let system = system_message(
         ctx.envelope.ranges(),
-        &args.user,
+        &profile.display_name,
         args.scenario.as_deref(),
         &scene_text,
     );
+    let rt = tokio::runtime::Runtime::new()?;
+    let store = rt.block_on(memory.open(data_dir))?;
+    let retrieved =
+        rt.block_on(store.retrieve(&profile.name, &args.text, args.scenario.as_deref(), args.k))?;
+    let history: Vec<_> = retrieved.iter().map(|r| r.entry.to_history()).collect();
     let input = PolicyInput {
         instruction: &args.text,
         system_message: &system,
         frame: frame.as_ref(),
         scene_hint: hint,
-        history: &[],
+        history: &history,
         scenario: args.scenario.as_deref(),
     };
-    let d = decide(
-        &model,
-        &ctx.envelope,
-        &ctx.envelope.ranges().default_matrix(),
-        &input,
-    )?;
+    let start = profile.start_matrix(ctx.envelope.ranges(), args.scenario.as_deref());
+    let d = decide(&model, &ctx.envelope, &start, &input)?;
+    let memory_id = if args.remember {
+        let mut e = MemoryEntry::new(
+            &args.text,
+            &d.scene_description.text,
+            d.matrix,
+            &d.reasoning,
+        );
+        e.scenario = args.scenario.clone();
+        e.weather = Some(d.scene_description.weather.to_string());
+        e.style = Some(d.style.to_string());
+        rt.block_on(store.add(&profile.name, std::slice::from_ref(&e)))?;
+        Some(e.id)
+    } else {
+        None
+    };
     tracing::info!(style = %d.style, latency_ms = d.latency.as_secs_f64() * 1e3, "ask");
     if args.json {
         let mut v = serde_json::to_value(&d)?;
+        v["retrieved"] = serde_json::to_value(&retrieved)?;
+        v["memory_id"] = serde_json::to_value(&memory_id)?;
         if args.system {
             v["system_message"] = serde_json::Value::String(system.clone());
         }
@@ -566,6 +662,24 @@ fn ask(args: AskArgs) -> Result<()> {
             );
         }
         outln!("latency: {:.2} ms", d.latency.as_secs_f64() * 1e3);
+        for r in &retrieved {
+            outln!(
+                "remembered ({:.2}): \"{}\" rating {}{}",
+                r.similarity,
+                r.entry.instruction,
+                r.entry.rating.map_or("-".into(), |x| x.to_string()),
+                r.entry
+                    .feedback
+                    .as_deref()
+                    .map_or(String::new(), |f| format!(", \"{f}\""))
+            );
+        }
+        if let Some(id) = &memory_id {
+            outln!(
+                "remembered as {id} (rate it: drivetune memory rate --user {} {id} --rating N)",
+                profile.name
+            );
+        }
     }
     Ok(())
 }

@@ -50,6 +50,7 @@ pub enum LoopEnd {
     RouteDone,
     Takeover,
     WatchdogStop,
+    EmergencyStop,
     NeverReady,
     MaxTicks,
 }
@@ -74,6 +75,37 @@ pub struct LiveReport {
     /// Every frame of the trip, candump format.
     #[serde(skip)]
     pub candump: Vec<String>,
+}
+
+/// What a screen shows of the loop, published every tick (never waited on).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Telemetry {
+    pub t: f64,
+    pub ticks: u64,
+    pub engaged: bool,
+    pub speed_mps: f64,
+    pub accel_cmd: f64,
+    pub steer_rad: f64,
+    pub lateral_error_m: f64,
+    /// Share of the route behind the car, 0..1.
+    pub progress: f64,
+    pub frames_received: u64,
+    pub frames_sent: u64,
+    pub frames_dropped: u64,
+    /// Periods since the last valid feedback frame.
+    pub feedback_age_periods: u64,
+    pub compute_ms: f64,
+    pub period_ms: f64,
+    pub end: Option<LoopEnd>,
+}
+
+/// What the safety driver can ask of a running loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopCommand {
+    /// Hand the car back to the driver now (recorded as a takeover).
+    Disengage,
+    /// Brake as hard as the safety limits allow, steering held.
+    EmergencyStop,
 }
 
 #[derive(Debug, Default, Clone)]
@@ -104,6 +136,8 @@ pub struct LiveLoop {
     interface: String,
     pacing: Pacing,
     status_id: u32,
+    telemetry: Option<watch::Sender<Telemetry>>,
+    commands: Option<std::sync::mpsc::Receiver<LoopCommand>>,
 }
 
 fn p99(mut xs: Vec<f64>) -> f64 {
@@ -132,6 +166,8 @@ impl LiveLoop {
         LiveLoop {
             pacing: Pacing::RealTime,
             status_id,
+            telemetry: None,
+            commands: None,
             rx: RxChecker::new(dbc.clone()),
             dbc,
             safety,
@@ -154,6 +190,24 @@ impl LiveLoop {
     pub fn with_pacing(mut self, pacing: Pacing) -> LiveLoop {
         self.pacing = pacing;
         self
+    }
+
+    /// Publish a `Telemetry` snapshot every tick.
+    pub fn with_telemetry(mut self, tx: watch::Sender<Telemetry>) -> LiveLoop {
+        self.telemetry = Some(tx);
+        self
+    }
+
+    /// Take safety-driver commands between ticks.
+    pub fn with_commands(mut self, rx: std::sync::mpsc::Receiver<LoopCommand>) -> LiveLoop {
+        self.commands = Some(rx);
+        self
+    }
+
+    fn publish(&self, t: Telemetry) {
+        if let Some(tx) = &self.telemetry {
+            tx.send_replace(t);
+        }
     }
 
     fn absorb(&mut self, f: &CanFrame, fb: &mut Feedback) -> bool {
@@ -217,11 +271,18 @@ impl LiveLoop {
     /// safety layer's rate limit, steering held, and keep commanding it until
     /// the last known speed would have reached zero. Nothing is read: there
     /// is nobody to listen to.
-    fn controlled_stop(&mut self, speed: f64, steer: f64, t0: f64, report: &mut LiveReport) {
+    fn controlled_stop(
+        &mut self,
+        decel: f64,
+        speed: f64,
+        steer: f64,
+        t0: f64,
+        report: &mut LiveReport,
+    ) {
         let dt = self.ctrl.period_s();
         let rate = self.safety.limits().accel_rate_max.max(1e-3);
-        let ramp_s = (self.safety.last_accel() - STOP_DECEL).max(0.0) / rate;
-        let stop_s = (ramp_s + speed.max(0.0) / -STOP_DECEL).min(STOP_MAX_S);
+        let ramp_s = (self.safety.last_accel() - decel).max(0.0) / rate;
+        let stop_s = (ramp_s + speed.max(0.0) / -decel).min(STOP_MAX_S);
         let ticks = (stop_s / dt).ceil() as u64 + 1;
         let start = Instant::now();
         for i in 0..ticks {
@@ -229,7 +290,7 @@ impl LiveLoop {
                 let due = start + self.wall_period.mul_f64(i as f64);
                 std::thread::sleep(due.saturating_duration_since(Instant::now()));
             }
-            match self.safety.commands(STOP_DECEL, steer, dt, true) {
+            match self.safety.commands(decel, steer, dt, true) {
                 Ok(frames) => self.send(&frames, t0 + i as f64 * dt, report),
                 Err(e) => {
                     tracing::warn!("stop command refused: {e}");
@@ -309,6 +370,7 @@ impl LiveLoop {
                     ((now - prev).as_secs_f64() - self.wall_period.as_secs_f64()).abs() * 1e3,
                 );
             }
+            let last_period_ms = last_tick_at.map_or(0.0, |p| (now - p).as_secs_f64() * 1e3);
             last_tick_at = Some(now);
             let t = k as f64 * dt;
             let matrix = *self.matrix.borrow();
@@ -345,12 +407,33 @@ impl LiveLoop {
                 report.end = LoopEnd::Takeover;
                 break;
             }
+            match self.commands.as_ref().and_then(|c| c.try_recv().ok()) {
+                Some(LoopCommand::Disengage) => {
+                    if let Ok(f) = self.safety.disengage() {
+                        self.send(&[f], t, &mut report);
+                    }
+                    report.takeovers.push(Takeover {
+                        time_s: t,
+                        reason: "safety driver disengaged".into(),
+                        matrix,
+                    });
+                    report.end = LoopEnd::Takeover;
+                    break;
+                }
+                Some(LoopCommand::EmergencyStop) => {
+                    let hardest = self.safety.limits().accel_min;
+                    self.controlled_stop(hardest, fb.speed, fb.steer, t, &mut report);
+                    report.end = LoopEnd::EmergencyStop;
+                    break;
+                }
+                None => {}
+            }
             // Watchdog: no valid feedback for 3 periods -> controlled stop.
             let silent = last_valid.map_or(k, |l| k - l);
             if silent >= WATCHDOG_PERIODS {
                 report.watchdog_tick = Some(k);
                 report.watchdog_periods = Some(silent);
-                self.controlled_stop(fb.speed, fb.steer, t, &mut report);
+                self.controlled_stop(STOP_DECEL, fb.speed, fb.steer, t, &mut report);
                 report.end = LoopEnd::WatchdogStop;
                 break;
             }
@@ -404,7 +487,25 @@ impl LiveLoop {
                 Ok(frames) => self.send(&frames, t, &mut report),
                 Err(e) => tracing::warn!("commands refused: {e}"),
             }
-            compute.push(tick_started.elapsed().as_secs_f64() * 1e3);
+            let compute_ms = tick_started.elapsed().as_secs_f64() * 1e3;
+            compute.push(compute_ms);
+            self.publish(Telemetry {
+                t,
+                ticks: k + 1,
+                engaged: self.safety.engaged(),
+                speed_mps: fb.speed,
+                accel_cmd: cmd.accel,
+                steer_rad: fb.steer,
+                lateral_error_m: on_ref.e_y,
+                progress: (on_road.s / road_end).clamp(0.0, 1.0),
+                frames_received: report.frames_received,
+                frames_sent: report.frames_sent,
+                frames_dropped: self.rx.faults.values().sum(),
+                feedback_age_periods: k - last_valid.unwrap_or(0),
+                compute_ms,
+                period_ms: last_period_ms,
+                end: None,
+            });
         }
         report.dropped_frames = self
             .rx
@@ -414,6 +515,13 @@ impl LiveLoop {
             .collect();
         report.period_jitter_p99_ms = p99(jitter);
         report.compute_p99_ms = p99(compute);
+        if let Some(tx) = &self.telemetry {
+            tx.send_modify(|t| {
+                t.end = Some(report.end);
+                t.engaged = false;
+                t.frames_dropped = report.dropped_frames.values().sum();
+            });
+        }
         report
     }
 }

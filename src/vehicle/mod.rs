@@ -5,7 +5,10 @@ mod live;
 mod safety;
 mod sim_node;
 
-pub use live::{LiveLoop, LiveReport, LoopEnd, Pacing, Takeover};
+pub use live::{
+    LiveLoop, LiveReport, LoopCommand, LoopEnd, Pacing, STOP_DECEL, Takeover, Telemetry,
+    WATCHDOG_PERIODS,
+};
 pub use safety::{
     FrameCheck, FrameFault, RxChecker, SafetyError, SafetyLayer, SafetyLimits, checksum,
 };

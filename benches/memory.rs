@@ -1,0 +1,195 @@
+//! The passenger memory on LanceDB with the built-in embedder: inserting one
+//! entry, and top-5 retrieval (embedding the query included) over 1 000 and
+//! 10 000 rows, against a brute-force scan of the same vectors in memory.
+//! With `--bench`, also prints p50/p99 over 300 queries and writes the
+//! vectors to target/memory_bench/ for `benches/chroma_retrieval.py`.
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::Instant;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+
+use drivetune::memory::{Embedder, HashEmbedder, MemoryEntry, MemoryStore};
+use drivetune::policy::Ranges;
+use drivetune::sim::Rng;
+
+const WORDS: [&[&str]; 4] = [
+    &[
+        "please",
+        "could you",
+        "I want to",
+        "let's",
+        "can we",
+        "now",
+        "just",
+    ],
+    &[
+        "drive",
+        "go",
+        "brake",
+        "turn",
+        "accelerate",
+        "merge",
+        "slow down",
+        "speed up",
+        "steer",
+    ],
+    &[
+        "gently", "faster", "slowly", "smoothly", "harder", "earlier", "later", "calmly", "quickly",
+    ],
+    &[
+        "in the rain",
+        "on the highway",
+        "at night",
+        "in the turn",
+        "I'm late",
+        "I feel sick",
+        "for the kids",
+        "in fog",
+        "on ice",
+        "near the cyclists",
+    ],
+];
+
+fn sentences(n: usize, seed: u64) -> Vec<String> {
+    let mut rng = Rng::new(seed);
+    (0..n)
+        .map(|i| {
+            let pick = |rng: &mut Rng, w: &[&str]| {
+                w[(rng.uniform() * w.len() as f64) as usize % w.len()].to_string()
+            };
+            let parts: Vec<String> = WORDS.iter().map(|w| pick(&mut rng, w)).collect();
+            format!("{} (trip {i})", parts.join(" "))
+        })
+        .collect()
+}
+
+fn entries(texts: &[String]) -> Vec<MemoryEntry> {
+    let m = Ranges::shipped().unwrap().default_matrix();
+    texts
+        .iter()
+        .map(|t| MemoryEntry::new(t, "sunny", m, ""))
+        .collect()
+}
+
+/// Top-5 by cosine over normalised vectors held in memory: the exact answer.
+fn brute_force(rows: &[Vec<f32>], q: &[f32]) -> [usize; 5] {
+    let mut best = [(f32::MIN, 0usize); 5];
+    for (i, r) in rows.iter().enumerate() {
+        let s: f32 = r.iter().zip(q).map(|(a, b)| a * b).sum();
+        if s > best[4].0 {
+            best[4] = (s, i);
+            best.sort_by(|a, b| b.0.total_cmp(&a.0));
+        }
+    }
+    best.map(|(_, i)| i)
+}
+
+fn percentiles(mut ms: Vec<f64>) -> (f64, f64) {
+    ms.sort_by(|a, b| a.total_cmp(b));
+    (ms[ms.len() / 2], ms[ms.len() * 99 / 100])
+}
+
+fn write_f32(path: &std::path::Path, rows: &[Vec<f32>]) {
+    let bytes: Vec<u8> = rows
+        .iter()
+        .flatten()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
+    std::fs::write(path, bytes).unwrap();
+}
+
+fn memory(c: &mut Criterion) {
+    let full = std::env::args().any(|a| a == "--bench");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let embedder = Arc::new(HashEmbedder::shipped().unwrap());
+    let store = rt
+        .block_on(MemoryStore::open(
+            dir.path().to_str().unwrap(),
+            embedder.clone(),
+        ))
+        .unwrap();
+    let queries = sentences(300, 99);
+    let query_vecs: Vec<Vec<f32>> = queries.iter().map(|q| embedder.embed(q).unwrap()).collect();
+    let out_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/memory_bench");
+    if full {
+        std::fs::create_dir_all(&out_dir).unwrap();
+        write_f32(&out_dir.join("queries.f32"), &query_vecs);
+    }
+    for n in [1_000usize, 10_000] {
+        let user = format!("bench{n}");
+        let texts = sentences(n, n as u64);
+        rt.block_on(store.add(&user, &entries(&texts))).unwrap();
+        let rows: Vec<Vec<f32>> = texts.iter().map(|t| embedder.embed(t).unwrap()).collect();
+        let mut qi = 0usize;
+        c.bench_function(&format!("memory_top5_lancedb_{n}"), |b| {
+            b.iter(|| {
+                qi = (qi + 1) % queries.len();
+                black_box(
+                    rt.block_on(store.retrieve(&user, &queries[qi], None, 5))
+                        .unwrap(),
+                )
+            })
+        });
+        c.bench_function(&format!("memory_top5_bruteforce_{n}"), |b| {
+            b.iter(|| {
+                qi = (qi + 1) % queries.len();
+                let q = embedder.embed(&queries[qi]).unwrap();
+                black_box(brute_force(&rows, &q))
+            })
+        });
+        if full {
+            let lance: Vec<f64> = queries
+                .iter()
+                .map(|q| {
+                    let t = Instant::now();
+                    black_box(rt.block_on(store.retrieve(&user, q, None, 5)).unwrap());
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            let brute: Vec<f64> = queries
+                .iter()
+                .map(|q| {
+                    let t = Instant::now();
+                    let v = embedder.embed(q).unwrap();
+                    black_box(brute_force(&rows, &v));
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            // Same answers: the flat search is exact.
+            let agree = queries
+                .iter()
+                .zip(&query_vecs)
+                .filter(|(q, v)| {
+                    let got = rt.block_on(store.retrieve(&user, q, None, 5)).unwrap();
+                    got.first().map(|r| r.entry.instruction.clone())
+                        == Some(texts[brute_force(&rows, v)[0]].clone())
+                })
+                .count();
+            let (lp50, lp99) = percentiles(lance);
+            let (bp50, bp99) = percentiles(brute);
+            println!(
+                "top-5 over {n} rows, {} queries: LanceDB p50 {lp50:.3} ms p99 {lp99:.3} ms; brute force p50 {bp50:.3} ms p99 {bp99:.3} ms; same top-1 {agree}/{}",
+                queries.len(),
+                queries.len()
+            );
+            write_f32(&out_dir.join(format!("rows_{n}.f32")), &rows);
+        }
+    }
+    let insert_user = "bench_insert";
+    rt.block_on(store.add(insert_user, &entries(&sentences(1_000, 5))))
+        .unwrap();
+    let one = sentences(1, 6);
+    c.bench_function("memory_insert_one", |b| {
+        b.iter(|| rt.block_on(store.add(insert_user, &entries(&one))).unwrap())
+    });
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30);
+    targets = memory
+}
+criterion_main!(benches);

@@ -1,0 +1,266 @@
+//! `drivetune memory …`: a passenger's memory from the command line.
+
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+
+use drivetune::memory::{Embedder, HashEmbedder, MemoryEntry, MemoryStore, Outcome};
+
+#[derive(Debug, Clone, Copy, ValueEnum, Default)]
+pub enum EmbedderChoice {
+    /// Hashed word and character n-grams: no files needed.
+    #[default]
+    Builtin,
+    /// all-MiniLM-L6-v2 (GGUF, through llama.cpp); `drivetune models fetch` gets it.
+    Minilm,
+}
+
+/// Where the memory lives and how it is embedded (global flags).
+#[derive(Debug, Clone, Args)]
+pub struct MemoryArgs {
+    /// Memory database: a directory or an object-store URI such as s3://bucket/drivetune (default: <data dir>/memory).
+    #[arg(long, global = true, value_name = "URI")]
+    pub memory: Option<String>,
+    /// Sentence embedder of the memory.
+    #[arg(long, global = true, value_enum, default_value_t = EmbedderChoice::Builtin)]
+    pub embedder: EmbedderChoice,
+}
+
+impl MemoryArgs {
+    pub fn uri(&self, data_dir: &Path) -> String {
+        self.memory
+            .clone()
+            .unwrap_or_else(|| data_dir.join("memory").display().to_string())
+    }
+
+    pub fn embedder(&self) -> Result<Arc<dyn Embedder>> {
+        Ok(match self.embedder {
+            EmbedderChoice::Builtin => Arc::new(HashEmbedder::shipped()?),
+            EmbedderChoice::Minilm => Arc::new(drivetune::memory::MiniLmEmbedder::open(
+                &drivetune::memory::MiniLmEmbedder::default_path(),
+            )?),
+        })
+    }
+
+    pub async fn open(&self, data_dir: &Path) -> Result<MemoryStore> {
+        Ok(MemoryStore::open(&self.uri(data_dir), self.embedder()?).await?)
+    }
+}
+
+#[derive(Subcommand)]
+pub enum MemoryCommand {
+    /// The passenger's entries, newest first, one line each.
+    List {
+        #[arg(long)]
+        user: String,
+        /// At most this many.
+        #[arg(long, default_value_t = 20)]
+        limit: usize,
+    },
+    /// Entries in full (all, or the one with ID), as JSON lines with --json.
+    Show {
+        #[arg(long)]
+        user: String,
+        id: Option<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The entries most similar to an instruction (what a decision would be given as history).
+    Search {
+        #[arg(long)]
+        user: String,
+        instruction: String,
+        #[arg(long)]
+        scenario: Option<String>,
+        #[arg(long, default_value_t = 3)]
+        k: usize,
+    },
+    /// Rate a trip afterwards: 1-5 and optional words.
+    Rate {
+        #[arg(long)]
+        user: String,
+        id: String,
+        #[arg(long)]
+        rating: Option<u8>,
+        #[arg(long)]
+        feedback: Option<String>,
+        /// The trip ended in a takeover.
+        #[arg(long)]
+        takeover: bool,
+    },
+    /// Forget one entry, or (with --all) the passenger's whole memory.
+    Forget {
+        #[arg(long)]
+        user: String,
+        id: Option<String>,
+        #[arg(long)]
+        all: bool,
+    },
+    /// Every entry as JSON lines (to a file, or standard output).
+    Export {
+        #[arg(long)]
+        user: String,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Entries from JSON lines (as `export` writes them), re-embedded with the embedder in use.
+    Import {
+        #[arg(long)]
+        user: String,
+        file: PathBuf,
+        /// Commit after every N entries (default: one commit for the whole file).
+        #[arg(long)]
+        commit_every: Option<usize>,
+    },
+    /// Re-embed a passenger's memory with the embedder in use (after switching embedders).
+    Reembed {
+        #[arg(long)]
+        user: String,
+    },
+}
+
+fn one_line(e: &MemoryEntry) -> String {
+    let rating = e.rating.map_or("-".to_string(), |r| r.to_string());
+    format!(
+        "{}  {:<12} {:<12} rating {}{}  \"{}\"{}",
+        e.id,
+        e.scenario.as_deref().unwrap_or("-"),
+        e.style.as_deref().unwrap_or("-"),
+        rating,
+        if e.takeover { " TAKEOVER" } else { "" },
+        e.instruction,
+        e.feedback
+            .as_deref()
+            .map_or(String::new(), |f| format!(" -> \"{f}\"")),
+    )
+}
+
+pub fn run(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Result<()> {
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(run_async(cmd, args, data_dir))
+}
+
+async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Result<()> {
+    let store = args.open(data_dir).await?;
+    let mut out = std::io::stdout().lock();
+    match cmd {
+        MemoryCommand::List { user, limit } => {
+            let entries = store.entries(&user).await?;
+            if entries.is_empty() {
+                writeln!(out, "{user} has no memory yet ({})", store.uri())?;
+            }
+            for e in entries.iter().rev().take(limit) {
+                writeln!(out, "{}", one_line(e))?;
+            }
+        }
+        MemoryCommand::Show { user, id, json } => {
+            let entries = match &id {
+                Some(id) => match store.get(&user, id).await? {
+                    Some(e) => vec![e],
+                    None => bail!("{user} has no entry {id}"),
+                },
+                None => store.entries(&user).await?,
+            };
+            for e in &entries {
+                if json {
+                    writeln!(out, "{}", serde_json::to_string(e)?)?;
+                } else {
+                    writeln!(out, "{}", serde_json::to_string_pretty(e)?)?;
+                }
+            }
+        }
+        MemoryCommand::Search {
+            user,
+            instruction,
+            scenario,
+            k,
+        } => {
+            for r in store
+                .retrieve(&user, &instruction, scenario.as_deref(), k)
+                .await?
+            {
+                writeln!(out, "{:.3}  {}", r.similarity, one_line(&r.entry))?;
+            }
+        }
+        MemoryCommand::Rate {
+            user,
+            id,
+            rating,
+            feedback,
+            takeover,
+        } => {
+            store
+                .record_outcome(
+                    &user,
+                    &id,
+                    &Outcome {
+                        rating,
+                        feedback,
+                        takeover,
+                        metrics: None,
+                    },
+                )
+                .await?;
+            writeln!(out, "rated {id}")?;
+        }
+        MemoryCommand::Forget { user, id, all } => {
+            let n = match (id.as_deref(), all) {
+                (Some(_), true) => bail!("give an ID or --all, not both"),
+                (None, false) => bail!("give the ID of the entry to forget, or --all"),
+                (id, _) => store.forget(&user, id).await?,
+            };
+            writeln!(out, "forgot {n} entr{}", if n == 1 { "y" } else { "ies" })?;
+        }
+        MemoryCommand::Export { user, out: path } => {
+            let mut text = String::new();
+            for e in store.entries(&user).await? {
+                text.push_str(&serde_json::to_string(&e)?);
+                text.push('\n');
+            }
+            match path {
+                Some(p) => std::fs::write(&p, text)
+                    .with_context(|| format!("cannot write {}", p.display()))?,
+                None => out.write_all(text.as_bytes())?,
+            }
+        }
+        MemoryCommand::Import {
+            user,
+            file,
+            commit_every,
+        } => {
+            let f = std::fs::File::open(&file)
+                .with_context(|| format!("cannot open {}", file.display()))?;
+            // Read and check the whole file first: a bad line imports nothing.
+            let mut entries = Vec::new();
+            for (n, line) in std::io::BufReader::new(f).lines().enumerate() {
+                let line = line?;
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let e: MemoryEntry = serde_json::from_str(&line)
+                    .with_context(|| format!("{} line {}", file.display(), n + 1))?;
+                entries.push(e);
+            }
+            let chunk = commit_every.unwrap_or(entries.len()).max(1);
+            let mut done = 0;
+            for part in entries.chunks(chunk) {
+                store.add(&user, part).await?;
+                done += part.len();
+                eprintln!("imported {done}");
+            }
+            writeln!(out, "imported {done} entries for {user}")?;
+        }
+        MemoryCommand::Reembed { user } => {
+            let n = store.reembed(&user).await?;
+            writeln!(
+                out,
+                "re-embedded {n} entries with {}",
+                store.embedder().name()
+            )?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,25 @@
+//! llama.cpp in this process: one backend, initialised once, whose logs go to
+//! our tracing log file instead of the terminal the screen draws on.
+
+use std::sync::OnceLock;
+
+use llama_cpp_2::llama_backend::LlamaBackend;
+
+static BACKEND: OnceLock<Result<LlamaBackend, String>> = OnceLock::new();
+
+/// The process-wide llama.cpp backend (llama.cpp allows one).
+pub fn backend() -> Result<&'static LlamaBackend, String> {
+    BACKEND
+        .get_or_init(|| {
+            llama_cpp_2::send_logs_to_tracing(llama_cpp_2::LogOptions::default());
+            LlamaBackend::init().map_err(|e| format!("llama.cpp backend: {e}"))
+        })
+        .as_ref()
+        .map_err(Clone::clone)
+}
+
+/// Threads for inference: the machine's cores, at most 8 (our choice: beyond
+/// that small models gain nothing and the control loop loses a core).
+pub fn default_threads() -> i32 {
+    std::thread::available_parallelism().map_or(2, |n| n.get().min(8)) as i32
+}

@@ -1,0 +1,511 @@
+//! The co-pilot's runtime: input, model, memory and the control loop run
+//! apart and talk by channels; the screen draws a snapshot at a fixed rate,
+//! so nothing slow freezes it.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::mpsc as std_mpsc;
+use std::time::Duration;
+
+use crossterm::event::{Event, MouseButton, MouseEventKind};
+use thiserror::Error;
+use tokio::sync::{mpsc, watch};
+
+use super::keys::{Action, handle_key};
+use super::state::{AppState, MatrixShown, ParamShown, RatingDialog, TripPhase, View};
+use super::view::draw;
+use crate::can::Dbc;
+use crate::can::transport::{CanTransport, LinkSpec, in_process_pair, open};
+use crate::eval::DriveContext;
+use crate::memory::{Embedder, MemoryEntry, MemoryStore, Outcome, Presets, Profile, Retrieved};
+use crate::policy::{
+    ActionMatrix, BuiltinModel, Param, PolicyDecision, PolicyInput, Ranges, Style, decide,
+    system_message,
+};
+use crate::scene::SceneDescription;
+use crate::sim::{Scenario, Weather};
+use crate::vehicle::{
+    LiveLoop, LiveReport, LoopCommand, LoopEnd, NodeRunOptions, Pacing, SafetyLayer, SafetyLimits,
+    SimVehicleNode, Telemetry, run_lockstep,
+};
+
+#[derive(Debug, Error)]
+pub enum TuiError {
+    #[error(transparent)]
+    Memory(#[from] crate::memory::MemoryError),
+    #[error("asset: {0}")]
+    Asset(String),
+    #[error("terminal: {0}")]
+    Terminal(#[from] std::io::Error),
+    #[error("vehicle link: {0}")]
+    Link(#[from] crate::can::transport::TransportError),
+    #[error("{0}")]
+    Other(String),
+}
+
+pub struct AppConfig {
+    pub user: String,
+    pub scenario: String,
+    pub weather: Weather,
+    pub data_dir: PathBuf,
+    pub memory_uri: String,
+    pub embedder: Arc<dyn Embedder>,
+    /// None: the simulated vehicle in-process.
+    pub link: Option<LinkSpec>,
+    pub color: bool,
+    pub frame_rate_hz: f64,
+    /// Retrieved history entries per decision.
+    pub k: usize,
+}
+
+/// The six numbers with their band and change, for the screen.
+pub fn matrix_shown(
+    ranges: &Ranges,
+    scenario: Option<&str>,
+    m: ActionMatrix,
+    previous: Option<ActionMatrix>,
+    style: Option<Style>,
+) -> MatrixShown {
+    let params = Param::ALL
+        .iter()
+        .map(|&p| {
+            let v = m.get(p);
+            let band = Style::ALL
+                .into_iter()
+                .find(|s| ranges.param(p).style(*s, scenario).contains(v));
+            ParamShown {
+                param: p,
+                value: v,
+                band,
+                delta: previous.map_or(0.0, |q| v - q.get(p)),
+            }
+        })
+        .collect();
+    MatrixShown {
+        matrix: m,
+        style,
+        params,
+    }
+}
+
+enum Event2 {
+    Term(Event),
+    Decided(Result<(PolicyDecision, Vec<Retrieved>, String), String>),
+    TripOver(Box<(LiveReport, Option<String>)>),
+    Memory(Result<Vec<MemoryEntry>, String>),
+}
+
+struct Trip {
+    matrix_tx: watch::Sender<ActionMatrix>,
+    telemetry: watch::Receiver<Telemetry>,
+    commands: std_mpsc::Sender<LoopCommand>,
+    /// The memory entry of this trip's latest decision.
+    entry_id: Option<String>,
+    last_instruction: Option<String>,
+}
+
+fn end_reason(r: &LiveReport) -> String {
+    match r.end {
+        LoopEnd::RouteDone => "route done".into(),
+        LoopEnd::Takeover => format!(
+            "takeover ({})",
+            r.takeovers.last().map_or("driver", |t| t.reason.as_str())
+        ),
+        LoopEnd::WatchdogStop => "controlled stop: vehicle feedback lost".into(),
+        LoopEnd::EmergencyStop => "emergency stop".into(),
+        LoopEnd::NeverReady => "the vehicle never reported ready".into(),
+        LoopEnd::MaxTicks => "time limit".into(),
+    }
+}
+
+fn start_trip(
+    cfg: &AppConfig,
+    ctx: &DriveContext,
+    scenario: &Scenario,
+    matrix: ActionMatrix,
+    events: mpsc::UnboundedSender<Event2>,
+) -> Result<Trip, TuiError> {
+    let dbc = Dbc::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
+    let (matrix_tx, matrix_rx) = watch::channel(matrix);
+    let (tel_tx, telemetry) = watch::channel(Telemetry::default());
+    let (cmd_tx, cmd_rx) = std_mpsc::channel();
+    let mut node_thread = None;
+    let link: Box<dyn CanTransport> = match &cfg.link {
+        Some(spec) => open(spec)?,
+        None => {
+            let (car, mut vehicle) = in_process_pair();
+            let node = SimVehicleNode::new(
+                dbc.clone(),
+                scenario.clone(),
+                ctx.weather.get(cfg.weather),
+                ctx.vehicle.clone(),
+                1,
+            );
+            node_thread = Some(std::thread::spawn(move || {
+                run_lockstep(
+                    node,
+                    &mut vehicle,
+                    NodeRunOptions {
+                        real_time: true,
+                        ..NodeRunOptions::default()
+                    },
+                )
+            }));
+            Box::new(car)
+        }
+    };
+    let pacing = if node_thread.is_some() {
+        Pacing::Lockstep {
+            timeout: Duration::from_millis(500),
+        }
+    } else {
+        Pacing::RealTime
+    };
+    let limits = SafetyLimits::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
+    let mut live = LiveLoop::new(
+        link,
+        dbc.clone(),
+        SafetyLayer::new(dbc, limits),
+        &ctx.controller,
+        ctx.envelope.clone(),
+        scenario.clone(),
+        ctx.vehicle.clone(),
+        matrix_rx,
+        1.0,
+    )
+    .with_pacing(pacing)
+    .with_telemetry(tel_tx)
+    .with_commands(cmd_rx);
+    let max_ticks = (scenario.max_time_s / ctx.controller.control_period_s) as u64 + 500;
+    let weather = cfg.weather;
+    let final_matrix = matrix_tx.subscribe();
+    std::thread::spawn(move || {
+        let report = live.run(max_ticks);
+        drop(live);
+        let metrics = node_thread.and_then(|h| h.join().ok()).map(|node| {
+            let m =
+                crate::eval::trip_metrics(&node.trip_log(*final_matrix.borrow(), weather), None);
+            serde_json::json!({
+                "trip_time_s": m.trip_time, "max_lateral_error_m": m.max_lateral_error,
+                "mean_abs_ax": m.mean_abs_ax, "mean_abs_ay": m.mean_abs_ay, "min_ttc_s": m.min_ttc,
+            })
+            .to_string()
+        });
+        let _ = events.send(Event2::TripOver(Box::new((report, metrics))));
+    });
+    Ok(Trip {
+        matrix_tx,
+        telemetry,
+        commands: cmd_tx,
+        entry_id: None,
+        last_instruction: None,
+    })
+}
+
+/// Runs the co-pilot until the passenger quits. Errors that happen before the
+/// screen is up (a missing profile) are returned; later ones are shown.
+pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
+    let ctx = DriveContext::shipped().map_err(|e| TuiError::Other(e.to_string()))?;
+    let presets = Presets::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
+    let profile = Profile::load(&cfg.user, &cfg.data_dir.join("profiles"), &presets)?;
+    let scenario = Scenario::by_name(&cfg.scenario).map_err(|e| TuiError::Other(e.to_string()))?;
+    let ranges = ctx.envelope.ranges().clone();
+    let start = profile.start_matrix(&ranges, Some(&scenario.name));
+    let mut s = AppState::new(
+        &profile.name,
+        &profile.display_name,
+        &scenario.name,
+        matrix_shown(
+            &ranges,
+            Some(&scenario.name),
+            start,
+            None,
+            Some(profile.preset.style),
+        ),
+    );
+    s.color = cfg.color;
+    s.weather = cfg.weather.to_string();
+    s.link = cfg
+        .link
+        .as_ref()
+        .map_or("sim (in-process CAN)".to_string(), |l| format!("{l:?}"));
+    s.scene = SceneDescription::from_weather(cfg.weather).text;
+    // A memory that cannot be opened (locked, damaged) is shown, not fatal:
+    // the ride goes on and nothing already stored is touched.
+    let store = match MemoryStore::open(&cfg.memory_uri, cfg.embedder.clone()).await {
+        Ok(st) => Some(Arc::new(st)),
+        Err(e) => {
+            s.error(format!("memory unavailable: {e}"));
+            None
+        }
+    };
+    let model = Arc::new(BuiltinModel::shipped().map_err(|e| TuiError::Asset(e.to_string()))?);
+
+    let (tx, mut rx) = mpsc::unbounded_channel::<Event2>();
+    // Terminal input on its own thread (crossterm's read blocks).
+    {
+        let tx = tx.clone();
+        std::thread::spawn(move || {
+            while let Ok(ev) = crossterm::event::read() {
+                if tx.send(Event2::Term(ev)).is_err() {
+                    break;
+                }
+            }
+        });
+    }
+    let refresh_memory = |store: &Option<Arc<MemoryStore>>, user: String| {
+        if let Some(st) = store.clone() {
+            let tx = tx.clone();
+            tokio::spawn(async move {
+                let r = st.entries(&user).await.map_err(|e| e.to_string());
+                let _ = tx.send(Event2::Memory(r));
+            });
+        }
+    };
+    refresh_memory(&store, profile.name.clone());
+
+    let mut terminal = ratatui::init();
+    let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
+    let mut trip = match start_trip(&cfg, &ctx, &scenario, start, tx.clone()) {
+        Ok(t) => Some(t),
+        Err(e) => {
+            s.error(format!("cannot start the trip: {e}"));
+            None
+        }
+    };
+    s.status = "engaging".into();
+    let mut trip_takeover = false;
+    let mut trip_metrics: Option<String> = None;
+    let mut frame =
+        tokio::time::interval(Duration::from_secs_f64(1.0 / cfg.frame_rate_hz.max(1.0)));
+    frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let result = loop {
+        tokio::select! {
+            _ = frame.tick() => {
+                if let Some(t) = &trip {
+                    let tel = t.telemetry.borrow().clone();
+                    if tel.engaged && s.trip == TripPhase::Starting {
+                        s.trip = TripPhase::Driving;
+                        s.status = "engaged: driving".into();
+                    }
+                    s.absorb(tel);
+                }
+                if let Err(e) = terminal.draw(|f| draw(f, &s)) {
+                    break Err(TuiError::Terminal(e));
+                }
+            }
+            Some(ev) = rx.recv() => match ev {
+                Event2::Term(Event::Key(k)) => {
+                    let Some(action) = handle_key(&mut s, k) else { continue };
+                    match action {
+                        Action::Quit => break Ok(()),
+                        Action::EmergencyStop => {
+                            if let Some(t) = &trip {
+                                let _ = t.commands.send(LoopCommand::EmergencyStop);
+                                s.status = "EMERGENCY STOP".into();
+                            }
+                        }
+                        Action::ToggleEngage => {
+                            if let Some(t) = &trip && s.telemetry.engaged {
+                                let _ = t.commands.send(LoopCommand::Disengage);
+                                s.status = "disengaging: the driver has the car".into();
+                            } else {
+                                s.status = "engage happens at the start of a trip (n = next trip)".into();
+                            }
+                        }
+                        Action::PushToTalk => {
+                            s.status = "speech is not available in this build: type instead".into();
+                        }
+                        Action::Submit(text) => {
+                            s.heard = Some(text.clone());
+                            s.thinking = true;
+                            s.reasoning.clear();
+                            s.status = "thinking".into();
+                            if let Some(t) = trip.as_mut() {
+                                t.last_instruction = Some(text.clone());
+                            }
+                            let (store, model, ranges, env) =
+                                (store.clone(), model.clone(), ranges.clone(), ctx.envelope.clone());
+                            let (user, display, sc, weather, current, k) = (
+                                profile.name.clone(), profile.display_name.clone(), scenario.name.clone(),
+                                cfg.weather, s.matrix.matrix, cfg.k,
+                            );
+                            let tx = tx.clone();
+                            tokio::spawn(async move {
+                                let retrieved = match &store {
+                                    Some(st) => st.retrieve(&user, &text, Some(&sc), k).await.unwrap_or_else(|e| {
+                                        tracing::warn!("retrieval failed: {e}");
+                                        vec![]
+                                    }),
+                                    None => vec![],
+                                };
+                                let history: Vec<_> = retrieved.iter().map(|r| r.entry.to_history()).collect();
+                                let r = tokio::task::spawn_blocking(move || {
+                                    let scene = SceneDescription::from_weather(weather);
+                                    let sys = system_message(&ranges, &display, Some(&sc), &scene.text);
+                                    decide(model.as_ref(), &env, &current, &PolicyInput {
+                                        instruction: &text,
+                                        system_message: &sys,
+                                        frame: None,
+                                        scene_hint: Some(scene),
+                                        history: &history,
+                                        scenario: Some(&sc),
+                                    })
+                                    .map(|d| (d, retrieved, text))
+                                    .map_err(|e| e.to_string())
+                                })
+                                .await
+                                .unwrap_or_else(|e| Err(format!("the model task failed: {e}")));
+                                let _ = tx.send(Event2::Decided(r));
+                            });
+                        }
+                        Action::SaveRating { rating, words } => {
+                            s.rating = None;
+                            s.trip = TripPhase::Done;
+                            let outcome = Outcome {
+                                rating,
+                                feedback: words,
+                                takeover: trip_takeover,
+                                metrics: trip_metrics.clone(),
+                            };
+                            save_rating(&store, &profile.name, &scenario.name, &mut s, trip.as_ref(), outcome).await;
+                            refresh_memory(&store, profile.name.clone());
+                        }
+                        Action::NextTrip => {
+                            s.takeovers.clear();
+                            s.charts = Default::default();
+                            s.trip_number += 1;
+                            s.trip = TripPhase::Starting;
+                            s.status = "engaging".into();
+                            match start_trip(&cfg, &ctx, &scenario, s.matrix.matrix, tx.clone()) {
+                                Ok(t) => trip = Some(t),
+                                Err(e) => s.error(format!("cannot start the trip: {e}")),
+                            }
+                        }
+                    }
+                }
+                Event2::Term(Event::Mouse(m)) => {
+                    // A click on the title row picks the view under it.
+                    if m.kind == MouseEventKind::Down(MouseButton::Left) && m.row == 0 {
+                        s.view = match m.column {
+                            0..=10 => View::Passenger,
+                            11..=19 => View::Monitor,
+                            20..=27 => View::Memory,
+                            _ => s.view,
+                        };
+                    }
+                }
+                Event2::Term(_) => {} // resize: the next frame draws at the new size
+                Event2::Decided(Ok((d, retrieved, text))) => {
+                    s.thinking = false;
+                    let previous = s.matrix.matrix;
+                    s.matrix = matrix_shown(&ranges, Some(&scenario.name), d.matrix, Some(previous), Some(d.style));
+                    s.reasoning = d.reasoning.clone();
+                    s.scene = d.scene_description.text.clone();
+                    s.clamps = d.clamps.clone();
+                    s.retrieved = retrieved;
+                    s.status = format!("new matrix in force ({}), {:.1} ms", d.style, d.latency.as_secs_f64() * 1e3);
+                    if let Some(t) = trip.as_mut() {
+                        if s.trip != TripPhase::Done {
+                            t.matrix_tx.send_replace(d.matrix);
+                        }
+                        if let Some(st) = &store {
+                            let mut e = MemoryEntry::new(&text, &d.scene_description.text, d.matrix, &d.reasoning);
+                            e.scenario = Some(scenario.name.clone());
+                            e.weather = Some(cfg.weather.to_string());
+                            e.style = Some(d.style.to_string());
+                            match st.add(&profile.name, std::slice::from_ref(&e)).await {
+                                Ok(()) => t.entry_id = Some(e.id),
+                                Err(err) => s.error(format!("memory write failed: {err}")),
+                            }
+                        }
+                    }
+                    refresh_memory(&store, profile.name.clone());
+                }
+                Event2::Decided(Err(e)) => {
+                    s.thinking = false;
+                    s.error(format!("no new matrix (the one in force stays): {e}"));
+                }
+                Event2::TripOver(b) => {
+                    let (report, metrics) = *b;
+                    s.takeovers.extend(report.takeovers.iter().cloned());
+                    let why = end_reason(&report);
+                    trip_takeover = report.end == LoopEnd::Takeover;
+                    trip_metrics = metrics.clone();
+                    s.status = format!("trip over: {why}; rate it");
+                    s.trip = TripPhase::Ended { why };
+                    s.telemetry.engaged = false;
+                    s.rating = Some(RatingDialog::default());
+                    if let (Some(t), Some(st), Some(m)) = (&trip, &store, metrics)
+                        && let Some(id) = &t.entry_id
+                    {
+                        let outcome = Outcome {
+                            metrics: Some(m),
+                            takeover: trip_takeover,
+                            ..Outcome::default()
+                        };
+                        if let Err(e) = st.record_outcome(&profile.name, id, &outcome).await {
+                            s.error(format!("trip metrics not stored: {e}"));
+                        }
+                    }
+                }
+                Event2::Memory(Ok(entries)) => {
+                    let n = entries.len();
+                    s.memory_recent = entries.into_iter().skip(n.saturating_sub(50)).collect();
+                }
+                Event2::Memory(Err(e)) => s.error(format!("memory: {e}")),
+            }
+        }
+    };
+    // Leaving mid-trip hands the car back to the driver.
+    if let Some(t) = &trip {
+        let _ = t.commands.send(LoopCommand::Disengage);
+    }
+    let _ = crossterm::execute!(std::io::stdout(), crossterm::event::DisableMouseCapture);
+    ratatui::restore();
+    result
+}
+
+async fn save_rating(
+    store: &Option<Arc<MemoryStore>>,
+    user: &str,
+    scenario: &str,
+    s: &mut AppState,
+    trip: Option<&Trip>,
+    outcome: Outcome,
+) {
+    let Some(st) = store else {
+        s.error("memory unavailable: the rating was not stored");
+        return;
+    };
+    let id = match trip.and_then(|t| t.entry_id.clone()) {
+        Some(id) => id,
+        None => {
+            // A trip without a request is still a trip the passenger rated.
+            let mut e = MemoryEntry::new(
+                trip.and_then(|t| t.last_instruction.as_deref())
+                    .unwrap_or("(no request)"),
+                &s.scene,
+                s.matrix.matrix,
+                "the matrix in force, no request during the trip",
+            );
+            e.scenario = Some(scenario.to_string());
+            e.weather = Some(s.weather.clone());
+            e.style = s.matrix.style.map(|x| x.to_string());
+            if let Err(err) = st.add(user, std::slice::from_ref(&e)).await {
+                s.error(format!("memory write failed: {err}"));
+                return;
+            }
+            e.id
+        }
+    };
+    match st.record_outcome(user, &id, &outcome).await {
+        Ok(()) => {
+            s.status = match outcome.rating {
+                Some(r) => format!("rating {r} saved to your memory; n = next trip"),
+                None => "skipped: remembered without a rating; n = next trip".into(),
+            }
+        }
+        Err(e) => s.error(format!("rating not stored: {e}")),
+    }
+}

@@ -1,0 +1,199 @@
+//! Keys to actions: a pure function of the state and the key, so the whole
+//! key map is unit-tested without a terminal.
+
+use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+
+use super::state::{AppState, RatingDialog, TripPhase, View};
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    Submit(String),
+    ToggleEngage,
+    EmergencyStop,
+    PushToTalk,
+    SaveRating {
+        rating: Option<u8>,
+        words: Option<String>,
+    },
+    NextTrip,
+    Quit,
+}
+
+/// Longest typed instruction kept (the policy reads at most 2 000 characters).
+const MAX_INPUT: usize = 500;
+
+pub fn handle_key(s: &mut AppState, k: KeyEvent) -> Option<Action> {
+    if k.kind == KeyEventKind::Release {
+        return None;
+    }
+    let ctrl = k.modifiers.contains(KeyModifiers::CONTROL);
+    // Always available, whatever is on screen.
+    match k.code {
+        KeyCode::Char('c') | KeyCode::Char('q') if ctrl => return Some(Action::Quit),
+        KeyCode::Char('x') if ctrl => return Some(Action::EmergencyStop),
+        KeyCode::F(12) => return Some(Action::EmergencyStop),
+        KeyCode::Char('e') if ctrl => return Some(Action::ToggleEngage),
+        _ => {}
+    }
+    if s.help {
+        s.help = false;
+        return None;
+    }
+    if let Some(d) = s.rating.as_mut() {
+        return rating_key(d, k);
+    }
+    match k.code {
+        KeyCode::F(1) => s.help = true,
+        KeyCode::Char('?') if s.input.is_empty() => s.help = true,
+        KeyCode::F(2) => s.view = View::Passenger,
+        KeyCode::F(3) => s.view = View::Monitor,
+        KeyCode::F(4) => s.view = View::Memory,
+        KeyCode::Tab => s.view = s.view.next(),
+        KeyCode::Char('t') if ctrl => return Some(Action::PushToTalk),
+        KeyCode::Char('n') if s.input.is_empty() && s.trip == TripPhase::Done => {
+            return Some(Action::NextTrip);
+        }
+        KeyCode::Enter => {
+            let text = s.input.trim().to_string();
+            s.input.clear();
+            if !text.is_empty() {
+                return Some(Action::Submit(text));
+            }
+        }
+        KeyCode::Esc => s.input.clear(),
+        KeyCode::Backspace => {
+            s.input.pop();
+        }
+        KeyCode::Char(c) if !ctrl && s.input.chars().count() < MAX_INPUT => s.input.push(c),
+        _ => {}
+    }
+    None
+}
+
+fn rating_key(d: &mut RatingDialog, k: KeyEvent) -> Option<Action> {
+    match k.code {
+        KeyCode::Esc => Some(Action::SaveRating {
+            rating: None,
+            words: None,
+        }),
+        KeyCode::Enter => Some(Action::SaveRating {
+            rating: d.rating,
+            words: Some(d.words.trim().to_string()).filter(|w| !w.is_empty()),
+        }),
+        // Digits rate while no words are typed yet; after that they are words.
+        KeyCode::Char(c @ '1'..='5') if d.words.is_empty() => {
+            d.rating = c.to_digit(10).map(|x| x as u8);
+            None
+        }
+        KeyCode::Backspace => {
+            if d.words.pop().is_none() {
+                d.rating = None;
+            }
+            None
+        }
+        KeyCode::Char(c) if d.words.chars().count() < MAX_INPUT => {
+            d.words.push(c);
+            None
+        }
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tui::state::MatrixShown;
+
+    fn state() -> AppState {
+        AppState::new(
+            "demo",
+            "Demo",
+            "left_turn",
+            MatrixShown {
+                matrix: crate::policy::Ranges::shipped().unwrap().default_matrix(),
+                style: None,
+                params: vec![],
+            },
+        )
+    }
+
+    fn key(c: KeyCode) -> KeyEvent {
+        KeyEvent::new(c, KeyModifiers::NONE)
+    }
+
+    fn ctrl(c: char) -> KeyEvent {
+        KeyEvent::new(KeyCode::Char(c), KeyModifiers::CONTROL)
+    }
+
+    #[test]
+    fn typing_and_enter_submit_an_instruction() {
+        let mut s = state();
+        for c in "I'm late".chars() {
+            assert_eq!(handle_key(&mut s, key(KeyCode::Char(c))), None);
+        }
+        assert_eq!(s.input, "I'm late");
+        assert_eq!(
+            handle_key(&mut s, key(KeyCode::Enter)),
+            Some(Action::Submit("I'm late".into()))
+        );
+        assert!(s.input.is_empty());
+        assert_eq!(
+            handle_key(&mut s, key(KeyCode::Enter)),
+            None,
+            "nothing to send"
+        );
+    }
+
+    #[test]
+    fn stop_and_quit_work_from_every_screen() {
+        let mut s = state();
+        s.help = true;
+        assert_eq!(handle_key(&mut s, ctrl('x')), Some(Action::EmergencyStop));
+        s.rating = Some(RatingDialog::default());
+        assert_eq!(
+            handle_key(&mut s, key(KeyCode::F(12))),
+            Some(Action::EmergencyStop)
+        );
+        assert_eq!(handle_key(&mut s, ctrl('c')), Some(Action::Quit));
+        assert_eq!(handle_key(&mut s, ctrl('e')), Some(Action::ToggleEngage));
+    }
+
+    #[test]
+    fn the_rating_dialog_takes_a_digit_and_words_or_a_skip() {
+        let mut s = state();
+        s.rating = Some(RatingDialog::default());
+        handle_key(&mut s, key(KeyCode::Char('4')));
+        for c in "smooth 5 stars".chars() {
+            handle_key(&mut s, key(KeyCode::Char(c)));
+        }
+        assert_eq!(
+            handle_key(&mut s, key(KeyCode::Enter)),
+            Some(Action::SaveRating {
+                rating: Some(4),
+                words: Some("smooth 5 stars".into())
+            })
+        );
+        s.rating = Some(RatingDialog::default());
+        assert_eq!(
+            handle_key(&mut s, key(KeyCode::Esc)),
+            Some(Action::SaveRating {
+                rating: None,
+                words: None
+            })
+        );
+    }
+
+    #[test]
+    fn views_and_help() {
+        let mut s = state();
+        handle_key(&mut s, key(KeyCode::Tab));
+        assert_eq!(s.view, View::Monitor);
+        handle_key(&mut s, key(KeyCode::F(4)));
+        assert_eq!(s.view, View::Memory);
+        handle_key(&mut s, key(KeyCode::Char('?')));
+        assert!(s.help);
+        handle_key(&mut s, key(KeyCode::Char('z')));
+        assert!(!s.help, "any key closes help");
+        assert!(s.input.is_empty(), "and is not typed");
+    }
+}

@@ -1,0 +1,292 @@
+//! The passenger memory against the real LanceDB (a temporary directory).
+
+use std::sync::Arc;
+
+use drivetune::memory::{Embedder, HashEmbedder, MemoryEntry, MemoryError, MemoryStore, Outcome};
+use drivetune::policy::{BuiltinModel, Envelope, PolicyInput, Ranges, decide, system_message};
+
+fn entry(instruction: &str, t: i64) -> MemoryEntry {
+    let mut e = MemoryEntry::new(
+        instruction,
+        "sunny day, dry road",
+        Ranges::shipped().unwrap().default_matrix(),
+        "because",
+    );
+    e.created_at_ms = t;
+    e
+}
+
+async fn store(dir: &std::path::Path) -> MemoryStore {
+    let embedder: Arc<dyn Embedder> = Arc::new(HashEmbedder::shipped().unwrap());
+    MemoryStore::open(dir.to_str().unwrap(), embedder)
+        .await
+        .unwrap()
+}
+
+#[tokio::test]
+async fn every_field_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = store(dir.path()).await;
+    let mut e = entry("take the turn slowly, it's icy", 1_700_000_000_123);
+    e.scenario = Some("left_turn".into());
+    e.weather = Some("snow".into());
+    e.style = Some("conservative".into());
+    e.matrix.kp = 0.41;
+    e.matrix.w_steer = 7.5;
+    e.reasoning = "snow: gentle; the passenger asked for 'slowly'".into();
+    e.rating = Some(4);
+    e.feedback = Some("fine, but 'a bit' slow".into());
+    e.takeover = true;
+    e.metrics = Some(r#"{"trip_time":12.8}"#.into());
+    let plain = entry("hurry up", 1_700_000_000_200);
+    s.add("alex", &[e.clone(), plain.clone()]).await.unwrap();
+    let back = s.entries("alex").await.unwrap();
+    assert_eq!(back, vec![e.clone(), plain.clone()]);
+    assert_eq!(s.get("alex", &e.id).await.unwrap(), Some(e.clone()));
+
+    // After the trip: the rating and words land on that row only.
+    s.record_outcome(
+        "alex",
+        &plain.id,
+        &Outcome {
+            rating: Some(2),
+            feedback: Some("too aggressive, it's my back".into()),
+            takeover: false,
+            metrics: Some("{}".into()),
+        },
+    )
+    .await
+    .unwrap();
+    let rated = s.get("alex", &plain.id).await.unwrap().unwrap();
+    assert_eq!(rated.rating, Some(2));
+    assert_eq!(
+        rated.feedback.as_deref(),
+        Some("too aggressive, it's my back")
+    );
+    assert_eq!(s.get("alex", &e.id).await.unwrap(), Some(e));
+    assert!(matches!(
+        s.record_outcome(
+            "alex",
+            &plain.id,
+            &Outcome {
+                rating: Some(9),
+                ..Outcome::default()
+            }
+        )
+        .await,
+        Err(MemoryError::BadRating(9))
+    ));
+    assert!(matches!(
+        s.record_outcome("alex", "0000", &Outcome::default()).await,
+        Err(MemoryError::NoEntry { .. })
+    ));
+}
+
+#[tokio::test]
+async fn retrieval_returns_the_closest_instructions_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = store(dir.path()).await;
+    let texts = [
+        "the turn was too sharp",
+        "hurry, I'm going to be late",
+        "I feel sick, please drive gently",
+        "watch out for the cyclists",
+        "can you brake earlier next time",
+    ];
+    let entries: Vec<_> = texts
+        .iter()
+        .enumerate()
+        .map(|(i, t)| entry(t, i as i64))
+        .collect();
+    s.add("demo", &entries).await.unwrap();
+    let got = s
+        .retrieve("demo", "I'm late for work", None, 3)
+        .await
+        .unwrap();
+    assert_eq!(got.len(), 3);
+    assert_eq!(got[0].entry.instruction, "hurry, I'm going to be late");
+    let turn = got
+        .iter()
+        .position(|r| r.entry.instruction == "the turn was too sharp");
+    assert!(turn.is_none_or(|p| p > 0));
+    assert!(got.windows(2).all(|w| w[0].similarity >= w[1].similarity));
+    // Filtered by scenario: only that scenario's entries come back.
+    let mut turn_entry = entry("slow down in the turn", 10);
+    turn_entry.scenario = Some("left_turn".into());
+    s.add("demo", &[turn_entry.clone()]).await.unwrap();
+    let only = s
+        .retrieve("demo", "I'm late", Some("left_turn"), 3)
+        .await
+        .unwrap();
+    assert_eq!(only.len(), 1);
+    assert_eq!(only[0].entry.id, turn_entry.id);
+    assert!(
+        s.retrieve("demo", "x", Some("left' OR '1'='1"), 3)
+            .await
+            .is_err()
+    );
+    // A passenger without a memory simply has no history.
+    assert!(
+        s.retrieve("nobody", "I'm late", None, 3)
+            .await
+            .unwrap()
+            .is_empty()
+    );
+}
+
+#[tokio::test]
+async fn passengers_never_see_each_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = store(dir.path()).await;
+    s.add("alex", &[entry("alex's secret route", 1)])
+        .await
+        .unwrap();
+    s.add("sam", &[entry("sam likes it fast", 2)])
+        .await
+        .unwrap();
+    let alex = s.entries("alex").await.unwrap();
+    assert_eq!(alex.len(), 1);
+    assert_eq!(alex[0].instruction, "alex's secret route");
+    let found = s
+        .retrieve("sam", "alex's secret route", None, 5)
+        .await
+        .unwrap();
+    assert!(
+        found
+            .iter()
+            .all(|r| r.entry.instruction == "sam likes it fast")
+    );
+    for bad in ["../alex", "alex/../sam", "..", "a b", ""] {
+        assert!(
+            matches!(s.entries(bad).await, Err(MemoryError::BadName { .. })),
+            "{bad}"
+        );
+    }
+    // Forgetting one passenger leaves the other alone.
+    assert_eq!(s.forget("alex", None).await.unwrap(), 1);
+    assert!(s.entries("alex").await.unwrap().is_empty());
+    assert_eq!(s.entries("sam").await.unwrap().len(), 1);
+    let mut names = s.passengers().await.unwrap();
+    names.sort();
+    assert_eq!(names, vec!["sam".to_string()]);
+}
+
+#[tokio::test]
+async fn foreign_corrupted_and_mismatched_tables_are_clear_errors() {
+    use arrow_array::{Int32Array, RecordBatch};
+    use arrow_schema::{DataType, Field, Schema};
+    let dir = tempfile::tempdir().unwrap();
+    let s = store(dir.path()).await;
+    // Somebody else's table under a passenger's name.
+    let db = lancedb::connect(dir.path().to_str().unwrap())
+        .execute()
+        .await
+        .unwrap();
+    let schema = Arc::new(Schema::new(vec![Field::new("x", DataType::Int32, false)]));
+    let b = RecordBatch::try_new(schema, vec![Arc::new(Int32Array::from(vec![1, 2]))]).unwrap();
+    db.create_table("passenger_intruder", b)
+        .execute()
+        .await
+        .unwrap();
+    let e = s.entries("intruder").await.unwrap_err();
+    assert!(matches!(e, MemoryError::Foreign { .. }), "{e}");
+    assert!(e.to_string().contains("not a drivetune memory"), "{e}");
+
+    // Another embedder's vectors: refused until re-embedded, then readable.
+    s.add("kim", &[entry("go faster", 1), entry("slow down", 2)])
+        .await
+        .unwrap();
+    struct Other;
+    impl Embedder for Other {
+        fn name(&self) -> &str {
+            "other-embedder"
+        }
+        fn dim(&self) -> usize {
+            384
+        }
+        fn embed(&self, t: &str) -> Result<Vec<f32>, drivetune::memory::EmbedError> {
+            HashEmbedder::shipped().unwrap().embed(&t.to_uppercase())
+        }
+    }
+    let other = MemoryStore::open(dir.path().to_str().unwrap(), Arc::new(Other))
+        .await
+        .unwrap();
+    let e = other.entries("kim").await.unwrap_err();
+    assert!(matches!(e, MemoryError::EmbedderMismatch { .. }), "{e}");
+    assert!(e.to_string().contains("reembed"), "{e}");
+    assert_eq!(other.reembed("kim").await.unwrap(), 2);
+    assert_eq!(other.entries("kim").await.unwrap().len(), 2);
+
+    // Damaged data files: a clear error naming the passenger, the rest intact.
+    s.add("lee", &[entry("smooth please", 1)]).await.unwrap();
+    let data = dir.path().join("passenger_lee.lance").join("data");
+    for f in std::fs::read_dir(&data).unwrap() {
+        std::fs::write(f.unwrap().path(), b"this is not a lance file").unwrap();
+    }
+    let e = s.entries("lee").await.unwrap_err();
+    assert!(
+        matches!(
+            e,
+            MemoryError::Corrupt { .. } | MemoryError::Database { .. }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("lee"), "{e}");
+    assert_eq!(s.entries("sam").await.unwrap().len(), 0);
+}
+
+#[tokio::test]
+async fn three_complaints_make_the_next_similar_decision_more_conservative() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = store(dir.path()).await;
+    let ranges = Ranges::shipped().unwrap();
+    let envelope = Envelope::shipped().unwrap();
+    let model = BuiltinModel::shipped().unwrap();
+    let sys = system_message(&ranges, "worried", Some("left_turn"), "sunny");
+    for i in 0..3 {
+        let mut e = entry("hurry up, I'm late", i);
+        e.scenario = Some("left_turn".into());
+        e.rating = Some(2);
+        e.feedback = Some("that was too aggressive".into());
+        s.add("worried", &[e]).await.unwrap();
+    }
+    let ask = "I'm late, please hurry";
+    let history: Vec<_> = s
+        .retrieve("worried", ask, Some("left_turn"), 3)
+        .await
+        .unwrap()
+        .iter()
+        .map(|r| r.entry.to_history())
+        .collect();
+    assert_eq!(history.len(), 3);
+    let decide_with = |h: &[drivetune::policy::HistoryEntry]| {
+        decide(
+            &model,
+            &envelope,
+            &ranges.default_matrix(),
+            &PolicyInput {
+                instruction: ask,
+                system_message: &sys,
+                frame: None,
+                scene_hint: None,
+                history: h,
+                scenario: Some("left_turn"),
+            },
+        )
+        .unwrap()
+    };
+    let fresh = decide_with(&[]);
+    let remembered = decide_with(&history);
+    assert!(
+        remembered.matrix.kp < fresh.matrix.kp,
+        "{:?} vs {:?}",
+        remembered.matrix,
+        fresh.matrix
+    );
+    assert!(
+        remembered.style < fresh.style,
+        "{:?} vs {:?}",
+        remembered.style,
+        fresh.style
+    );
+}
