@@ -22,14 +22,106 @@ fn wait_for(session: &str, what: &str, secs: u64) -> String {
     }
 }
 
+fn have_tmux() -> bool {
+    if Command::new("tmux").arg("-V").output().is_ok() {
+        return true;
+    }
+    assert!(
+        std::env::var_os("DRIVETUNE_REQUIRE_MODELS").is_none(),
+        "tmux is missing on CI"
+    );
+    eprintln!("SKIPPED: tmux is not installed");
+    false
+}
+
+/// Runs `drivetune ARGS` in a detached tmux session; the shell prints the exit
+/// status afterwards, so the test sees the terminal after the app left it.
+fn start(session: &str, data: &std::path::Path, args: &str) {
+    let cmd = format!(
+        "{} --data-dir {} {args}; echo EXIT=$?; sleep 30",
+        env!("CARGO_BIN_EXE_drivetune"),
+        data.display()
+    );
+    tmux(&[
+        "new-session",
+        "-d",
+        "-s",
+        session,
+        "-x",
+        "100",
+        "-y",
+        "30",
+        &cmd,
+    ]);
+}
+
+#[test]
+fn bad_input_never_panics_and_always_restores_the_terminal() {
+    if !have_tmux() {
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let id = std::process::id();
+    // Keys mashed while starting up, a resize to 20x5 and back, then Ctrl-C.
+    let s1 = format!("drivetune-mash-{id}");
+    start(&s1, data.path(), "--scenario lane_change");
+    for keys in [
+        &["-l", "asdf?!@#$%^&*()_+;'\\][~`"][..],
+        &[
+            "Tab", "F1", "Escape", "F3", "F4", "Enter", "BSpace", "C-t", "F2", "Enter",
+        ][..],
+        &["-l", "é ü 中文 🙂 hurry"][..],
+    ] {
+        let mut a = vec!["send-keys", "-t", s1.as_str()];
+        a.extend_from_slice(keys);
+        tmux(&a);
+    }
+    tmux(&["resize-window", "-t", &s1, "-x", "20", "-y", "5"]);
+    std::thread::sleep(Duration::from_millis(700));
+    tmux(&["resize-window", "-t", &s1, "-x", "100", "-y", "30"]);
+    wait_for(&s1, "Matrix in force", 20);
+    tmux(&["send-keys", "-t", &s1, "C-c"]);
+    let screen = wait_for(&s1, "EXIT=", 10);
+    tmux(&["kill-session", "-t", &s1]);
+    assert!(screen.contains("EXIT=0"), "{screen}");
+    assert!(!screen.contains("panicked"), "{screen}");
+    assert!(
+        !screen.contains("Matrix in force"),
+        "the screen was left: {screen}"
+    );
+
+    // A passenger without a profile: a clear error, before any screen.
+    let s2 = format!("drivetune-noprofile-{id}");
+    start(&s2, data.path(), "--user nobody");
+    let screen = wait_for(&s2, "EXIT=", 10);
+    tmux(&["kill-session", "-t", &s2]);
+    assert!(
+        screen.contains("no profile for passenger 'nobody'"),
+        "{screen}"
+    );
+    assert!(screen.contains("EXIT=1"), "{screen}");
+
+    // A memory that cannot be opened: said on screen, the ride goes on.
+    let blocked = data.path().join("not-a-directory");
+    std::fs::write(&blocked, "x").unwrap();
+    let s3 = format!("drivetune-nomemory-{id}");
+    start(&s3, data.path(), &format!("--memory {}", blocked.display()));
+    let screen = wait_for(&s3, "memory unavailable", 20);
+    assert!(screen.contains("Matrix in force"), "{screen}");
+    tmux(&["send-keys", "-t", &s3, "C-q"]);
+    let screen = wait_for(&s3, "EXIT=", 10);
+    tmux(&["kill-session", "-t", &s3]);
+    assert!(screen.contains("EXIT=0"), "{screen}");
+    assert_eq!(
+        std::fs::read_to_string(&blocked).unwrap(),
+        "x",
+        "nothing overwritten"
+    );
+}
+
 #[test]
 fn type_drive_rate_and_find_the_rating_in_memory() {
-    if Command::new("tmux").arg("-V").output().is_err() {
-        assert!(
-            std::env::var_os("DRIVETUNE_REQUIRE_MODELS").is_none(),
-            "tmux is missing on CI"
-        );
-        eprintln!("SKIPPED: tmux is not installed");
+    if !have_tmux() {
         return;
     }
     let data = tempfile::tempdir().unwrap();
@@ -66,6 +158,26 @@ fn type_drive_rate_and_find_the_rating_in_memory() {
     tmux(&["send-keys", "-t", &session, "Enter"]);
     let screen = wait_for(&session, "(aggressive)", 15);
     assert!(screen.contains("new matrix in force"), "{screen}");
+    // The screen keeps its frame rate (30 Hz asked) through the decision.
+    tmux(&["send-keys", "-t", &session, "F3"]);
+    let read_fps = |screen: &str| -> f64 {
+        screen
+            .split("screen ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or(0.0)
+    };
+    // The counter covers whole seconds: wait for the first one to pass.
+    let until = Instant::now() + Duration::from_secs(5);
+    let (mut fps, mut screen) = (0.0, String::new());
+    while fps == 0.0 && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(300));
+        screen = tmux(&["capture-pane", "-p", "-t", &session]);
+        fps = read_fps(&screen);
+    }
+    assert!(fps >= 20.0, "{fps} fps:\n{screen}");
+    tmux(&["send-keys", "-t", &session, "F2"]);
     // The left turn takes about 13 s of real time.
     wait_for(&session, "Rate this trip", 60);
     tmux(&["send-keys", "-t", &session, "4"]);

@@ -275,6 +275,8 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
     };
     s.status = "engaging".into();
     let mut trip_takeover = false;
+    let mut frames_this_second = 0u32;
+    let mut second_began = std::time::Instant::now();
     let mut trip_metrics: Option<String> = None;
     let mut frame =
         tokio::time::interval(Duration::from_secs_f64(1.0 / cfg.frame_rate_hz.max(1.0)));
@@ -293,6 +295,12 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                 if let Err(e) = terminal.draw(|f| draw(f, &s)) {
                     break Err(TuiError::Terminal(e));
                 }
+                frames_this_second += 1;
+                if second_began.elapsed() >= Duration::from_secs(1) {
+                    s.fps = frames_this_second as f64 / second_began.elapsed().as_secs_f64();
+                    frames_this_second = 0;
+                    second_began = std::time::Instant::now();
+                }
             }
             Some(ev) = rx.recv() => match ev {
                 Event2::Term(Event::Key(k)) => {
@@ -309,8 +317,19 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                             if let Some(t) = &trip && s.telemetry.engaged {
                                 let _ = t.commands.send(LoopCommand::Disengage);
                                 s.status = "disengaging: the driver has the car".into();
+                            } else if s.trip == TripPhase::Done {
+                                // Engaging again is a new trip from where the route starts.
+                                s.takeovers.clear();
+                                s.charts = Default::default();
+                                s.trip_number += 1;
+                                s.trip = TripPhase::Starting;
+                                s.status = "engaging".into();
+                                match start_trip(&cfg, &ctx, &scenario, s.matrix.matrix, tx.clone()) {
+                                    Ok(t) => trip = Some(t),
+                                    Err(e) => s.error(format!("cannot start the trip: {e}")),
+                                }
                             } else {
-                                s.status = "engage happens at the start of a trip (n = next trip)".into();
+                                s.status = "rate the trip first, then Ctrl-E or n engages a new one".into();
                             }
                         }
                         Action::PushToTalk => {

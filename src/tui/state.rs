@@ -141,6 +141,8 @@ pub struct AppState {
     pub memory_recent: Vec<MemoryEntry>,
     pub retrieved: Vec<Retrieved>,
     pub errors: Vec<String>,
+    /// Frames actually drawn in the last second.
+    pub fps: f64,
 }
 
 impl AppState {
@@ -174,6 +176,7 @@ impl AppState {
             memory_recent: vec![],
             retrieved: vec![],
             errors: vec![],
+            fps: 0.0,
         }
     }
 

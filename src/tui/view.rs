@@ -160,17 +160,21 @@ fn draw_status(f: &mut Frame, area: Rect, s: &AppState, theme: &Theme) {
             theme.fg(Color::Yellow).add_modifier(Modifier::BOLD),
         )
     };
-    f.render_widget(
-        Paragraph::new(Line::from(vec![
-            state,
-            Span::raw(format!(
-                " {:5.1} km/h | {}",
-                s.telemetry.speed_mps * 3.6,
-                s.status
-            )),
-        ])),
-        area,
-    );
+    let mut spans = vec![
+        state,
+        Span::raw(format!(
+            " {:5.1} km/h | {}",
+            s.telemetry.speed_mps * 3.6,
+            s.status
+        )),
+    ];
+    // The latest problem stays in sight until something newer replaces it.
+    if let Some(e) = s.errors.last()
+        && !s.status.contains(e.as_str())
+    {
+        spans.push(Span::styled(format!(" | ! {e}"), theme.fg(Color::Red)));
+    }
+    f.render_widget(Paragraph::new(Line::from(spans)), area);
 }
 
 fn matrix_table<'a>(s: &'a AppState, theme: &Theme) -> Table<'a> {
@@ -368,6 +372,11 @@ fn draw_monitor(f: &mut Frame, area: Rect, s: &AppState, theme: &Theme) {
             "steer      {:+.2} deg, e_y {:+.3} m",
             t.steer_rad.to_degrees(),
             t.lateral_error_m
+        )),
+        Line::from(format!(
+            "screen     {:.0} fps{}",
+            s.fps,
+            if s.thinking { " (model running)" } else { "" }
         )),
         Line::from(format!("clamps     {}", s.clamps.len())),
         Line::from(format!("takeovers  {}", s.takeovers.len())),
