@@ -1,7 +1,13 @@
 //! llama.cpp in this process: one backend, initialised once, whose logs go to
 //! our tracing log file instead of the terminal the screen draws on.
 
+mod answer;
+mod policy;
+
 use std::sync::OnceLock;
+
+pub use answer::{Answer, AnswerError, OutputMode, answer_format, grammar, parse_answer};
+pub use policy::{LlmConfig, LlmError, LlmPolicy, StageTiming};
 
 use llama_cpp_2::llama_backend::LlamaBackend;
 

@@ -1,0 +1,343 @@
+//! The language-model backend of `PolicyModel`: a GGUF model through
+//! llama.cpp reads the system message S, the retrieved history H, the scene
+//! (as the built-in analyser describes it) and the instruction I, and answers
+//! under a grammar, so every answer is the JSON asked for.
+
+use std::num::NonZeroU32;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use llama_cpp_2::context::LlamaContext;
+use llama_cpp_2::context::params::LlamaContextParams;
+use llama_cpp_2::llama_batch::LlamaBatch;
+use llama_cpp_2::model::params::LlamaModelParams;
+use llama_cpp_2::model::{LlamaChatMessage, LlamaModel};
+use llama_cpp_2::sampling::LlamaSampler;
+use llama_cpp_2::token::LlamaToken;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::answer::{OutputMode, answer_format, grammar, parse_answer};
+use crate::assets::{self, AssetError};
+use crate::policy::{BuiltinModel, PolicyError, PolicyInput, PolicyModel, Proposal, Ranges};
+use crate::scene::{SceneDescription, analyse};
+use crate::sim::Weather;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LlmConfig {
+    pub model: String,
+    pub context_tokens: u32,
+    pub threads: i32,
+    pub gpu_layers: u32,
+    pub temperature: f32,
+    pub seed: u32,
+    pub max_answer_tokens: usize,
+    pub budget_ms: u64,
+    pub mode: OutputMode,
+    pub fallback_to_builtin: bool,
+}
+
+impl LlmConfig {
+    pub fn shipped() -> Result<LlmConfig, AssetError> {
+        assets::parse_toml(assets::LLM)
+    }
+
+    /// `$DRIVETUNE_MODELS/<model>`, else `models/<model>`.
+    pub fn model_path(&self) -> PathBuf {
+        std::env::var_os("DRIVETUNE_MODELS")
+            .map_or_else(|| PathBuf::from("models"), PathBuf::from)
+            .join(&self.model)
+    }
+}
+
+#[derive(Debug, Error)]
+pub enum LlmError {
+    #[error(
+        "language model {0} is missing (run `python3 scripts/fetch_models.py smollm2`, or put your GGUF there and name it in the model config)"
+    )]
+    Missing(String),
+    #[error("language model {path}: {why}")]
+    Load { path: String, why: String },
+}
+
+/// Records how many prompt tokens were actually prefilled (the rest came from the cache).
+fn session_tokens_cached(prefilled: &mut usize, new: usize) {
+    *prefilled = new;
+}
+
+/// Where the time of one decision went, ms.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct StageTiming {
+    pub prompt_ms: f64,
+    pub prefill_ms: f64,
+    pub decode_ms: f64,
+    pub parse_ms: f64,
+    /// Prompt tokens prefilled for this decision (the cached prefix excluded).
+    pub prompt_tokens: usize,
+    pub answer_tokens: usize,
+}
+
+/// A context kept between decisions, and the tokens its KV cache holds: the
+/// system message is the same every time, so only what changed is prefilled.
+struct Session {
+    ctx: LlamaContext<'static>,
+    cached: Vec<LlamaToken>,
+}
+
+pub struct LlmPolicy {
+    /// Loaded once and kept for the life of the process (the cached context
+    /// borrows it).
+    model: &'static LlamaModel,
+    session: Mutex<Option<Session>>,
+    cfg: LlmConfig,
+    ranges: Ranges,
+    path: String,
+    fallback: Option<BuiltinModel>,
+    name: String,
+    /// The stages of the latest decision (for `eval` and the screen).
+    pub last_timing: Mutex<StageTiming>,
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+impl LlmPolicy {
+    pub fn open(path: &Path, cfg: LlmConfig, ranges: Ranges) -> Result<LlmPolicy, LlmError> {
+        let shown = path.display().to_string();
+        if !path.is_file() {
+            return Err(LlmError::Missing(shown));
+        }
+        let backend = super::backend().map_err(|why| LlmError::Load {
+            path: shown.clone(),
+            why,
+        })?;
+        let params = LlamaModelParams::default().with_n_gpu_layers(cfg.gpu_layers);
+        let model =
+            LlamaModel::load_from_file(backend, path, &params).map_err(|e| LlmError::Load {
+                path: shown.clone(),
+                why: e.to_string(),
+            })?;
+        let fallback = if cfg.fallback_to_builtin {
+            BuiltinModel::shipped().ok()
+        } else {
+            None
+        };
+        let stem = path
+            .file_stem()
+            .map_or("llm".into(), |s| s.to_string_lossy().into_owned());
+        Ok(LlmPolicy {
+            name: format!("llm:{stem}:{:?}", cfg.mode).to_lowercase(),
+            model: Box::leak(Box::new(model)),
+            session: Mutex::new(None),
+            cfg,
+            ranges,
+            path: shown,
+            fallback,
+            last_timing: Mutex::new(StageTiming::default()),
+        })
+    }
+
+    fn scene(input: &PolicyInput<'_>) -> SceneDescription {
+        match (input.frame, &input.scene_hint) {
+            (Some(f), _) => analyse(f).0,
+            (None, Some(h)) => h.clone(),
+            (None, None) => SceneDescription::from_weather(Weather::Sunny),
+        }
+    }
+
+    /// The chat: S (+ the answer format), then the scene, H and I.
+    fn prompt(&self, input: &PolicyInput<'_>, scene: &SceneDescription) -> Result<String, String> {
+        let mut user = format!("Scene: {}.\n", scene.text);
+        if !input.history.is_empty() {
+            user.push_str("This passenger's similar past trips:\n");
+            for h in input.history.iter().take(5) {
+                user.push_str(&format!(
+                    "- \"{}\": kp {:.2}, w_steer {:.2}; rating {}{}\n",
+                    h.instruction,
+                    h.matrix.kp,
+                    h.matrix.w_steer,
+                    h.rating.map_or("none".to_string(), |r| format!("{r}/5")),
+                    h.feedback
+                        .as_deref()
+                        .map_or(String::new(), |f| format!(", said \"{f}\"")),
+                ));
+            }
+        }
+        let instruction: String = input
+            .instruction
+            .chars()
+            .take(crate::policy::MAX_INSTRUCTION_CHARS)
+            .collect();
+        user.push_str(&format!("Passenger: \"{instruction}\""));
+        let system = format!(
+            "{}\n\nAnswer with one JSON object only: {}",
+            input.system_message,
+            answer_format(self.cfg.mode)
+        );
+        let chat = [
+            LlamaChatMessage::new("system".into(), system.clone()).map_err(|e| e.to_string())?,
+            LlamaChatMessage::new("user".into(), user.clone()).map_err(|e| e.to_string())?,
+        ];
+        match self.model.chat_template(None) {
+            Ok(t) => self
+                .model
+                .apply_chat_template(&t, &chat, true)
+                .map_err(|e| e.to_string()),
+            // A base model without a template: a plain transcript.
+            Err(_) => Ok(format!("{system}\n\nUser: {user}\nAssistant: ")),
+        }
+    }
+
+    /// Generates one grammar-constrained answer within the budget.
+    fn generate(&self, prompt: &str, timing: &mut StageTiming) -> Result<String, String> {
+        let backend = super::backend()?;
+        let started = Instant::now();
+        let budget = Duration::from_millis(self.cfg.budget_ms);
+        let threads = if self.cfg.threads > 0 {
+            self.cfg.threads
+        } else {
+            super::default_threads()
+        };
+        let tokens = self.model.vocab().tokenize(prompt.as_bytes(), false, true);
+        let room = self.cfg.context_tokens as usize;
+        if tokens.is_empty() || tokens.len() + self.cfg.max_answer_tokens > room {
+            return Err(format!(
+                "the prompt is {} tokens; the context holds {room}",
+                tokens.len()
+            ));
+        }
+        timing.prompt_tokens = tokens.len();
+        let mut guard = self
+            .session
+            .lock()
+            .map_err(|_| "the model session is poisoned".to_string())?;
+        if guard.is_none() {
+            let params = LlamaContextParams::default()
+                .with_n_ctx(NonZeroU32::new(self.cfg.context_tokens))
+                .with_n_batch(self.cfg.context_tokens)
+                .with_n_threads(threads)
+                .with_n_threads_batch(threads);
+            let ctx = self
+                .model
+                .new_context(backend, params)
+                .map_err(|e| e.to_string())?;
+            *guard = Some(Session {
+                ctx,
+                cached: vec![],
+            });
+        }
+        let session = guard.as_mut().ok_or("no model session")?;
+        // Reuse the longest common prefix (at least one token is decoded, for its logits).
+        let common = session
+            .cached
+            .iter()
+            .zip(&tokens)
+            .take_while(|(a, b)| a == b)
+            .count()
+            .min(tokens.len() - 1);
+        session
+            .ctx
+            .clear_kv_cache_seq(Some(0), Some(common as u32), None)
+            .map_err(|e| e.to_string())?;
+        session.cached.clear();
+        let ctx = &mut session.ctx;
+        let mut batch = LlamaBatch::new(room, 1);
+        let last = tokens.len() - 1;
+        for (i, t) in tokens.iter().enumerate().skip(common) {
+            batch
+                .add(*t, i as i32, &[0], i == last)
+                .map_err(|e| e.to_string())?;
+        }
+        ctx.decode(&mut batch).map_err(|e| e.to_string())?;
+        session_tokens_cached(&mut timing.prompt_tokens, tokens.len() - common);
+        timing.prefill_ms = ms(started.elapsed());
+        let gbnf = grammar(self.cfg.mode);
+        let mut sampler = LlamaSampler::chain_simple([
+            LlamaSampler::grammar(self.model, &gbnf, "root").map_err(|e| e.to_string())?,
+            // Small models loop ("I'm going to go fast, I'm going to go fast, ...").
+            LlamaSampler::penalties(self.model.vocab().n_tokens(), 64, 1.3, 0.0, 0.0),
+            LlamaSampler::temp(self.cfg.temperature),
+            LlamaSampler::dist(self.cfg.seed),
+        ]);
+        let decode_began = Instant::now();
+        let mut out = Vec::new();
+        for pos in (tokens.len() as i32..).take(self.cfg.max_answer_tokens) {
+            let tok = sampler.sample(ctx, batch.n_tokens() - 1);
+            if self.model.vocab().is_eog(tok) {
+                break;
+            }
+            out.extend(self.model.vocab().token_to_piece(tok, false, None));
+            timing.answer_tokens += 1;
+            if started.elapsed() > budget {
+                timing.decode_ms = ms(decode_began.elapsed());
+                return Err(format!(
+                    "no answer within the {} ms budget",
+                    self.cfg.budget_ms
+                ));
+            }
+            batch.clear();
+            batch.add(tok, pos, &[0], true).map_err(|e| e.to_string())?;
+            ctx.decode(&mut batch).map_err(|e| e.to_string())?;
+        }
+        timing.decode_ms = ms(decode_began.elapsed());
+        // The prompt's tokens stay in the cache for the next decision.
+        session.cached = tokens;
+        String::from_utf8(out).map_err(|_| "the answer is not UTF-8".to_string())
+    }
+
+    fn try_propose(
+        &self,
+        input: &PolicyInput<'_>,
+        timing: &mut StageTiming,
+    ) -> Result<Proposal, String> {
+        let t0 = Instant::now();
+        let scene = Self::scene(input);
+        let prompt = self.prompt(input, &scene)?;
+        timing.prompt_ms = ms(t0.elapsed());
+        let text = self.generate(&prompt, timing)?;
+        let t1 = Instant::now();
+        let answer = parse_answer(&text, self.cfg.mode, &self.ranges, input.scenario)
+            .map_err(|e| format!("{e}: {}", text.chars().take(200).collect::<String>()))?;
+        timing.parse_ms = ms(t1.elapsed());
+        Ok(Proposal {
+            matrix: answer.matrix,
+            scene,
+            reasoning: answer.reasoning,
+            style: answer.style,
+        })
+    }
+}
+
+impl PolicyModel for LlmPolicy {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn propose(&self, input: &PolicyInput<'_>) -> Result<Proposal, PolicyError> {
+        let mut timing = StageTiming::default();
+        let result = self.try_propose(input, &mut timing);
+        if let Ok(mut t) = self.last_timing.lock() {
+            *t = timing;
+        }
+        match result {
+            Ok(p) => Ok(p),
+            Err(why) => {
+                tracing::warn!("{}: {why}", self.path);
+                match &self.fallback {
+                    Some(b) => {
+                        let mut p = b.propose(input)?;
+                        p.reasoning = format!(
+                            "(The language model failed: {why}. The built-in model decided.) {}",
+                            p.reasoning
+                        );
+                        Ok(p)
+                    }
+                    None => Err(PolicyError::Model(why)),
+                }
+            }
+        }
+    }
+}
