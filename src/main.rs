@@ -216,6 +216,10 @@ struct AskArgs {
     /// Store the decision in the passenger's memory (rate it later with `memory rate`).
     #[arg(long)]
     remember: bool,
+    /// The policy backend: the built-in model, or the language model of assets/llm/model.toml
+    /// choosing the style (`llm`) or writing the six numbers (`llm-full`).
+    #[arg(long, default_value = "builtin", value_parser = ["builtin", "llm", "llm-full"])]
+    model: String,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -474,11 +478,38 @@ fn demo() -> Result<()> {
 }
 
 /// `baseline`, `builtin` or a literal matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+/// `llm` (style mode) or `llm-full` (the model writes the numbers): the
+/// language-model backend with the model named in assets/llm/model.toml.
+fn load_llm(name: &str, ctx: &DriveContext) -> Result<Option<drivetune::llm::LlmPolicy>> {
+    use drivetune::llm::{LlmConfig, LlmPolicy, OutputMode};
+    let mode = match name {
+        "llm" => OutputMode::Style,
+        "llm-full" => OutputMode::Full,
+        _ => return Ok(None),
+    };
+    let mut cfg = LlmConfig::shipped()?;
+    cfg.mode = mode;
+    let path = cfg.model_path();
+    Ok(Some(LlmPolicy::open(
+        &path,
+        cfg,
+        ctx.envelope.ranges().clone(),
+    )?))
+}
+
 fn policy_by_name<'a>(
     name: &str,
     ctx: &'a DriveContext,
     builtin: &'a BuiltinModel,
+    llm: Option<&'a drivetune::llm::LlmPolicy>,
 ) -> Result<Box<dyn DrivePolicy + 'a>> {
+    if let Some(model) = llm {
+        return Ok(Box::new(ModelPolicy {
+            model,
+            envelope: &ctx.envelope,
+            frames: FrameSet::synthetic(),
+        }));
+    }
     Ok(match name {
         "baseline" => Box::new(FixedPolicy {
             name: "baseline".into(),
@@ -492,7 +523,7 @@ fn policy_by_name<'a>(
         other => {
             let matrix: ActionMatrix = other.parse().with_context(|| {
                 format!(
-                    "--policy '{other}' is neither 'baseline', 'builtin' nor a matrix kp,ki,kd,w_lat,w_heading,w_steer"
+                    "--policy '{other}' is neither 'baseline', 'builtin', 'llm', 'llm-full' nor a matrix kp,ki,kd,w_lat,w_heading,w_steer"
                 )
             })?;
             if !ctx.envelope.contains(&matrix) {
@@ -511,7 +542,8 @@ fn policy_by_name<'a>(
 fn eval_drive(args: DriveArgs) -> Result<()> {
     let ctx = DriveContext::shipped()?;
     let builtin = BuiltinModel::shipped()?;
-    let policy = policy_by_name(&args.policy, &ctx, &builtin)?;
+    let llm = load_llm(&args.policy, &ctx)?;
+    let policy = policy_by_name(&args.policy, &ctx, &builtin, llm.as_ref())?;
     let weathers = args
         .weather
         .iter()
@@ -612,7 +644,12 @@ fn ask(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
         scenario: args.scenario.as_deref(),
     };
     let start = profile.start_matrix(ctx.envelope.ranges(), args.scenario.as_deref());
-    let d = decide(&model, &ctx.envelope, &start, &input)?;
+    let llm = load_llm(&args.model, &ctx)?;
+    let backend: &dyn drivetune::policy::PolicyModel = match &llm {
+        Some(l) => l,
+        None => &model,
+    };
+    let d = decide(backend, &ctx.envelope, &start, &input)?;
     let memory_id = if args.remember {
         let mut e = MemoryEntry::new(
             &args.text,
@@ -632,6 +669,12 @@ fn ask(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
     if args.json {
         let mut v = serde_json::to_value(&d)?;
         v["retrieved"] = serde_json::to_value(&retrieved)?;
+        v["model"] = serde_json::Value::String(backend.name().to_string());
+        if let Some(l) = &llm
+            && let Ok(t) = l.last_timing.lock()
+        {
+            v["stages_ms"] = serde_json::to_value(*t)?;
+        }
         v["memory_id"] = serde_json::to_value(&memory_id)?;
         if args.system {
             v["system_message"] = serde_json::Value::String(system.clone());
@@ -691,7 +734,8 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
         bail!("{} holds no instructions", args.instructions.display());
     }
     let builtin = BuiltinModel::shipped()?;
-    let policy = policy_by_name(&args.policy, &ctx, &builtin)?;
+    let llm = load_llm(&args.policy, &ctx)?;
+    let policy = policy_by_name(&args.policy, &ctx, &builtin, llm.as_ref())?;
     let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {
         Some(nearest_style(&ctx.envelope, &ins.scenario, m))
     };
