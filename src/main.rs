@@ -72,8 +72,9 @@ struct CopilotArgs {
     /// The simulated vehicle in-process (the default).
     #[arg(long)]
     sim: bool,
-    /// The policy backend (only the built-in model in this build).
-    #[arg(long, default_value = "builtin", value_parser = ["builtin"])]
+    /// The policy backend: the built-in model, or the language model of assets/llm/model.toml
+    /// (loaded in the background) choosing the style (`llm`) or writing the numbers (`llm-full`).
+    #[arg(long, default_value = "builtin", value_parser = ["builtin", "llm", "llm-full"])]
     model: String,
     /// No colours (also when NO_COLOR is set).
     #[arg(long)]
@@ -381,6 +382,7 @@ fn copilot(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<(
         color: !args.no_color && std::env::var_os("NO_COLOR").is_none(),
         frame_rate_hz: 30.0,
         k: 3,
+        model: args.model.clone(),
     };
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(drivetune::tui::run(cfg))?;

@@ -19,8 +19,8 @@ use crate::can::transport::{CanTransport, LinkSpec, in_process_pair, open};
 use crate::eval::DriveContext;
 use crate::memory::{Embedder, MemoryEntry, MemoryStore, Outcome, Presets, Profile, Retrieved};
 use crate::policy::{
-    ActionMatrix, BuiltinModel, Param, PolicyDecision, PolicyInput, Ranges, Style, decide,
-    system_message,
+    ActionMatrix, BuiltinModel, Param, PolicyDecision, PolicyInput, PolicyModel, Ranges, Style,
+    decide, system_message,
 };
 use crate::scene::SceneDescription;
 use crate::sim::{Scenario, Weather};
@@ -56,6 +56,8 @@ pub struct AppConfig {
     pub frame_rate_hz: f64,
     /// Retrieved history entries per decision.
     pub k: usize,
+    /// `builtin`, or `llm` / `llm-full` (the language model of assets/llm/model.toml).
+    pub model: String,
 }
 
 /// The six numbers with their band and change, for the screen.
@@ -92,6 +94,7 @@ enum Event2 {
     Term(Event),
     Decided(Result<(PolicyDecision, Vec<Retrieved>, String), String>),
     TripOver(Box<(LiveReport, Option<String>)>),
+    ModelLoaded(Result<Arc<dyn PolicyModel>, String>),
     Memory(Result<Vec<MemoryEntry>, String>),
 }
 
@@ -239,7 +242,9 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
             None
         }
     };
-    let model = Arc::new(BuiltinModel::shipped().map_err(|e| TuiError::Asset(e.to_string()))?);
+    let mut model: Arc<dyn PolicyModel> =
+        Arc::new(BuiltinModel::shipped().map_err(|e| TuiError::Asset(e.to_string()))?);
+    s.model = "builtin".into();
 
     let (tx, mut rx) = mpsc::unbounded_channel::<Event2>();
     // Terminal input on its own thread (crossterm's read blocks).
@@ -263,6 +268,30 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
         }
     };
     refresh_memory(&store, profile.name.clone());
+    // A language model loads once, in the background; the built-in model
+    // decides until it is ready (and if it cannot load).
+    if let Some(mode) = match cfg.model.as_str() {
+        "llm" => Some(crate::llm::OutputMode::Style),
+        "llm-full" => Some(crate::llm::OutputMode::Full),
+        _ => None,
+    } {
+        s.status = format!(
+            "loading the language model ({}); the built-in model decides meanwhile",
+            cfg.model
+        );
+        let (tx, ranges) = (tx.clone(), ranges.clone());
+        tokio::task::spawn_blocking(move || {
+            let r = crate::llm::LlmConfig::shipped()
+                .map_err(|e| e.to_string())
+                .and_then(|mut c| {
+                    c.mode = mode;
+                    let path = c.model_path();
+                    crate::llm::LlmPolicy::open(&path, c, ranges).map_err(|e| e.to_string())
+                })
+                .map(|p| Arc::new(p) as Arc<dyn PolicyModel>);
+            let _ = tx.send(Event2::ModelLoaded(r));
+        });
+    }
 
     let mut terminal = ratatui::init();
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
@@ -273,7 +302,9 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
             None
         }
     };
-    s.status = "engaging".into();
+    if !s.status.starts_with("loading") {
+        s.status = "engaging".into();
+    }
     let mut trip_takeover = false;
     let mut frames_this_second = 0u32;
     let mut second_began = std::time::Instant::now();
@@ -467,6 +498,14 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                             s.error(format!("trip metrics not stored: {e}"));
                         }
                     }
+                }
+                Event2::ModelLoaded(Ok(m)) => {
+                    s.model = m.name().to_string();
+                    s.status = format!("language model ready: {}", s.model);
+                    model = m;
+                }
+                Event2::ModelLoaded(Err(e)) => {
+                    s.error(format!("the language model did not load, the built-in model decides: {e}"));
                 }
                 Event2::Memory(Ok(entries)) => {
                     let n = entries.len();
