@@ -26,8 +26,9 @@ pub const SCHEMA_VERSION: u32 = 1;
 const META_VERSION: &str = "drivetune.memory.schema_version";
 const META_EMBEDDER: &str = "drivetune.memory.embedder";
 const META_PASSENGER: &str = "drivetune.memory.passenger";
-/// Past this many rows a vector index pays for itself; below it a flat scan
-/// is exact and fast enough (measured: see the README).
+/// Past this many rows a vector index is built; up to it a flat scan is exact
+/// and was faster (measured at 10 000 rows: flat 21 / 94 ms p50 / p99, IVF-PQ
+/// 24 / 147 ms; see the README).
 pub const INDEX_THRESHOLD_ROWS: usize = 10_000;
 const TABLE_PREFIX: &str = "passenger_";
 
@@ -561,7 +562,7 @@ impl MemoryStore {
             .count_rows(None)
             .await
             .map_err(|e| self.db_error(user, e))?;
-        if rows < INDEX_THRESHOLD_ROWS {
+        if rows <= INDEX_THRESHOLD_ROWS {
             return Ok(());
         }
         let indices = table
