@@ -105,6 +105,28 @@ enum Command {
     /// A passenger's memory: list, show, search, rate, forget, export, import, reembed.
     #[command(subcommand)]
     Memory(MemoryCommand),
+    /// Fine-tuning data for a VLM.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
+}
+
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// Image-instruction-action examples as chat conversations (JSON lines):
+    /// system S, user = shipped frame + instruction, assistant = the JSON answer.
+    Export {
+        #[arg(long)]
+        out: PathBuf,
+        /// At most this many examples (every frame is covered first).
+        #[arg(long, default_value_t = 10_000)]
+        n: usize,
+        /// Instruction families with their style labels.
+        #[arg(long, default_value = "assets/instructions/dev.jsonl")]
+        instructions: PathBuf,
+        /// `full` (the answer holds the six numbers) or `style`.
+        #[arg(long, default_value = "full", value_parser = ["full", "style"])]
+        mode: String,
+    },
 }
 
 #[derive(Args)]
@@ -331,6 +353,12 @@ fn main() -> Result<()> {
         Some(Command::Eval(EvalCommand::Alignment(args))) => eval_alignment(args),
         Some(Command::Ask(args)) => ask(args, &cli.memory, &dir),
         Some(Command::Memory(cmd)) => commands::memory::run(cmd, &cli.memory, &dir),
+        Some(Command::Dataset(DatasetCommand::Export {
+            out,
+            n,
+            instructions,
+            mode,
+        })) => dataset_export(&out, n, &instructions, &mode),
         Some(Command::Scene(cmd)) => scene(cmd),
         Some(Command::Can(cmd)) => can(cmd),
         Some(Command::Drive(args)) => drive_trip(args, &dir),
@@ -817,6 +845,48 @@ fn scene(cmd: SceneCommand) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+fn dataset_export(out: &Path, n: usize, instructions: &Path, mode: &str) -> Result<()> {
+    use drivetune::llm::{OutputMode, dataset};
+    let ctx = DriveContext::shipped()?;
+    let ins = read_instructions(instructions)?;
+    let mode = if mode == "style" {
+        OutputMode::Style
+    } else {
+        OutputMode::Full
+    };
+    let teacher = BuiltinModel::shipped()?;
+    let examples = dataset::examples(
+        &dataset::shipped_frames(),
+        &ins,
+        &teacher,
+        &ctx.envelope,
+        mode,
+        n,
+    );
+    let mut text = String::new();
+    for e in &examples {
+        text.push_str(&e.to_string());
+        text.push('\n');
+    }
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    std::fs::write(out, text).with_context(|| format!("cannot write {}", out.display()))?;
+    outln!(
+        "{} examples ({} frames x the instructions of their scenario{}) -> {}",
+        examples.len(),
+        dataset::shipped_frames().len(),
+        if examples.len() < n {
+            "; that is all of them"
+        } else {
+            ""
+        },
+        out.display()
+    );
     Ok(())
 }
 
