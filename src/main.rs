@@ -285,9 +285,13 @@ struct AlignmentArgs {
     /// JSONL instruction file.
     #[arg(long, value_name = "FILE")]
     instructions: PathBuf,
-    /// `builtin`, `baseline` or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+    /// `builtin`, `baseline`, `llm`, `llm-full` or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
     #[arg(long, default_value = "builtin")]
     policy: String,
+    /// For `llm`/`llm-full`: the decision budget in ms instead of the model config's (to measure
+    /// what the model decides, not how often it is late).
+    #[arg(long)]
+    llm_budget_ms: Option<u64>,
     #[arg(long)]
     json: bool,
 }
@@ -510,7 +514,11 @@ fn demo() -> Result<()> {
 /// `baseline`, `builtin` or a literal matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
 /// `llm` (style mode) or `llm-full` (the model writes the numbers): the
 /// language-model backend with the model named in assets/llm/model.toml.
-fn load_llm(name: &str, ctx: &DriveContext) -> Result<Option<drivetune::llm::LlmPolicy>> {
+fn load_llm(
+    name: &str,
+    ctx: &DriveContext,
+    budget_ms: Option<u64>,
+) -> Result<Option<drivetune::llm::LlmPolicy>> {
     use drivetune::llm::{LlmConfig, LlmPolicy, OutputMode};
     let mode = match name {
         "llm" => OutputMode::Style,
@@ -519,6 +527,9 @@ fn load_llm(name: &str, ctx: &DriveContext) -> Result<Option<drivetune::llm::Llm
     };
     let mut cfg = LlmConfig::shipped()?;
     cfg.mode = mode;
+    if let Some(b) = budget_ms {
+        cfg.budget_ms = b;
+    }
     let path = cfg.model_path();
     Ok(Some(LlmPolicy::open(
         &path,
@@ -572,7 +583,7 @@ fn policy_by_name<'a>(
 fn eval_drive(args: DriveArgs) -> Result<()> {
     let ctx = DriveContext::shipped()?;
     let builtin = BuiltinModel::shipped()?;
-    let llm = load_llm(&args.policy, &ctx)?;
+    let llm = load_llm(&args.policy, &ctx, None)?;
     let policy = policy_by_name(&args.policy, &ctx, &builtin, llm.as_ref())?;
     let weathers = args
         .weather
@@ -674,7 +685,7 @@ fn ask(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
         scenario: args.scenario.as_deref(),
     };
     let start = profile.start_matrix(ctx.envelope.ranges(), args.scenario.as_deref());
-    let llm = load_llm(&args.model, &ctx)?;
+    let llm = load_llm(&args.model, &ctx, None)?;
     let backend: &dyn drivetune::policy::PolicyModel = match &llm {
         Some(l) => l,
         None => &model,
@@ -764,7 +775,7 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
         bail!("{} holds no instructions", args.instructions.display());
     }
     let builtin = BuiltinModel::shipped()?;
-    let llm = load_llm(&args.policy, &ctx)?;
+    let llm = load_llm(&args.policy, &ctx, args.llm_budget_ms)?;
     let policy = policy_by_name(&args.policy, &ctx, &builtin, llm.as_ref())?;
     let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {
         Some(nearest_style(&ctx.envelope, &ins.scenario, m))
