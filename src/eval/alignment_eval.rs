@@ -87,6 +87,7 @@ impl DrivePolicy for ModelPolicy<'_> {
         Decided {
             matrix,
             latency: Some(started.elapsed()),
+            stages: self.model.last_stages(),
         }
     }
 }
@@ -102,6 +103,9 @@ pub struct AlignmentItem {
     pub command_alignment: f64,
     pub style_hit: bool,
     pub latency_ms: f64,
+    /// Per-stage latency of a language model (prompt, prefill, decode, parse), ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stages_ms: Option<serde_json::Value>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -174,6 +178,7 @@ pub fn run_alignment(
                 ),
                 style_hit: style_hit(envelope.ranges(), &m, ins.style, Some(&ins.scenario)),
                 latency_ms: d.latency.unwrap_or(Duration::ZERO).as_secs_f64() * 1e3,
+                stages_ms: d.stages.clone(),
             }
         })
         .collect();

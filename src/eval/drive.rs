@@ -22,10 +22,12 @@ use crate::sim::{
 };
 
 /// What a policy proposes for one (instruction, scenario, weather).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Decided {
     pub matrix: ActionMatrix,
     pub latency: Option<Duration>,
+    /// Where a model's time went (prompt, prefill, decode, parse), when it says.
+    pub stages: Option<serde_json::Value>,
 }
 
 /// Anything that turns an instruction and a context into a matrix.
@@ -53,6 +55,7 @@ impl DrivePolicy for FixedPolicy {
         Decided {
             matrix: self.matrix,
             latency: None,
+            stages: None,
         }
     }
 }
@@ -224,6 +227,7 @@ pub fn run_drive(
                     policy: Decided {
                         matrix: checked.matrix,
                         latency: d.latency,
+                        stages: d.stages.clone(),
                     },
                     clamps: checked.clamps.len(),
                 });

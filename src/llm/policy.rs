@@ -316,6 +316,11 @@ impl PolicyModel for LlmPolicy {
         &self.name
     }
 
+    fn last_stages(&self) -> Option<serde_json::Value> {
+        let t = *self.last_timing.lock().ok()?;
+        serde_json::to_value(t).ok()
+    }
+
     fn propose(&self, input: &PolicyInput<'_>) -> Result<Proposal, PolicyError> {
         let mut timing = StageTiming::default();
         let result = self.try_propose(input, &mut timing);

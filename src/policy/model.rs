@@ -75,6 +75,10 @@ pub enum PolicyError {
 pub trait PolicyModel: Send + Sync {
     fn name(&self) -> &str;
     fn propose(&self, input: &PolicyInput<'_>) -> Result<Proposal, PolicyError>;
+    /// Where the latest proposal's time went, for backends that measure it.
+    fn last_stages(&self) -> Option<serde_json::Value> {
+        None
+    }
 }
 
 /// Runs a backend and passes its proposal through the envelope, starting from
