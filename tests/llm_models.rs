@@ -3,6 +3,8 @@
 //! fetches it and sets DRIVETUNE_REQUIRE_MODELS=1, so there a missing model
 //! fails instead of skipping.
 
+mod common;
+
 use std::time::Instant;
 
 use drivetune::eval::read_instructions;
@@ -18,21 +20,7 @@ fn policy(mode: OutputMode) -> Option<LlmPolicy> {
     cfg.fallback_to_builtin = false;
     // Latency is the benchmark's business; here every answer must parse.
     cfg.budget_ms = 60_000;
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("models")
-        .join(&cfg.model);
-    if !path.exists() {
-        assert!(
-            std::env::var_os("DRIVETUNE_REQUIRE_MODELS").is_none(),
-            "{} is missing and DRIVETUNE_REQUIRE_MODELS is set",
-            path.display()
-        );
-        eprintln!(
-            "SKIPPED: {} is missing; run `python3 scripts/fetch_models.py smollm2`",
-            path.display()
-        );
-        return None;
-    }
+    let path = common::fetched_model(&cfg.model, "smollm2")?;
     Some(LlmPolicy::open(&path, cfg, Ranges::shipped().unwrap()).expect("SmolLM2 loads"))
 }
 

@@ -3,26 +3,15 @@
 //! fetches it and sets DRIVETUNE_REQUIRE_MODELS=1, so there a missing model
 //! fails instead of skipping.
 
+mod common;
+
 use std::sync::Arc;
 
 use drivetune::memory::{Embedder, MemoryEntry, MemoryStore, MiniLmEmbedder, cosine};
 use drivetune::policy::Ranges;
 
 fn minilm() -> Option<MiniLmEmbedder> {
-    let path =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/all-MiniLM-L6-v2.gguf");
-    if !path.exists() {
-        assert!(
-            std::env::var_os("DRIVETUNE_REQUIRE_MODELS").is_none(),
-            "{} is missing and DRIVETUNE_REQUIRE_MODELS is set",
-            path.display()
-        );
-        eprintln!(
-            "SKIPPED: {} is missing; run `python3 scripts/fetch_models.py minilm`",
-            path.display()
-        );
-        return None;
-    }
+    let path = common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm")?;
     Some(MiniLmEmbedder::open(&path).expect("the fetched MiniLM loads"))
 }
 

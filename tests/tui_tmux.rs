@@ -2,6 +2,8 @@
 //! see the matrix change, let the trip finish, rate it, and find the rating in
 //! the passenger's LanceDB memory through `drivetune memory show`.
 
+mod common;
+
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -26,11 +28,7 @@ fn have_tmux() -> bool {
     if Command::new("tmux").arg("-V").output().is_ok() {
         return true;
     }
-    assert!(
-        std::env::var_os("DRIVETUNE_REQUIRE_MODELS").is_none(),
-        "tmux is missing on CI"
-    );
-    eprintln!("SKIPPED: tmux is not installed");
+    common::skip_when_missing("tmux is not installed");
     false
 }
 

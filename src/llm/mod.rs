@@ -25,6 +25,14 @@ pub fn backend() -> Result<&'static LlamaBackend, String> {
         .map_err(Clone::clone)
 }
 
+/// Where model files live: `$DRIVETUNE_MODELS`, else `./models`.
+pub fn models_dir() -> std::path::PathBuf {
+    std::env::var_os("DRIVETUNE_MODELS").map_or_else(
+        || std::path::PathBuf::from("models"),
+        std::path::PathBuf::from,
+    )
+}
+
 /// Threads for inference: the machine's cores, at most 8 (our choice: beyond
 /// that small models gain nothing and the control loop loses a core).
 pub fn default_threads() -> i32 {

@@ -46,9 +46,7 @@ impl LlmConfig {
 
     /// `$DRIVETUNE_MODELS/<model>`, else `models/<model>`.
     pub fn model_path(&self) -> PathBuf {
-        std::env::var_os("DRIVETUNE_MODELS")
-            .map_or_else(|| PathBuf::from("models"), PathBuf::from)
-            .join(&self.model)
+        super::models_dir().join(&self.model)
     }
 }
 
@@ -60,11 +58,6 @@ pub enum LlmError {
     Missing(String),
     #[error("language model {path}: {why}")]
     Load { path: String, why: String },
-}
-
-/// Records how many prompt tokens were actually prefilled (the rest came from the cache).
-fn session_tokens_cached(prefilled: &mut usize, new: usize) {
-    *prefilled = new;
 }
 
 /// Where the time of one decision went, ms.
@@ -209,7 +202,6 @@ impl LlmPolicy {
                 tokens.len()
             ));
         }
-        timing.prompt_tokens = tokens.len();
         let mut guard = self
             .session
             .lock()
@@ -252,7 +244,7 @@ impl LlmPolicy {
                 .map_err(|e| e.to_string())?;
         }
         ctx.decode(&mut batch).map_err(|e| e.to_string())?;
-        session_tokens_cached(&mut timing.prompt_tokens, tokens.len() - common);
+        timing.prompt_tokens = tokens.len() - common;
         timing.prefill_ms = ms(started.elapsed());
         let gbnf = grammar(self.cfg.mode);
         let mut sampler = LlamaSampler::chain_simple([

@@ -24,9 +24,7 @@ pub struct MiniLmEmbedder {
 impl MiniLmEmbedder {
     /// `$DRIVETUNE_MODELS/all-MiniLM-L6-v2.gguf`, else `models/all-MiniLM-L6-v2.gguf`.
     pub fn default_path() -> PathBuf {
-        std::env::var_os("DRIVETUNE_MODELS")
-            .map_or_else(|| PathBuf::from("models"), PathBuf::from)
-            .join("all-MiniLM-L6-v2.gguf")
+        crate::llm::models_dir().join("all-MiniLM-L6-v2.gguf")
     }
 
     pub fn open(path: &Path) -> Result<MiniLmEmbedder, EmbedError> {

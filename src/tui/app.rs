@@ -348,17 +348,6 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                             if let Some(t) = &trip && s.telemetry.engaged {
                                 let _ = t.commands.send(LoopCommand::Disengage);
                                 s.status = "disengaging: the driver has the car".into();
-                            } else if s.trip == TripPhase::Done {
-                                // Engaging again is a new trip from where the route starts.
-                                s.takeovers.clear();
-                                s.charts = Default::default();
-                                s.trip_number += 1;
-                                s.trip = TripPhase::Starting;
-                                s.status = "engaging".into();
-                                match start_trip(&cfg, &ctx, &scenario, s.matrix.matrix, tx.clone()) {
-                                    Ok(t) => trip = Some(t),
-                                    Err(e) => s.error(format!("cannot start the trip: {e}")),
-                                }
                             } else {
                                 s.status = "rate the trip first, then Ctrl-E or n engages a new one".into();
                             }

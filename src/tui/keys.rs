@@ -32,6 +32,8 @@ pub fn handle_key(s: &mut AppState, k: KeyEvent) -> Option<Action> {
         KeyCode::Char('c') | KeyCode::Char('q') if ctrl => return Some(Action::Quit),
         KeyCode::Char('x') if ctrl => return Some(Action::EmergencyStop),
         KeyCode::F(12) => return Some(Action::EmergencyStop),
+        // Engaging after a rated trip is the next trip.
+        KeyCode::Char('e') if ctrl && s.trip == TripPhase::Done => return Some(Action::NextTrip),
         KeyCode::Char('e') if ctrl => return Some(Action::ToggleEngage),
         _ => {}
     }
@@ -156,6 +158,9 @@ mod tests {
         );
         assert_eq!(handle_key(&mut s, ctrl('c')), Some(Action::Quit));
         assert_eq!(handle_key(&mut s, ctrl('e')), Some(Action::ToggleEngage));
+        s.rating = None;
+        s.trip = TripPhase::Done;
+        assert_eq!(handle_key(&mut s, ctrl('e')), Some(Action::NextTrip));
     }
 
     #[test]

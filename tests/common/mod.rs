@@ -22,3 +22,28 @@ pub fn json_output(cmd: &mut Command) -> serde_json::Value {
     );
     serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
 }
+
+/// Says a test is skipped because `what` is missing — except where CI sets
+/// DRIVETUNE_REQUIRE_MODELS, which fetched everything: there it fails.
+pub fn skip_when_missing(what: &str) {
+    assert!(
+        std::env::var_os("DRIVETUNE_REQUIRE_MODELS").is_none(),
+        "{what}, and DRIVETUNE_REQUIRE_MODELS is set"
+    );
+    eprintln!("SKIPPED: {what}");
+}
+
+/// A model file `scripts/fetch_models.py FETCH` puts under models/, when it is there.
+pub fn fetched_model(file: &str, fetch: &str) -> Option<std::path::PathBuf> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(file);
+    if path.exists() {
+        return Some(path);
+    }
+    skip_when_missing(&format!(
+        "{} is missing; run `python3 scripts/fetch_models.py {fetch}`",
+        path.display()
+    ));
+    None
+}
