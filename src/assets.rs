@@ -50,6 +50,7 @@ pub const PRESETS: (&str, &str) = (
     include_str!("../assets/memory/presets.toml"),
 );
 pub const LLM: (&str, &str) = ("llm/model.toml", include_str!("../assets/llm/model.toml"));
+
 pub const SCENARIOS: [(&str, &str); 3] = [
     (
         "scenarios/acceleration.toml",
