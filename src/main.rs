@@ -21,6 +21,7 @@ use clap::{Args, Parser, Subcommand};
 
 mod commands;
 use commands::memory::{MemoryArgs, MemoryCommand};
+use commands::speech::TranscribeArgs;
 
 use drivetune::eval::Instruction;
 use drivetune::eval::{
@@ -108,6 +109,8 @@ enum Command {
     /// Fine-tuning data for a VLM.
     #[command(subcommand)]
     Dataset(DatasetCommand),
+    /// Speech to text: a WAV file (or --mic) through whisper.cpp, as push-to-talk does.
+    Transcribe(TranscribeArgs),
 }
 
 #[derive(Subcommand)]
@@ -348,7 +351,7 @@ fn init_logging(dir: &Path) -> Option<tracing_appender::non_blocking::WorkerGuar
 }
 
 fn main() -> Result<()> {
-    let cli = Cli::parse();
+    let cli = parse_cli();
     let dir = data_dir(cli.data_dir);
     let _guard = init_logging(&dir);
     match cli.command {
@@ -364,6 +367,7 @@ fn main() -> Result<()> {
             mode,
         })) => dataset_export(&out, n, &instructions, &mode),
         Some(Command::Scene(cmd)) => scene(cmd),
+        Some(Command::Transcribe(args)) => commands::speech::run(args, &dir),
         Some(Command::Can(cmd)) => can(cmd),
         Some(Command::Drive(args)) => drive_trip(args, &dir),
         Some(Command::Sim(SimCommand::Vehicle {
@@ -386,6 +390,24 @@ fn main() -> Result<()> {
             },
         ),
     }
+}
+
+/// The command line; `--help` also says whether this machine has the speech
+/// model and a microphone (probed only when help is asked for).
+fn parse_cli() -> Cli {
+    use clap::{CommandFactory, FromArgMatches};
+    let wants_help = std::env::args()
+        .skip(1)
+        .any(|a| a == "-h" || a == "--help" || a == "help");
+    let mut command = Cli::command();
+    if wants_help {
+        let status = commands::speech::status_line();
+        command = command
+            .after_help(status.clone())
+            .mut_subcommand("transcribe", |c| c.after_help(status));
+    }
+    let matches = command.get_matches();
+    Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
 }
 
 fn threads() -> usize {

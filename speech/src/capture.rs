@@ -115,6 +115,11 @@ pub fn quiet_stderr<T>(f: impl FnOnce() -> T) -> T {
     f()
 }
 
+/// ALSA's `null` PCM "captures" zeros forever: not a microphone.
+fn is_null_device(device: &cpal::Device) -> bool {
+    device.id().is_ok_and(|id| id.id() == "null")
+}
+
 /// The host's input devices (empty on a machine without a sound card).
 pub fn input_devices() -> Vec<InputDevice> {
     quiet_stderr(|| {
@@ -126,6 +131,7 @@ pub fn input_devices() -> Vec<InputDevice> {
         host.input_devices()
             .map(|devices| {
                 devices
+                    .filter(|d| !is_null_device(d))
                     .filter_map(|d| d.description().ok())
                     .map(|d| InputDevice {
                         is_default: default.as_deref() == Some(d.name()),
@@ -259,11 +265,17 @@ fn open_stream(name: Option<&str>, max_s: f64) -> Result<(cpal::Stream, StreamIn
         Some(wanted) => host
             .input_devices()
             .map_err(|e| SpeechError::NoMicrophone { why: e.to_string() })?
+            .filter(|d| !is_null_device(d))
             .find(|d| d.description().is_ok_and(|x| x.name().contains(wanted)))
             .ok_or_else(|| SpeechError::NoMicrophone {
                 why: format!("no input device named {wanted:?}"),
             })?,
     };
+    if is_null_device(&device) {
+        return Err(SpeechError::NoMicrophone {
+            why: "only ALSA's null device".into(),
+        });
+    }
     let device_name = device
         .description()
         .map(|d| d.name().to_string())

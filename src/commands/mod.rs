@@ -1,3 +1,4 @@
 //! Subcommands of the binary that have grown their own file.
 
 pub mod memory;
+pub mod speech;
