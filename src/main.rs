@@ -54,8 +54,9 @@ struct Cli {
     command: Option<Command>,
 }
 
-/// The co-pilot screen (no subcommand). Speech: not in this build, typed
-/// instructions only.
+/// The co-pilot screen (no subcommand). Ctrl-T is push-to-talk when the
+/// speech model and a microphone are there (see the end of --help); typing
+/// always works.
 #[derive(Args)]
 struct CopilotArgs {
     /// The passenger (profiles/NAME.toml or <data dir>/profiles/NAME.toml).
@@ -83,6 +84,9 @@ struct CopilotArgs {
     /// Print the headless demo instead of the screen (also when standard output is not a terminal).
     #[arg(long)]
     headless: bool,
+    /// No push-to-talk: neither the microphone nor the speech process is started.
+    #[arg(long)]
+    no_speech: bool,
 }
 
 #[derive(Subcommand)]
@@ -437,6 +441,7 @@ fn copilot(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<(
         frame_rate_hz: 30.0,
         k: 3,
         model: args.model.clone(),
+        speech: !args.no_speech,
     };
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(drivetune::tui::run(cfg))?;

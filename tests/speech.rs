@@ -44,10 +44,10 @@ fn wer(reference: &str, hypothesis: &str) -> f64 {
 /// hears "accelerate".
 fn stem(w: &str) -> &str {
     for suffix in ["ing", "ed", "es", "s", "e"] {
-        if w.len() > suffix.len() + 2 {
-            if let Some(s) = w.strip_suffix(suffix) {
-                return s;
-            }
+        if w.len() > suffix.len() + 2
+            && let Some(s) = w.strip_suffix(suffix)
+        {
+            return s;
         }
     }
     w

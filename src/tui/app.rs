@@ -8,6 +8,7 @@ use std::sync::mpsc as std_mpsc;
 use std::time::Duration;
 
 use crossterm::event::{Event, MouseButton, MouseEventKind};
+use drivetune_speech::{Microphone, SpeechConfig, SpeechError, WhisperProcess};
 use thiserror::Error;
 use tokio::sync::{mpsc, watch};
 
@@ -58,6 +59,8 @@ pub struct AppConfig {
     pub k: usize,
     /// `builtin`, or `llm` / `llm-full` (the language model of assets/llm/model.toml).
     pub model: String,
+    /// Push-to-talk: open the microphone and start the speech process.
+    pub speech: bool,
 }
 
 /// The six numbers with their band and change, for the screen.
@@ -92,10 +95,95 @@ pub fn matrix_shown(
 
 enum Event2 {
     Term(Event),
+    /// What a key would do, from elsewhere: a transcript submits like Enter.
+    Act(Action),
+    SpeechReady(Box<SpeechParts>),
+    SpeechStatus(String),
     Decided(Result<(PolicyDecision, Vec<Retrieved>, String), String>),
     TripOver(Box<(LiveReport, Option<String>)>),
     ModelLoaded(Result<Arc<dyn PolicyModel>, String>),
     Memory(Result<Vec<MemoryEntry>, String>),
+}
+
+type SpeechParts = (
+    Result<Microphone, SpeechError>,
+    Result<WhisperProcess, SpeechError>,
+);
+
+/// Push-to-talk: the microphone and the speech process, once both are up.
+#[derive(Default)]
+struct Speech {
+    mic: Option<Microphone>,
+    whisper: Option<Arc<std::sync::Mutex<WhisperProcess>>>,
+    config: Option<SpeechConfig>,
+    transcribing: bool,
+}
+
+impl Speech {
+    /// Ctrl-T: start listening, or stop and transcribe off the screen's thread.
+    fn push_to_talk(&mut self, s: &mut AppState, tx: &mpsc::UnboundedSender<Event2>) {
+        let (Some(mic), Some(whisper)) = (&self.mic, &self.whisper) else {
+            s.status = format!("{}: type your request", s.speech);
+            return;
+        };
+        if !mic.is_recording() {
+            if self.transcribing {
+                s.status = "still transcribing the last request".into();
+                return;
+            }
+            mic.start();
+            s.speech = "listening: speak, then Ctrl-T".into();
+            s.status = "listening".into();
+            return;
+        }
+        let audio = match mic.stop() {
+            Ok((audio, capped)) => {
+                if capped {
+                    s.error("that request hit the 30 s cap; the rest was not heard");
+                }
+                audio
+            }
+            Err(e) => {
+                s.speech = format!("microphone: {e}");
+                return;
+            }
+        };
+        self.transcribing = true;
+        s.speech = "transcribing ...".into();
+        let (whisper, tx) = (whisper.clone(), tx.clone());
+        tokio::task::spawn_blocking(move || {
+            let r = whisper
+                .lock()
+                .map_err(|_| SpeechError::Process {
+                    why: "an earlier transcription failed".into(),
+                })
+                .and_then(|mut w| w.transcribe(&audio));
+            let _ = match r {
+                Ok(t) if !t.text.is_empty() => {
+                    let _ = tx.send(Event2::SpeechStatus(format!(
+                        "heard in {:.1} s (confidence {:.2}); Ctrl-T to talk",
+                        t.elapsed_ms / 1000.0,
+                        t.confidence
+                    )));
+                    tx.send(Event2::Act(Action::Submit(t.text)))
+                }
+                Ok(_) => tx.send(Event2::SpeechStatus(
+                    "no words heard; Ctrl-T to try again".into(),
+                )),
+                Err(e) => tx.send(Event2::SpeechStatus(format!("{e}; Ctrl-T to try again"))),
+            };
+        });
+    }
+
+    /// The meter's value (0-1 over -60..0 dBFS), and the length cap.
+    fn tick(&mut self, s: &mut AppState, tx: &mpsc::UnboundedSender<Event2>) {
+        let Some(mic) = &self.mic else { return };
+        s.level = ((mic.level_dbfs() + 60.0) / 60.0).clamp(0.0, 1.0);
+        let cap = self.config.as_ref().map_or(30.0, |c| c.max_utterance_s);
+        if mic.is_recording() && mic.recorded_s() >= cap {
+            self.push_to_talk(s, tx);
+        }
+    }
 }
 
 struct Trip {
@@ -293,6 +381,29 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
         });
     }
 
+    // Push-to-talk: the microphone and the speech process start in the
+    // background; typing works meanwhile and whatever is missing is shown.
+    let mut speech = Speech::default();
+    if cfg.speech {
+        s.speech = "speech starting ...".into();
+        let (tx, data_dir) = (tx.clone(), cfg.data_dir.clone());
+        match SpeechConfig::shipped() {
+            Ok(config) => {
+                speech.config = Some(config.clone());
+                tokio::task::spawn_blocking(move || {
+                    let mic = Microphone::open(None, &config);
+                    let _ = std::fs::create_dir_all(data_dir.join("logs"));
+                    let log = data_dir.join("logs").join("whisper.log");
+                    let whisper = WhisperProcess::spawn(&config, None, Some(&log));
+                    let _ = tx.send(Event2::SpeechReady(Box::new((mic, whisper))));
+                });
+            }
+            Err(e) => s.speech = e.to_string(),
+        }
+    } else {
+        s.speech = "speech off (--no-speech): type your request".into();
+    }
+
     let mut terminal = ratatui::init();
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
     let mut trip = match start_trip(&cfg, &ctx, &scenario, start, tx.clone()) {
@@ -323,6 +434,7 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                     }
                     s.absorb(tel);
                 }
+                speech.tick(&mut s, &tx);
                 if let Err(e) = terminal.draw(|f| draw(f, &s)) {
                     break Err(TuiError::Terminal(e));
                 }
@@ -334,8 +446,13 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                 }
             }
             Some(ev) = rx.recv() => match ev {
-                Event2::Term(Event::Key(k)) => {
-                    let Some(action) = handle_key(&mut s, k) else { continue };
+                ev @ (Event2::Term(Event::Key(_)) | Event2::Act(_)) => {
+                    let action = match ev {
+                        Event2::Term(Event::Key(k)) => handle_key(&mut s, k),
+                        Event2::Act(a) => Some(a),
+                        _ => None,
+                    };
+                    let Some(action) = action else { continue };
                     match action {
                         Action::Quit => break Ok(()),
                         Action::EmergencyStop => {
@@ -352,9 +469,7 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                                 s.status = "rate the trip first, then Ctrl-E or n engages a new one".into();
                             }
                         }
-                        Action::PushToTalk => {
-                            s.status = "speech is not available in this build: type instead".into();
-                        }
+                        Action::PushToTalk => speech.push_to_talk(&mut s, &tx),
                         Action::Submit(text) => {
                             s.heard = Some(text.clone());
                             s.thinking = true;
@@ -460,6 +575,19 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                         }
                     }
                     refresh_memory(&store, profile.name.clone());
+                }
+                Event2::SpeechReady(parts) => {
+                    let (mic, whisper) = *parts;
+                    s.speech = match (&mic, &whisper) {
+                        (Ok(m), Ok(_)) => format!("Ctrl-T to talk ({})", m.device_name()),
+                        (Err(e), _) | (_, Err(e)) => e.to_string(),
+                    };
+                    speech.mic = mic.ok();
+                    speech.whisper = whisper.ok().map(|w| Arc::new(std::sync::Mutex::new(w)));
+                }
+                Event2::SpeechStatus(text) => {
+                    speech.transcribing = false;
+                    s.speech = text;
                 }
                 Event2::Decided(Err(e)) => {
                     s.thinking = false;
