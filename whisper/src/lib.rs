@@ -21,6 +21,18 @@ fn route_logs() {
     LOGS_TO_TRACING.call_once(whisper_rs::install_logging_hooks);
 }
 
+/// The encoder's context in frames (whisper's 1500 = 30 s, 50 a second):
+/// a push-to-talk request is a few seconds, and encoding 30 s of padding for
+/// it is most of the cost on 2 cores (whisper.cpp's `--audio-ctx`). The
+/// margin of 1 s keeps the last word; past 30 s whisper.cpp windows as usual.
+fn audio_context(samples: usize) -> i32 {
+    const FRAMES_PER_SECOND: usize = 50;
+    const FULL: usize = 1500;
+    const MARGIN: usize = 500;
+    let needed = samples.div_ceil(16_000) * FRAMES_PER_SECOND + MARGIN;
+    if needed >= FULL { 0 } else { needed as i32 }
+}
+
 /// One loaded model and its decoding state.
 pub struct Transcriber {
     state: WhisperState,
@@ -110,6 +122,7 @@ impl Transcriber {
         params.set_print_progress(false);
         params.set_print_realtime(false);
         params.set_print_timestamps(false);
+        params.set_audio_ctx(audio_context(samples.len()));
         self.state.full(params, samples).map_err(fail)?;
         let mut segments = Vec::new();
         for segment in self.state.as_iter() {
