@@ -9,36 +9,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::{drivetune, fetched_model, json_output, skip_when_missing};
+use drivetune_speech::{normalised_words, word_error_rate};
 
 const JFK: &str = "And so my fellow Americans ask not what your country can do for you ask what you can do for your country.";
-
-fn words(s: &str) -> Vec<String> {
-    s.split_whitespace()
-        .map(|w| {
-            w.chars()
-                .filter(|c| c.is_alphanumeric())
-                .collect::<String>()
-                .to_lowercase()
-        })
-        .filter(|w| !w.is_empty())
-        .collect()
-}
-
-/// Word error rate (word-level edit distance / reference length).
-fn wer(reference: &str, hypothesis: &str) -> f64 {
-    let (r, h) = (words(reference), words(hypothesis));
-    let mut row: Vec<usize> = (0..=h.len()).collect();
-    for i in 1..=r.len() {
-        let mut previous = row[0];
-        row[0] = i;
-        for j in 1..=h.len() {
-            let substitution = previous + usize::from(r[i - 1] != h[j - 1]);
-            previous = row[j];
-            row[j] = substitution.min(row[j] + 1).min(row[j - 1] + 1);
-        }
-    }
-    row[h.len()] as f64 / r.len().max(1) as f64
-}
 
 /// A word without its inflection, so "lane" hears "lanes" and "accelerating"
 /// hears "accelerate".
@@ -199,7 +172,7 @@ fn no_microphone_is_stated_plainly_and_typed_input_still_works() {
 }
 
 #[test]
-fn jfk_in_every_common_wav_layout_transcribes_within_10_percent_wer() {
+fn jfk_in_every_common_wav_layout_transcribes_within_10_percent_word_error_rate() {
     let (Some(_model), Some(jfk)) = (
         fetched_model("ggml-tiny.en.bin", "whisper"),
         fetched_model("jfk.wav", "jfk"),
@@ -213,7 +186,7 @@ fn jfk_in_every_common_wav_layout_transcribes_within_10_percent_wer() {
             .arg("--json"),
     );
     let text = v["text"].as_str().unwrap();
-    assert!(wer(JFK, text) <= 0.10, "{text}");
+    assert!(word_error_rate(JFK, text) <= 0.10, "{text}");
     assert!(v["segments"].as_array().is_some_and(|s| !s.is_empty()));
     assert!(v["segments"][0]["confidence"].as_f64().unwrap() > 0.5);
     assert!(v["elapsed_ms"].as_f64().unwrap() > 0.0);
@@ -250,7 +223,7 @@ fn jfk_in_every_common_wav_layout_transcribes_within_10_percent_wer() {
                 .arg("--json"),
         );
         let text = v["text"].as_str().unwrap();
-        let e = wer(JFK, text);
+        let e = word_error_rate(JFK, text);
         eprintln!("{name}: WER {e:.3} {text:?}");
         assert!(e <= 0.10, "{name}: WER {e} {text:?}");
     }
@@ -270,7 +243,7 @@ fn jfk_in_every_common_wav_layout_transcribes_within_10_percent_wer() {
             .arg("--json"),
     );
     assert_eq!(v["source"]["truncated"], true);
-    assert!(wer(JFK, v["text"].as_str().unwrap()) <= 0.10);
+    assert!(word_error_rate(JFK, v["text"].as_str().unwrap()) <= 0.10);
 }
 
 #[test]
@@ -371,7 +344,7 @@ fn spoken_commands_keep_their_key_words_and_their_style() {
                 .arg("--json"),
         );
         let transcript = v["text"].as_str().unwrap().to_string();
-        let got = words(&transcript);
+        let got = normalised_words(&transcript);
         let hits = key_words
             .iter()
             .filter(|k| got.iter().any(|w| stem(w) == stem(k)))
@@ -446,7 +419,7 @@ fn whisper_transcribes_correctly_while_a_llama_model_is_loaded_in_this_process()
     let mut whisper = drivetune_speech::WhisperProcess::spawn(&speech, Some(&model), None).unwrap();
     let audio = drivetune_speech::load_wav(&jfk, &speech).unwrap();
     let t = whisper.transcribe(&audio.audio).unwrap();
-    assert!(wer(JFK, &t.text) <= 0.10, "{:?}", t.text);
+    assert!(word_error_rate(JFK, &t.text) <= 0.10, "{:?}", t.text);
     // And the language model still answers after it.
     ask(&t.text);
 }

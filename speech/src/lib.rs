@@ -24,7 +24,9 @@ pub use audio::{
 };
 pub use capture::{CaptureBuffer, InputDevice, Microphone, input_devices, quiet_stderr};
 pub use client::{WhisperProcess, whisper_binary};
-pub use transcript::{Prepared, Segment, Transcript, keep_spoken_words, prepare};
+pub use transcript::{
+    Prepared, Segment, Transcript, keep_spoken_words, normalised_words, prepare, word_error_rate,
+};
 
 const SPEECH_TOML: &str = include_str!("../../assets/speech/speech.toml");
 
@@ -44,6 +46,7 @@ pub struct SpeechConfig {
     pub model: String,
     pub threads: i32,
     pub no_speech_threshold: f32,
+    pub encoder_margin_s: f64,
 }
 
 impl SpeechConfig {

@@ -144,8 +144,45 @@ pub fn keep_spoken_words(raw: &str) -> String {
     out.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
+/// Lower-case words without punctuation: how transcripts are compared.
+pub fn normalised_words(s: &str) -> Vec<String> {
+    s.split_whitespace()
+        .map(|w| {
+            w.chars()
+                .filter(|c| c.is_alphanumeric())
+                .collect::<String>()
+                .to_lowercase()
+        })
+        .filter(|w| !w.is_empty())
+        .collect()
+}
+
+/// Word error rate: the word-level edit distance from `reference` to
+/// `hypothesis` over the reference's length (case and punctuation ignored).
+pub fn word_error_rate(reference: &str, hypothesis: &str) -> f64 {
+    let (r, h) = (normalised_words(reference), normalised_words(hypothesis));
+    let mut row: Vec<usize> = (0..=h.len()).collect();
+    for i in 1..=r.len() {
+        let mut previous = row[0];
+        row[0] = i;
+        for j in 1..=h.len() {
+            let substitution = previous + usize::from(r[i - 1] != h[j - 1]);
+            previous = row[j];
+            row[j] = substitution.min(row[j] + 1).min(row[j - 1] + 1);
+        }
+    }
+    row[h.len()] as f64 / r.len().max(1) as f64
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn word_error_rate_counts_edits_and_ignores_case_and_punctuation() {
+        assert_eq!(word_error_rate("ask not what", "Ask not, what!"), 0.0);
+        assert!((word_error_rate("a b c d", "a x c") - 0.5).abs() < 1e-9);
+        assert_eq!(word_error_rate("a b", ""), 1.0);
+    }
+
     use super::*;
 
     fn config() -> SpeechConfig {

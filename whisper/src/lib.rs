@@ -22,15 +22,17 @@ fn route_logs() {
 }
 
 /// The encoder's context in frames (whisper's 1500 = 30 s, 50 a second):
-/// a push-to-talk request is a few seconds, and encoding 30 s of padding for
-/// it is most of the cost on 2 cores (whisper.cpp's `--audio-ctx`). The
-/// margin of 1 s keeps the last word; past 30 s whisper.cpp windows as usual.
-fn audio_context(samples: usize) -> i32 {
-    const FRAMES_PER_SECOND: usize = 50;
-    const FULL: usize = 1500;
-    const MARGIN: usize = 500;
-    let needed = samples.div_ceil(16_000) * FRAMES_PER_SECOND + MARGIN;
-    if needed >= FULL { 0 } else { needed as i32 }
+/// the utterance plus `margin_s` (see `encoder_margin_s` in
+/// assets/speech/speech.toml); 0 (whisper's full window) when that reaches 30 s.
+fn audio_context(samples: usize, margin_s: f64) -> i32 {
+    const FRAMES_PER_SECOND: f64 = 50.0;
+    const FULL: f64 = 1500.0;
+    let needed = (samples as f64 / 16_000.0 + margin_s.max(0.0)) * FRAMES_PER_SECOND;
+    if needed >= FULL {
+        0
+    } else {
+        needed.ceil() as i32
+    }
 }
 
 /// One loaded model and its decoding state.
@@ -40,6 +42,7 @@ pub struct Transcriber {
     language: String,
     threads: i32,
     no_speech_threshold: f32,
+    encoder_margin_s: f64,
     model: String,
 }
 
@@ -50,6 +53,7 @@ impl Transcriber {
         language: &str,
         threads: i32,
         no_speech_threshold: f32,
+        encoder_margin_s: f64,
     ) -> Result<Transcriber, SpeechError> {
         route_logs();
         let shown = path.display().to_string();
@@ -87,6 +91,7 @@ impl Transcriber {
             language: language.to_string(),
             threads,
             no_speech_threshold,
+            encoder_margin_s,
             model: shown,
         })
     }
@@ -102,6 +107,7 @@ impl Transcriber {
             &config.language,
             config.threads(),
             config.no_speech_threshold,
+            config.encoder_margin_s,
         )
     }
 
@@ -122,7 +128,7 @@ impl Transcriber {
         params.set_print_progress(false);
         params.set_print_realtime(false);
         params.set_print_timestamps(false);
-        params.set_audio_ctx(audio_context(samples.len()));
+        params.set_audio_ctx(audio_context(samples.len(), self.encoder_margin_s));
         self.state.full(params, samples).map_err(fail)?;
         let mut segments = Vec::new();
         for segment in self.state.as_iter() {

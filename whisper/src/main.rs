@@ -17,6 +17,7 @@ struct Args {
     language: String,
     threads: i32,
     no_speech_threshold: f32,
+    encoder_margin_s: f64,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -25,6 +26,7 @@ fn parse_args() -> Result<Args, String> {
         language: "en".into(),
         threads: 2,
         no_speech_threshold: 0.6,
+        encoder_margin_s: 10.0,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -40,9 +42,14 @@ fn parse_args() -> Result<Args, String> {
                     .parse()
                     .map_err(|e| format!("--no-speech-threshold: {e}"))?
             }
+            "--encoder-margin-s" => {
+                args.encoder_margin_s = value()?
+                    .parse()
+                    .map_err(|e| format!("--encoder-margin-s: {e}"))?
+            }
             "-h" | "--help" => {
                 return Err("usage: drivetune-whisper --model PATH [--language en] [--threads N] \
-                            [--no-speech-threshold P]\n(started by drivetune; speaks JSON lines + f32 samples on stdin/stdout)"
+                            [--no-speech-threshold P] [--encoder-margin-s S]\n(started by drivetune; speaks JSON lines + f32 samples on stdin/stdout)"
                     .into());
             }
             other => return Err(format!("unknown argument {other}")),
@@ -78,6 +85,7 @@ fn main() -> ExitCode {
         &args.language,
         args.threads,
         args.no_speech_threshold,
+        args.encoder_margin_s,
     );
     let mut transcriber = match loaded {
         Ok(t) => t,

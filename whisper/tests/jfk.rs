@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use drivetune_speech::{SpeechConfig, SpeechError, WhisperProcess, load_wav};
+use drivetune_speech::{SpeechConfig, SpeechError, WhisperProcess, load_wav, word_error_rate};
 use drivetune_whisper::Transcriber;
 
 const JFK: &str = "And so my fellow Americans ask not what your country can do for you ask what you can do for your country.";
@@ -36,40 +36,6 @@ fn fetched() -> Option<(PathBuf, PathBuf)> {
     None
 }
 
-fn words(s: &str) -> Vec<String> {
-    s.split_whitespace()
-        .map(|w| {
-            w.chars()
-                .filter(|c| c.is_alphanumeric())
-                .collect::<String>()
-                .to_lowercase()
-        })
-        .filter(|w| !w.is_empty())
-        .collect()
-}
-
-/// Word error rate: word-level edit distance over the reference length.
-fn wer(reference: &str, hypothesis: &str) -> f64 {
-    let (r, h) = (words(reference), words(hypothesis));
-    let mut row: Vec<usize> = (0..=h.len()).collect();
-    for i in 1..=r.len() {
-        let mut previous = row[0];
-        row[0] = i;
-        for j in 1..=h.len() {
-            let substitution = previous + usize::from(r[i - 1] != h[j - 1]);
-            previous = row[j];
-            row[j] = substitution.min(row[j] + 1).min(row[j - 1] + 1);
-        }
-    }
-    row[h.len()] as f64 / r.len().max(1) as f64
-}
-
-#[test]
-fn word_error_rate_counts_edits() {
-    assert_eq!(wer("ask not what", "Ask not, what!"), 0.0);
-    assert!((wer("a b c d", "a x c") - 0.5).abs() < 1e-9);
-}
-
 #[test]
 fn tiny_en_transcribes_jfk_in_process() {
     let Some((model, wav)) = fetched() else {
@@ -79,10 +45,10 @@ fn tiny_en_transcribes_jfk_in_process() {
     let audio = load_wav(&wav, &config).unwrap();
     let mut t = Transcriber::from_config(&config, Some(&model)).unwrap();
     let out = t.transcribe(&audio.audio, &config).unwrap();
-    let e = wer(JFK, &out.text);
+    let e = word_error_rate(JFK, &out.text);
     eprintln!(
-        "in process: {:?} WER {:.3} RTF {:.3}",
-        out.text, e, out.real_time_factor
+        "in process: {:?} WER {e:.3} RTF {:.3}",
+        out.text, out.real_time_factor
     );
     assert!(e <= 0.10, "WER {e}: {:?}", out.text);
     assert!(out.confidence > 0.5, "confidence {}", out.confidence);
@@ -99,7 +65,11 @@ fn the_speech_process_transcribes_jfk_and_answers_again() {
     let audio = load_wav(&wav, &config).unwrap();
     let mut p = WhisperProcess::spawn(&config, Some(&model), None).unwrap();
     let first = p.transcribe(&audio.audio).unwrap();
-    assert!(wer(JFK, &first.text) <= 0.10, "{:?}", first.text);
+    assert!(
+        word_error_rate(JFK, &first.text) <= 0.10,
+        "{:?}",
+        first.text
+    );
     // Errors travel back typed, and the process keeps serving.
     let silence = drivetune_speech::Audio {
         samples: vec![0.0; 16_000],
