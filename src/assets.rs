@@ -49,6 +49,7 @@ pub const PRESETS: (&str, &str) = (
     "memory/presets.toml",
     include_str!("../assets/memory/presets.toml"),
 );
+pub const STUDY: (&str, &str) = ("eval/study.toml", include_str!("../assets/eval/study.toml"));
 pub const LLM: (&str, &str) = ("llm/model.toml", include_str!("../assets/llm/model.toml"));
 
 pub const SCENARIOS: [(&str, &str); 3] = [

@@ -285,6 +285,9 @@ enum EvalCommand {
     Drive(DriveArgs),
     /// Command alignment and style hit rate of a policy on an instruction set.
     Alignment(AlignmentArgs),
+    /// The paper's human-in-the-loop experiments with simulated passengers: takeover rate by
+    /// directness level, memory ablation, ratings with a one-sided Wilcoxon test, SVG plots.
+    Study(commands::study::StudyArgs),
 }
 
 #[derive(Args)]
@@ -362,6 +365,10 @@ fn main() -> Result<()> {
         None => copilot(&cli.copilot, &cli.memory, &dir),
         Some(Command::Eval(EvalCommand::Drive(args))) => eval_drive(args),
         Some(Command::Eval(EvalCommand::Alignment(args))) => eval_alignment(args),
+        Some(Command::Eval(EvalCommand::Study(args))) => {
+            let weather = parse_weather(args.weather())?;
+            commands::study::run(args, &dir, weather)
+        }
         Some(Command::Ask(args)) => ask(args, &cli.memory, &dir),
         Some(Command::Memory(cmd)) => commands::memory::run(cmd, &cli.memory, &dir),
         Some(Command::Dataset(DatasetCommand::Export {
@@ -541,7 +548,7 @@ fn demo() -> Result<()> {
 /// `baseline`, `builtin` or a literal matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
 /// `llm` (style mode) or `llm-full` (the model writes the numbers): the
 /// language-model backend with the model named in assets/llm/model.toml.
-fn load_llm(
+pub(crate) fn load_llm(
     name: &str,
     ctx: &DriveContext,
     budget_ms: Option<u64>,

@@ -6,7 +6,11 @@ mod alignment_eval;
 mod drive;
 mod instructions;
 mod metrics;
+mod passenger;
+mod plot;
 mod score;
+mod stats;
+mod study;
 
 pub use alignment::{command_alignment, more_conservative, param_alignment, style_hit};
 pub use alignment_eval::{
@@ -18,4 +22,14 @@ pub use drive::{
 };
 pub use instructions::{Instruction, InstructionError, parse_instructions, read_instructions};
 pub use metrics::{Metric, TripMetrics, jerk, mean_abs, min_ttc, trip_metrics, variance};
+pub use passenger::{
+    Discomfort, PassengerError, Phrases, Rider, SimulatedPassenger, StudyConfig, StudyInstruction,
+    Tolerance,
+};
+pub use plot::{BarGroup, bar_chart_svg};
 pub use score::{ScoreWeights, driving_score};
+pub use stats::{Wilcoxon, normal_cdf, wilcoxon_greater};
+pub use study::{
+    Arm, LevelRates, MetricTest, Ratings, StudyError, StudyOptions, StudyReport, StudySystem,
+    StudyTrip, TakeoverRates, run_study,
+};

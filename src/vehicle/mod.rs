@@ -12,4 +12,6 @@ pub use live::{
 pub use safety::{
     FrameCheck, FrameFault, RxChecker, SafetyError, SafetyLayer, SafetyLimits, checksum,
 };
-pub use sim_node::{NodeCommand, NodeRunOptions, OverrideKind, SimVehicleNode, run_lockstep};
+pub use sim_node::{
+    NodeCommand, NodeRunOptions, Observer, OverrideKind, SimVehicleNode, run_lockstep,
+};

@@ -62,8 +62,12 @@ impl std::str::FromStr for NodeCommand {
     }
 }
 
+/// Someone in the car watching each step (a simulated passenger): sees the
+/// ground truth of the step and may take a control, as a driver would.
+pub type Observer = Box<dyn FnMut(&Sample) -> Option<NodeCommand> + Send>;
+
 /// How `run_lockstep` runs the node.
-#[derive(Debug, Default)]
+#[derive(Default)]
 pub struct NodeRunOptions {
     /// Go silent (keep driving, send nothing) from this scenario time, s.
     pub silent_after: Option<f64>,
@@ -72,6 +76,9 @@ pub struct NodeRunOptions {
     pub real_time: bool,
     /// Commands taken between steps.
     pub commands: Option<mpsc::Receiver<NodeCommand>>,
+    /// Called after every step that advanced time; what it returns is done
+    /// before the next step, like a command from `commands`.
+    pub observer: Option<Observer>,
 }
 
 pub struct SimVehicleNode {
@@ -451,7 +458,7 @@ fn bad_frames(good: &[CanFrame]) -> Vec<CanFrame> {
 pub fn run_lockstep(
     mut node: SimVehicleNode,
     link: &mut dyn CanTransport,
-    options: NodeRunOptions,
+    mut options: NodeRunOptions,
 ) -> SimVehicleNode {
     let steer_cmd = node.dbc.message("STEER_CMD").map_or(u32::MAX, |m| m.id);
     let mut next_step = Instant::now();
@@ -506,6 +513,15 @@ pub fn run_lockstep(
         let Ok(frames) = node.step(dt) else {
             return node;
         };
+        if dt > 0.0
+            && let (Some(observe), Some(sample)) = (options.observer.as_mut(), node.samples.last())
+        {
+            match observe(sample) {
+                Some(NodeCommand::Override(kind)) => node.press(kind),
+                Some(NodeCommand::Release) => node.release(),
+                None => {}
+            }
+        }
         if options.silent_after.is_none_or(|t| node.time() < t) {
             for f in &frames {
                 if link.send(f).is_err() {
