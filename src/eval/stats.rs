@@ -115,7 +115,8 @@ mod tests {
         let w = wilcoxon_greater(&before, &after);
         assert_eq!(w.n, 12);
         assert_eq!(w.w_plus, 78.0); // every difference positive: 1 + 2 + ... + 12
-        assert!(w.p_value < 0.001, "{w:?}");
+        // scipy (approx, correction=True): p = 0.0010522.
+        assert!((w.p_value - 0.001_052_2).abs() < 1e-6, "{w:?}");
         let same = wilcoxon_greater(&before, &before);
         assert_eq!(same.p_value, 1.0);
         // Worse, not better: the one-sided p is large.
