@@ -31,6 +31,10 @@ pub struct TranscribeArgs {
     /// A whisper.cpp ggml model (default: models/ggml-tiny.en.bin, from assets/speech/speech.toml).
     #[arg(long, value_name = "PATH")]
     model: Option<PathBuf>,
+    /// Spoken language, a whisper code (`en`, `de`, ...; default from assets/speech/speech.toml).
+    /// tiny.en knows English only; a multilingual model takes the others.
+    #[arg(long, value_name = "CODE")]
+    language: Option<String>,
     /// One JSON object: text, segments with confidence, timing.
     #[arg(long)]
     json: bool,
@@ -75,7 +79,13 @@ pub fn spawn(
 }
 
 pub fn run(args: TranscribeArgs, data_dir: &Path) -> Result<()> {
-    let config = SpeechConfig::shipped()?;
+    let mut config = SpeechConfig::shipped()?;
+    if let Some(language) = &args.language {
+        if !(2..=3).contains(&language.len()) || !language.chars().all(|c| c.is_ascii_lowercase()) {
+            bail!("--language {language:?}: give a whisper language code such as en or de");
+        }
+        config.language = language.clone();
+    }
     if args.list_devices {
         let devices = input_devices();
         if devices.is_empty() {
