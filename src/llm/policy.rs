@@ -13,6 +13,9 @@ use llama_cpp_2::context::params::LlamaContextParams;
 use llama_cpp_2::llama_batch::LlamaBatch;
 use llama_cpp_2::model::params::LlamaModelParams;
 use llama_cpp_2::model::{LlamaChatMessage, LlamaModel};
+use llama_cpp_2::mtmd::{
+    MtmdBitmap, MtmdContext, MtmdContextParams, MtmdInputText, mtmd_default_marker,
+};
 use llama_cpp_2::sampling::LlamaSampler;
 use llama_cpp_2::token::LlamaToken;
 use serde::{Deserialize, Serialize};
@@ -37,6 +40,10 @@ pub struct LlmConfig {
     pub budget_ms: u64,
     pub mode: OutputMode,
     pub fallback_to_builtin: bool,
+    /// A VLM's multimodal projector (GGUF, the `mtmd` path): with it the
+    /// model sees the camera frame itself instead of the analyser's words.
+    #[serde(default)]
+    pub mmproj: Option<String>,
 }
 
 impl LlmConfig {
@@ -47,6 +54,11 @@ impl LlmConfig {
     /// `$DRIVETUNE_MODELS/<model>`, else `models/<model>`.
     pub fn model_path(&self) -> PathBuf {
         super::models_dir().join(&self.model)
+    }
+
+    /// The projector's path, resolved like the model's.
+    pub fn mmproj_path(&self) -> Option<PathBuf> {
+        self.mmproj.as_ref().map(|m| super::models_dir().join(m))
     }
 }
 
@@ -83,6 +95,8 @@ pub struct LlmPolicy {
     /// Loaded once and kept for the life of the process (the cached context
     /// borrows it).
     model: &'static LlamaModel,
+    /// The image encoder and projector, when the model is a VLM.
+    vision: Option<Mutex<MtmdContext>>,
     session: Mutex<Option<Session>>,
     cfg: LlmConfig,
     ranges: Ranges,
@@ -113,6 +127,40 @@ impl LlmPolicy {
                 path: shown.clone(),
                 why: e.to_string(),
             })?;
+        let model: &'static LlamaModel = Box::leak(Box::new(model));
+        let vision = match cfg.mmproj_path() {
+            None => None,
+            Some(mm) => {
+                let shown = mm.display().to_string();
+                if !mm.is_file() {
+                    return Err(LlmError::Missing(shown));
+                }
+                let threads = if cfg.threads > 0 {
+                    cfg.threads
+                } else {
+                    super::default_threads()
+                };
+                let params = MtmdContextParams {
+                    use_gpu: cfg.gpu_layers > 0,
+                    print_timings: false,
+                    n_threads: threads,
+                    ..MtmdContextParams::default()
+                };
+                let ctx = MtmdContext::init_from_file(&shown, model, &params).map_err(|e| {
+                    LlmError::Load {
+                        path: shown.clone(),
+                        why: format!("{e} (is it the projector of this model?)"),
+                    }
+                })?;
+                if !ctx.support_vision() {
+                    return Err(LlmError::Load {
+                        path: shown,
+                        why: "this projector has no vision encoder".into(),
+                    });
+                }
+                Some(Mutex::new(ctx))
+            }
+        };
         let fallback = if cfg.fallback_to_builtin {
             BuiltinModel::shipped().ok()
         } else {
@@ -123,7 +171,8 @@ impl LlmPolicy {
             .map_or("llm".into(), |s| s.to_string_lossy().into_owned());
         Ok(LlmPolicy {
             name: format!("llm:{stem}:{:?}", cfg.mode).to_lowercase(),
-            model: Box::leak(Box::new(model)),
+            model,
+            vision,
             session: Mutex::new(None),
             cfg,
             ranges,
@@ -143,7 +192,11 @@ impl LlmPolicy {
 
     /// The chat: S (+ the answer format), then the scene, H and I.
     fn prompt(&self, input: &PolicyInput<'_>, scene: &SceneDescription) -> Result<String, String> {
-        let mut user = format!("Scene: {}.\n", scene.text);
+        let mut user = if self.sees(input) {
+            format!("Camera: {}\n", mtmd_default_marker())
+        } else {
+            format!("Scene: {}.\n", scene.text)
+        };
         if !input.history.is_empty() {
             user.push_str("This passenger's similar past trips:\n");
             for h in input.history.iter().take(5) {
@@ -184,11 +237,20 @@ impl LlmPolicy {
         }
     }
 
+    /// Whether this decision goes through the image path.
+    fn sees(&self, input: &PolicyInput<'_>) -> bool {
+        self.vision.is_some() && input.frame.is_some()
+    }
+
     /// Generates one grammar-constrained answer within the budget.
-    fn generate(&self, prompt: &str, timing: &mut StageTiming) -> Result<String, String> {
+    fn generate(
+        &self,
+        prompt: &str,
+        frame: Option<&image::RgbImage>,
+        timing: &mut StageTiming,
+    ) -> Result<String, String> {
         let backend = super::backend()?;
         let started = Instant::now();
-        let budget = Duration::from_millis(self.cfg.budget_ms);
         let threads = if self.cfg.threads > 0 {
             self.cfg.threads
         } else {
@@ -222,6 +284,50 @@ impl LlmPolicy {
             });
         }
         let session = guard.as_mut().ok_or("no model session")?;
+        if let (Some(vision), Some(frame)) = (&self.vision, frame) {
+            // The image path: text and image chunks through mtmd, from an
+            // empty cache (the image's embeddings differ every time).
+            session.cached.clear();
+            session
+                .ctx
+                .clear_kv_cache_seq(Some(0), None, None)
+                .map_err(|e| e.to_string())?;
+            let mut mtmd = vision
+                .lock()
+                .map_err(|_| "the image encoder is poisoned".to_string())?;
+            let bitmap = MtmdBitmap::from_image_data(frame.width(), frame.height(), frame.as_raw())
+                .map_err(|e| format!("camera frame: {e}"))?;
+            let chunks = mtmd
+                .tokenize(
+                    MtmdInputText {
+                        text: prompt.to_string(),
+                        add_special: false,
+                        parse_special: true,
+                    },
+                    &[&bitmap],
+                )
+                .map_err(|e| format!("tokenising the image prompt: {e}"))?;
+            let n = chunks.total_positions() as usize;
+            if n + self.cfg.max_answer_tokens > room {
+                return Err(format!(
+                    "the prompt is {n} positions; the context holds {room}"
+                ));
+            }
+            let n_past = chunks
+                .eval_chunks(
+                    &mut mtmd,
+                    &mut session.ctx,
+                    0,
+                    0,
+                    self.cfg.context_tokens as i32,
+                    true,
+                )
+                .map_err(|e| format!("encoding the image prompt: {e}"))?;
+            timing.prompt_tokens = n;
+            timing.prefill_ms = ms(started.elapsed());
+            let mut batch = LlamaBatch::new(room, 1);
+            return self.decode_answer(&mut session.ctx, &mut batch, n_past, -1, started, timing);
+        }
         // Reuse the longest common prefix (at least one token is decoded, for its logits).
         let common = session
             .cached
@@ -246,6 +352,34 @@ impl LlmPolicy {
         ctx.decode(&mut batch).map_err(|e| e.to_string())?;
         timing.prompt_tokens = tokens.len() - common;
         timing.prefill_ms = ms(started.elapsed());
+        let last_logits = batch.n_tokens() - 1;
+        let out = self.decode_answer(
+            ctx,
+            &mut batch,
+            tokens.len() as i32,
+            last_logits,
+            started,
+            timing,
+        );
+        // The prompt's tokens stay in the cache for the next decision.
+        if out.is_ok() {
+            session.cached = tokens;
+        }
+        out
+    }
+
+    /// Samples the answer under the grammar from position `n_past`, the
+    /// prompt's logits at `logits_at` (-1: the last computed).
+    fn decode_answer(
+        &self,
+        ctx: &mut LlamaContext<'static>,
+        batch: &mut LlamaBatch,
+        n_past: i32,
+        logits_at: i32,
+        started: Instant,
+        timing: &mut StageTiming,
+    ) -> Result<String, String> {
+        let budget = Duration::from_millis(self.cfg.budget_ms);
         let gbnf = grammar(self.cfg.mode);
         let mut sampler = LlamaSampler::chain_simple([
             LlamaSampler::grammar(self.model, &gbnf, "root").map_err(|e| e.to_string())?,
@@ -256,8 +390,9 @@ impl LlmPolicy {
         ]);
         let decode_began = Instant::now();
         let mut out = Vec::new();
-        for pos in (tokens.len() as i32..).take(self.cfg.max_answer_tokens) {
-            let tok = sampler.sample(ctx, batch.n_tokens() - 1);
+        let mut at = logits_at;
+        for pos in (n_past..).take(self.cfg.max_answer_tokens) {
+            let tok = sampler.sample(ctx, at);
             if self.model.vocab().is_eog(tok) {
                 break;
             }
@@ -272,11 +407,10 @@ impl LlmPolicy {
             }
             batch.clear();
             batch.add(tok, pos, &[0], true).map_err(|e| e.to_string())?;
-            ctx.decode(&mut batch).map_err(|e| e.to_string())?;
+            ctx.decode(batch).map_err(|e| e.to_string())?;
+            at = batch.n_tokens() - 1;
         }
         timing.decode_ms = ms(decode_began.elapsed());
-        // The prompt's tokens stay in the cache for the next decision.
-        session.cached = tokens;
         String::from_utf8(out).map_err(|_| "the answer is not UTF-8".to_string())
     }
 
@@ -289,7 +423,8 @@ impl LlmPolicy {
         let scene = Self::scene(input);
         let prompt = self.prompt(input, &scene)?;
         timing.prompt_ms = ms(t0.elapsed());
-        let text = self.generate(&prompt, timing)?;
+        let frame = if self.sees(input) { input.frame } else { None };
+        let text = self.generate(&prompt, frame, timing)?;
         let t1 = Instant::now();
         let answer = parse_answer(&text, self.cfg.mode, &self.ranges, input.scenario)
             .map_err(|e| format!("{e}: {}", text.chars().take(200).collect::<String>()))?;
