@@ -448,7 +448,7 @@ def fetch_tiny_vlm(models_dir):
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import make_tiny_vlm
 
-    if all(os.path.exists(os.path.join(models_dir, f)) for f in (make_tiny_vlm.TEXT_OUT, make_tiny_vlm.MMPROJ_OUT)):
+    if all(os.path.exists(os.path.join(models_dir, f)) for f in (make_tiny_vlm.TEXT_OUT, make_tiny_vlm.MMPROJ_OUT, make_tiny_vlm.LORA_OUT)):
         print(f"{os.path.join(models_dir, make_tiny_vlm.TEXT_OUT)}: present")
         return
     make_tiny_vlm.make(models_dir)

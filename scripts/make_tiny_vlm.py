@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Writes a tiny random-weight vision-language model for the mtmd (image) path:
 a 2-layer llama text model (64-d) with SmolLM2's tokenizer and chat template,
-and a CLIP-style mmproj (32x32 images, 8x8 patches, 2 blocks, LLaVA MLP
-projector into the text model's 64-d embeddings).
+a CLIP-style mmproj (32x32 images, 8x8 patches, 2 blocks, LLaVA MLP
+projector into the text model's 64-d embeddings), and a rank-4 LoRA adapter
+for the text model.
 
 The weights are random (seeded): this proves the plumbing — the image is
 encoded, its embeddings reach the text model, and under the answer grammar
@@ -21,6 +22,8 @@ import sys
 TEXT_OUT = "tiny-vlm.gguf"
 MMPROJ_OUT = "mmproj-tiny-vlm.gguf"
 TOKENIZER_FROM = "SmolLM2-135M-Instruct.Q4_1.gguf"
+LORA_OUT = "lora-tiny-vlm.gguf"
+LORA_RANK = 4
 
 # Text model (llama): small enough to write in a second, big enough to run.
 N_EMBD, N_HEAD, N_LAYER, N_FF, N_CTX = 64, 4, 2, 128, 2048
@@ -143,6 +146,26 @@ def write_mmproj(path, rng):
     w.close()
 
 
+def write_lora(path, rng):
+    """A rank-4 LoRA on every attention projection of the text model, in the
+    layout llama.cpp's convert_lora_to_gguf.py writes (A: rank x in, B: out x rank)."""
+    import gguf
+    import numpy as np
+
+    w = gguf.GGUFWriter(path, "llama")
+    w.add_string("general.type", "adapter")
+    w.add_string("adapter.type", "lora")
+    w.add_float32("adapter.lora.alpha", float(LORA_RANK))
+    for i in range(N_LAYER):
+        for name in ("attn_q", "attn_k", "attn_v", "attn_output"):
+            w.add_tensor(f"blk.{i}.{name}.weight.lora_a", (rng.standard_normal((LORA_RANK, N_EMBD)) * 0.5).astype(np.float32))
+            w.add_tensor(f"blk.{i}.{name}.weight.lora_b", (rng.standard_normal((N_EMBD, LORA_RANK)) * 0.5).astype(np.float32))
+    w.write_header_to_file()
+    w.write_kv_data_to_file()
+    w.write_tensors_to_file()
+    w.close()
+
+
 def make(models_dir):
     import numpy as np
 
@@ -150,7 +173,12 @@ def make(models_dir):
     if not os.path.exists(tok):
         sys.exit(f"make_tiny_vlm: {tok} is missing (python3 scripts/fetch_models.py smollm2)")
     rng = np.random.default_rng(20250611)
-    for name, write in ((TEXT_OUT, lambda p: write_text_model(p, tok, rng)), (MMPROJ_OUT, lambda p: write_mmproj(p, rng))):
+    writers = (
+        (TEXT_OUT, lambda p: write_text_model(p, tok, rng)),
+        (MMPROJ_OUT, lambda p: write_mmproj(p, rng)),
+        (LORA_OUT, lambda p: write_lora(p, rng)),
+    )
+    for name, write in writers:
         out = os.path.join(models_dir, name)
         part = out + ".part"
         write(part)

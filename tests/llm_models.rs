@@ -100,7 +100,8 @@ fn the_mtmd_image_path_runs_the_tiny_vlm_on_a_shipped_frame() {
         cfg.mode = mode;
         cfg.fallback_to_builtin = false;
         cfg.budget_ms = 60_000;
-        cfg.max_answer_tokens = 400;
+        // Random weights spend the grammar's whole string length, a token a character.
+        cfg.max_answer_tokens = 600;
         let p = LlmPolicy::open(&text, cfg, Ranges::shipped().unwrap()).expect("tiny VLM loads");
         let sys = system_message(
             env.ranges(),
@@ -137,5 +138,67 @@ fn the_mtmd_image_path_runs_the_tiny_vlm_on_a_shipped_frame() {
         // The frame went in as image positions, not as the analyser's words.
         let prompt_tokens = stages["prompt_tokens"].as_u64().unwrap();
         assert!(prompt_tokens > 16, "{stages}");
+    }
+}
+
+/// A LoRA adapter (the paper fine-tunes with LoRA) is applied on top of the
+/// base model: the same prompt and seed answer differently with it; one made
+/// for another base model is refused with a clear error.
+#[test]
+fn a_lora_adapter_changes_the_answers_and_a_mismatched_one_is_refused() {
+    let (Some(base), Some(_lora)) = (
+        common::fetched_model("tiny-vlm.gguf", "tiny-vlm"),
+        common::fetched_model("lora-tiny-vlm.gguf", "tiny-vlm"),
+    ) else {
+        return;
+    };
+    let env = Envelope::shipped().unwrap();
+    let answer = |lora: Option<&str>| {
+        let mut cfg = LlmConfig::shipped().unwrap();
+        cfg.model = "tiny-vlm.gguf".into();
+        cfg.mode = OutputMode::Full;
+        cfg.fallback_to_builtin = false;
+        cfg.budget_ms = 60_000;
+        cfg.lora = lora.map(str::to_string);
+        // Random weights spend the grammar's whole string length, a token a character.
+        cfg.max_answer_tokens = 600;
+        let p = LlmPolicy::open(&base, cfg, Ranges::shipped().unwrap()).expect("loads");
+        let scene = SceneDescription::from_weather(Weather::Sunny);
+        let sys = system_message(env.ranges(), "demo", Some("lane_change"), &scene.text);
+        decide(
+            &p,
+            &env,
+            &env.ranges().default_matrix(),
+            &PolicyInput {
+                instruction: "change lanes smoothly",
+                system_message: &sys,
+                frame: None,
+                scene_hint: Some(scene),
+                history: &[],
+                scenario: Some("lane_change"),
+            },
+        )
+        .expect("an answer")
+    };
+    let plain = answer(None);
+    let again = answer(None);
+    let adapted = answer(Some("lora-tiny-vlm.gguf"));
+    assert_eq!(
+        plain.reasoning, again.reasoning,
+        "the base model is deterministic"
+    );
+    assert_ne!(
+        (plain.reasoning.clone(), plain.matrix),
+        (adapted.reasoning.clone(), adapted.matrix),
+        "the adapter made no difference"
+    );
+    // The same adapter on SmolLM2 (576-d, not 64-d): refused, named.
+    if let Some(smol) = common::fetched_model("SmolLM2-135M-Instruct.Q4_1.gguf", "smollm2") {
+        let mut cfg = LlmConfig::shipped().unwrap();
+        cfg.lora = Some("lora-tiny-vlm.gguf".into());
+        match LlmPolicy::open(&smol, cfg, Ranges::shipped().unwrap()) {
+            Err(e) => assert!(e.to_string().contains("lora-tiny-vlm.gguf"), "{e}"),
+            Ok(_) => panic!("a LoRA for another base model was accepted"),
+        }
     }
 }

@@ -32,7 +32,7 @@ pub fn grammar(mode: OutputMode) -> String {
 string ::= "\"" char{0,160} "\""
 char ::= [^"\\\x00-\x1f] | "\\" ["\\/bfnrt]
 style ::= "\"conservative\"" | "\"moderate\"" | "\"aggressive\""
-num ::= "-"? [0-9]{1,3} ("." [0-9]{1,4})?
+num ::= "-"? ("0" | [1-9] [0-9]{0,2}) ("." [0-9]{1,4})?
 ws ::= " "?
 "#;
     let root = match mode {

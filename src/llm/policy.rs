@@ -12,7 +12,7 @@ use llama_cpp_2::context::LlamaContext;
 use llama_cpp_2::context::params::LlamaContextParams;
 use llama_cpp_2::llama_batch::LlamaBatch;
 use llama_cpp_2::model::params::LlamaModelParams;
-use llama_cpp_2::model::{LlamaChatMessage, LlamaModel};
+use llama_cpp_2::model::{LlamaChatMessage, LlamaLoraAdapter, LlamaModel};
 use llama_cpp_2::mtmd::{
     MtmdBitmap, MtmdContext, MtmdContextParams, MtmdInputText, mtmd_default_marker,
 };
@@ -44,6 +44,16 @@ pub struct LlmConfig {
     /// model sees the camera frame itself instead of the analyser's words.
     #[serde(default)]
     pub mmproj: Option<String>,
+    /// A LoRA adapter GGUF applied on top of the base model (the paper
+    /// fine-tunes with LoRA), at `lora_scale`.
+    #[serde(default)]
+    pub lora: Option<String>,
+    #[serde(default = "one")]
+    pub lora_scale: f32,
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 impl LlmConfig {
@@ -54,6 +64,11 @@ impl LlmConfig {
     /// `$DRIVETUNE_MODELS/<model>`, else `models/<model>`.
     pub fn model_path(&self) -> PathBuf {
         super::models_dir().join(&self.model)
+    }
+
+    /// The adapter's path, resolved like the model's.
+    pub fn lora_path(&self) -> Option<PathBuf> {
+        self.lora.as_ref().map(|m| super::models_dir().join(m))
     }
 
     /// The projector's path, resolved like the model's.
@@ -97,6 +112,8 @@ pub struct LlmPolicy {
     model: &'static LlamaModel,
     /// The image encoder and projector, when the model is a VLM.
     vision: Option<Mutex<MtmdContext>>,
+    /// A LoRA adapter set on every context of this model.
+    lora: Option<Mutex<LlamaLoraAdapter>>,
     session: Mutex<Option<Session>>,
     cfg: LlmConfig,
     ranges: Ranges,
@@ -122,11 +139,25 @@ impl LlmPolicy {
             why,
         })?;
         let params = LlamaModelParams::default().with_n_gpu_layers(cfg.gpu_layers);
-        let model =
+        let mut model =
             LlamaModel::load_from_file(backend, path, &params).map_err(|e| LlmError::Load {
                 path: shown.clone(),
                 why: e.to_string(),
             })?;
+        let lora = match cfg.lora_path() {
+            None => None,
+            Some(l) => {
+                let shown = l.display().to_string();
+                if !l.is_file() {
+                    return Err(LlmError::Missing(shown));
+                }
+                let adapter = model.lora_adapter_init(&l).map_err(|e| LlmError::Load {
+                    path: shown,
+                    why: format!("{e} (a LoRA for another base model? see the log)"),
+                })?;
+                Some(Mutex::new(adapter))
+            }
+        };
         let model: &'static LlamaModel = Box::leak(Box::new(model));
         let vision = match cfg.mmproj_path() {
             None => None,
@@ -173,6 +204,7 @@ impl LlmPolicy {
             name: format!("llm:{stem}:{:?}", cfg.mode).to_lowercase(),
             model,
             vision,
+            lora,
             session: Mutex::new(None),
             cfg,
             ranges,
@@ -274,10 +306,15 @@ impl LlmPolicy {
                 .with_n_batch(self.cfg.context_tokens)
                 .with_n_threads(threads)
                 .with_n_threads_batch(threads);
-            let ctx = self
+            let mut ctx = self
                 .model
                 .new_context(backend, params)
                 .map_err(|e| e.to_string())?;
+            if let Some(lora) = &self.lora {
+                let mut adapter = lora.lock().map_err(|_| "the LoRA adapter is poisoned")?;
+                ctx.lora_adapter_set(&mut adapter, self.cfg.lora_scale)
+                    .map_err(|e| format!("setting the LoRA adapter: {e}"))?;
+            }
             *guard = Some(Session {
                 ctx,
                 cached: vec![],
@@ -427,7 +464,7 @@ impl LlmPolicy {
         let text = self.generate(&prompt, frame, timing)?;
         let t1 = Instant::now();
         let answer = parse_answer(&text, self.cfg.mode, &self.ranges, input.scenario)
-            .map_err(|e| format!("{e}: {}", text.chars().take(200).collect::<String>()))?;
+            .map_err(|e| format!("{e}: {}", around_error(&text, &e.to_string())))?;
         timing.parse_ms = ms(t1.elapsed());
         Ok(Proposal {
             matrix: answer.matrix,
@@ -435,6 +472,25 @@ impl LlmPolicy {
             reasoning: answer.reasoning,
             style: answer.style,
         })
+    }
+}
+
+/// The part of an unusable answer worth showing: its start, and the stretch
+/// around the column a JSON error names.
+fn around_error(text: &str, error: &str) -> String {
+    let head: String = text.chars().take(120).collect();
+    let column = error
+        .rsplit("column ")
+        .next()
+        .and_then(|c| c.trim().parse::<usize>().ok());
+    match column {
+        Some(c) if c > 120 => {
+            let chars: Vec<char> = text.chars().collect();
+            let from = c.saturating_sub(60).min(chars.len());
+            let to = (c + 40).min(chars.len());
+            format!("{head} ... {}", chars[from..to].iter().collect::<String>())
+        }
+        _ => head,
     }
 }
 
