@@ -308,7 +308,7 @@ struct AlignmentArgs {
 
 #[derive(Args)]
 struct DriveArgs {
-    /// `baseline` (the default matrix), `builtin` (the built-in model) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+    /// `baseline` (the default matrix), `builtin` (the built-in model), `llm` / `llm-full` (the language model of assets/llm/model.toml) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
     #[arg(long, default_value = "baseline")]
     policy: String,
     /// Scenarios to drive (acceleration, lane_change, left_turn); repeat or comma-separate. Default: all.
@@ -329,6 +329,9 @@ struct DriveArgs {
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// With `--policy llm|llm-full`: the decision budget, ms (default: assets/llm/model.toml).
+    #[arg(long, value_name = "MS")]
+    llm_budget_ms: Option<u64>,
 }
 
 fn data_dir(flag: Option<PathBuf>) -> PathBuf {
@@ -617,7 +620,7 @@ fn policy_by_name<'a>(
 fn eval_drive(args: DriveArgs) -> Result<()> {
     let ctx = DriveContext::shipped()?;
     let builtin = BuiltinModel::shipped()?;
-    let llm = load_llm(&args.policy, &ctx, None)?;
+    let llm = load_llm(&args.policy, &ctx, args.llm_budget_ms)?;
     let policy = policy_by_name(&args.policy, &ctx, &builtin, llm.as_ref())?;
     let weathers = args
         .weather

@@ -119,6 +119,9 @@ pub struct TripRecord {
     pub driving_score: f64,
     pub command_alignment: Option<f64>,
     pub style_hit: Option<bool>,
+    /// Where a language model's decision time went (prompt, prefill, decode, parse).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stages_ms: Option<serde_json::Value>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -251,7 +254,11 @@ pub fn run_drive(
         let sc = &ctx.scenarios[j.scenario];
         let base_log = &logs[&key(j.scenario, j.weather, &baseline)];
         let base_metrics = trip_metrics(base_log, None);
-        let mut push = |name: &str, m: ActionMatrix, latency: Option<Duration>, clamps: usize| {
+        let mut push = |name: &str,
+                        m: ActionMatrix,
+                        latency: Option<Duration>,
+                        clamps: usize,
+                        stages: Option<&serde_json::Value>| {
             let log = &logs[&key(j.scenario, j.weather, &m)];
             let metrics = trip_metrics(log, latency);
             let (ca, hit) = match j.instruction {
@@ -285,11 +292,18 @@ pub fn run_drive(
                 driving_score: driving_score(&ctx.weights, &sc.name, &metrics, &base_metrics),
                 command_alignment: ca,
                 style_hit: hit,
+                stages_ms: stages.cloned(),
             });
         };
-        push("baseline", baseline, None, 0);
+        push("baseline", baseline, None, 0, None);
         if !is_baseline {
-            push(&policy_name, j.policy.matrix, j.policy.latency, j.clamps);
+            push(
+                &policy_name,
+                j.policy.matrix,
+                j.policy.latency,
+                j.clamps,
+                j.policy.stages.as_ref(),
+            );
         }
     }
 
