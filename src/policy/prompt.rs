@@ -10,13 +10,30 @@ pub fn system_message(
     scenario: Option<&str>,
     scene: &str,
 ) -> String {
+    // The table holds the bands every scenario shares; a scenario's own
+    // bands go at the end with the trip, so that everything before them is
+    // the same text for every scenario (a language model keeps it cached).
     let mut table = String::new();
+    let mut scenario_bands = String::new();
     for p in Param::ALL {
         let r = ranges.param(p);
-        let band = |s: Style| {
-            let iv = r.style(s, scenario);
+        let band_in = |s: Style, sc: Option<&str>| {
+            let iv = r.style(s, sc);
             format!("{} [{}, {}]", s, iv.lo, iv.hi)
         };
+        let band = |s: Style| band_in(s, None);
+        if Style::ALL
+            .iter()
+            .any(|s| band_in(*s, scenario) != band_in(*s, None))
+        {
+            scenario_bands.push_str(&format!(
+                "- {}: {}; {}; {}\n",
+                p,
+                band_in(Style::Conservative, scenario),
+                band_in(Style::Moderate, scenario),
+                band_in(Style::Aggressive, scenario)
+            ));
+        }
         table.push_str(&format!(
             "- {}: allowed [{}, {}], default {}; {}; {}; {}\n",
             p,
@@ -34,6 +51,17 @@ pub fn system_message(
         .replace("{{scenario}}", scenario.unwrap_or("unspecified"))
         .replace("{{scene}}", scene)
         .replace("{{parameters}}", table.trim_end())
+        .replace(
+            "{{scenario_bands}}",
+            &if scenario_bands.is_empty() {
+                "In this scenario the bands above apply.".to_string()
+            } else {
+                format!(
+                    "In this scenario these bands replace the ones above:\n{}",
+                    scenario_bands.trim_end()
+                )
+            },
+        )
 }
 
 #[cfg(test)]
