@@ -46,6 +46,13 @@ def field_value(reader, key):
     return f.parts[f.data[0]].tolist()[0]
 
 
+def small_random(rng):
+    """Initialiser for random weights: N(0, 0.02), the usual transformer init."""
+    import numpy as np
+
+    return lambda *shape: (rng.standard_normal(shape) * 0.02).astype(np.float32)
+
+
 def write_text_model(path, tokenizer_gguf, rng):
     import gguf
     import numpy as np
@@ -77,8 +84,7 @@ def write_text_model(path, tokenizer_gguf, rng):
     w.add_add_bos_token(False)
     w.add_chat_template(field_value(src, "tokenizer.chat_template"))
 
-    def rand(*shape):
-        return (rng.standard_normal(shape) * 0.02).astype(np.float32)
+    rand = small_random(rng)
 
     w.add_tensor("token_embd.weight", rand(n_vocab, N_EMBD))
     for i in range(N_LAYER):
@@ -119,8 +125,7 @@ def write_mmproj(path, rng):
     w.add_array("clip.vision.image_std", [0.26862954, 0.26130258, 0.27577711])
     w.add_uint32("general.file_type", 0)
 
-    def rand(*shape):
-        return (rng.standard_normal(shape) * 0.02).astype(np.float32)
+    rand = small_random(rng)
 
     n_patches = (V_IMAGE // V_PATCH) ** 2
     w.add_tensor("v.patch_embd.weight", rand(V_EMBD, 3, V_PATCH, V_PATCH))
