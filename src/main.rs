@@ -1111,9 +1111,7 @@ fn sim_vehicle(link: &str, scenario: &str, weather: &str, flags: SimNodeFlags) -
 
 fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
     use drivetune::can::transport::{LinkSpec, in_process_pair, open};
-    use drivetune::vehicle::{
-        LiveLoop, Pacing, SafetyLayer, SafetyLimits, SimVehicleNode, run_lockstep,
-    };
+    use drivetune::vehicle::{Pacing, SafetyLimits, SimVehicleNode, run_lockstep};
     let ctx = DriveContext::shipped()?;
     let scenario = Scenario::by_name(&args.scenario)?;
     let w = parse_weather(&args.weather)?;
@@ -1156,21 +1154,10 @@ fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
     } else {
         Pacing::RealTime
     };
-    let safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped()?);
-    let mut live = LiveLoop::new(
-        link,
-        dbc,
-        safety,
-        &ctx.controller,
-        ctx.envelope.clone(),
-        scenario.clone(),
-        ctx.vehicle.clone(),
-        rx,
-        1.0,
-    )
-    .with_pacing(pacing);
-    let max_ticks = (scenario.max_time_s / ctx.controller.control_period_s) as u64 + 500;
-    let report = live.run(max_ticks);
+    let mut live = ctx
+        .live_loop(link, dbc, SafetyLimits::shipped()?, &scenario, rx)
+        .with_pacing(pacing);
+    let report = live.run(ctx.max_ticks(&scenario));
     drop(live);
     let metrics = match node_thread.map(|h| h.join()) {
         Some(Ok(node)) => Some(drivetune::eval::trip_metrics(

@@ -91,6 +91,37 @@ impl DriveContext {
             scenarios: Scenario::all()?,
         })
     }
+
+    /// The live loop for one trip of `scenario` over `link`, wired with this
+    /// context's controller, envelope and vehicle — the same for the screen,
+    /// `drivetune drive` and the study. Pacing, telemetry and commands are the
+    /// caller's to add.
+    pub fn live_loop(
+        &self,
+        link: Box<dyn crate::can::transport::CanTransport>,
+        dbc: crate::can::Dbc,
+        limits: crate::vehicle::SafetyLimits,
+        scenario: &Scenario,
+        matrix: tokio::sync::watch::Receiver<ActionMatrix>,
+    ) -> crate::vehicle::LiveLoop {
+        crate::vehicle::LiveLoop::new(
+            link,
+            dbc.clone(),
+            crate::vehicle::SafetyLayer::new(dbc, limits),
+            &self.controller,
+            self.envelope.clone(),
+            scenario.clone(),
+            self.vehicle.clone(),
+            matrix,
+            1.0,
+        )
+    }
+
+    /// Control ticks after which a live trip of `scenario` is given up: the
+    /// scenario's time limit plus 10 s (500 ticks) for engaging and stopping.
+    pub fn max_ticks(&self, scenario: &Scenario) -> u64 {
+        (scenario.max_time_s / self.controller.control_period_s) as u64 + 500
+    }
 }
 
 #[derive(Debug, Clone)]

@@ -58,6 +58,23 @@ pub struct RatingBounds {
     pub two: f64,
 }
 
+impl RatingBounds {
+    /// The rating 1-5 for a felt/tolerance ratio (above the last bound: 1).
+    pub fn rating(&self, ratio: f64) -> u8 {
+        if ratio <= self.five {
+            5
+        } else if ratio <= self.four {
+            4
+        } else if ratio <= self.three {
+            3
+        } else if ratio <= self.two {
+            2
+        } else {
+            1
+        }
+    }
+}
+
 impl StudyConfig {
     pub fn shipped() -> Result<StudyConfig, AssetError> {
         assets::parse_toml(assets::STUDY)
@@ -380,19 +397,10 @@ impl Rider {
                 _ => Some(p),
             });
         let ratio = worst.map_or(0.0, |w| w.1);
-        let b = config.rating_bounds;
         let rating = if self.took_over.is_some() {
             1
-        } else if ratio <= b.five {
-            5
-        } else if ratio <= b.four {
-            4
-        } else if ratio <= b.three {
-            3
-        } else if ratio <= b.two {
-            2
         } else {
-            1
+            config.rating_bounds.rating(ratio)
         };
         let what = self.took_over.map(|t| t.1).or(worst.map(|w| w.0));
         let p = &passenger.phrases;

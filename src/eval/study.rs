@@ -27,8 +27,7 @@ use crate::policy::{
 use crate::scene::SceneDescription;
 use crate::sim::{Scenario, Weather};
 use crate::vehicle::{
-    LiveLoop, LiveReport, NodeCommand, NodeRunOptions, Pacing, SafetyLayer, SafetyLimits,
-    SimVehicleNode, run_lockstep,
+    LiveReport, NodeCommand, NodeRunOptions, Pacing, SafetyLimits, SimVehicleNode, run_lockstep,
 };
 
 #[derive(Debug, Error)]
@@ -148,21 +147,6 @@ pub struct StudySystem<'a> {
     pub envelope: &'a Envelope,
 }
 
-fn rating_for(ratio: f64, config: &StudyConfig) -> u8 {
-    let b = config.rating_bounds;
-    if ratio <= b.five {
-        5
-    } else if ratio <= b.four {
-        4
-    } else if ratio <= b.three {
-        3
-    } else if ratio <= b.two {
-        2
-    } else {
-        1
-    }
-}
-
 fn aspect_ratings(rider: &Rider, overall: u8, config: &StudyConfig) -> Ratings {
     let worst = |ds: &[Discomfort]| {
         rider
@@ -177,7 +161,7 @@ fn aspect_ratings(rider: &Rider, overall: u8, config: &StudyConfig) -> Ratings {
         if cause.is_some_and(|c| ds.contains(&c)) {
             1
         } else {
-            rating_for(worst(ds), config)
+            config.rating_bounds.rating(worst(ds))
         }
     };
     Ratings {
@@ -238,22 +222,12 @@ fn drive_once(
     });
     let limits = SafetyLimits::shipped().map_err(|e| StudyError::Setup(e.to_string()))?;
     let (_matrix_tx, matrix_rx) = tokio::sync::watch::channel(matrix);
-    let mut live = LiveLoop::new(
-        Box::new(car),
-        dbc.clone(),
-        SafetyLayer::new(dbc.clone(), limits),
-        &ctx.controller,
-        ctx.envelope.clone(),
-        scenario.clone(),
-        ctx.vehicle.clone(),
-        matrix_rx,
-        1.0,
-    )
-    .with_pacing(Pacing::Lockstep {
-        timeout: std::time::Duration::from_millis(500),
-    });
-    let max_ticks = (scenario.max_time_s / ctx.controller.control_period_s) as u64 + 500;
-    let report = live.run(max_ticks);
+    let mut live = ctx
+        .live_loop(Box::new(car), dbc.clone(), limits, scenario, matrix_rx)
+        .with_pacing(Pacing::Lockstep {
+            timeout: std::time::Duration::from_millis(500),
+        });
+    let report = live.run(ctx.max_ticks(scenario));
     drop(live); // closes the link: the node returns at once
     node_thread
         .join()

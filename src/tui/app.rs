@@ -26,8 +26,8 @@ use crate::policy::{
 use crate::scene::SceneDescription;
 use crate::sim::{Scenario, Weather};
 use crate::vehicle::{
-    LiveLoop, LiveReport, LoopCommand, LoopEnd, NodeRunOptions, Pacing, SafetyLayer, SafetyLimits,
-    SimVehicleNode, Telemetry, run_lockstep,
+    LiveReport, LoopCommand, LoopEnd, NodeRunOptions, Pacing, SafetyLimits, SimVehicleNode,
+    Telemetry, run_lockstep,
 };
 
 #[derive(Debug, Error)]
@@ -253,21 +253,12 @@ fn start_trip(
         Pacing::RealTime
     };
     let limits = SafetyLimits::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
-    let mut live = LiveLoop::new(
-        link,
-        dbc.clone(),
-        SafetyLayer::new(dbc, limits),
-        &ctx.controller,
-        ctx.envelope.clone(),
-        scenario.clone(),
-        ctx.vehicle.clone(),
-        matrix_rx,
-        1.0,
-    )
-    .with_pacing(pacing)
-    .with_telemetry(tel_tx)
-    .with_commands(cmd_rx);
-    let max_ticks = (scenario.max_time_s / ctx.controller.control_period_s) as u64 + 500;
+    let mut live = ctx
+        .live_loop(link, dbc, limits, scenario, matrix_rx)
+        .with_pacing(pacing)
+        .with_telemetry(tel_tx)
+        .with_commands(cmd_rx);
+    let max_ticks = ctx.max_ticks(scenario);
     let weather = cfg.weather;
     let final_matrix = matrix_tx.subscribe();
     std::thread::spawn(move || {
