@@ -68,8 +68,14 @@ impl SpeechConfig {
         if self.threads > 0 {
             return self.threads;
         }
-        std::thread::available_parallelism().map_or(2, |n| n.get().min(8)) as i32
+        default_threads()
     }
+}
+
+/// Threads for inference: the machine's cores, at most 8 (our choice: beyond
+/// that small models gain nothing and the control loop loses a core).
+pub fn default_threads() -> i32 {
+    std::thread::available_parallelism().map_or(2, |n| n.get().min(8)) as i32
 }
 
 /// Where model files live: `$DRIVETUNE_MODELS`, else `./models`.

@@ -355,13 +355,10 @@ fn ride_passenger(
                 .wrapping_mul(1_000_003)
                 .wrapping_add((index * 10_007 + rep * 101 + n) as u64);
             for &arm in arms {
-                let (matrix, chosen, reasoning, retrieved) = match (arm, system) {
-                    (Arm::Baseline, _) | (_, None) => (
-                        ctx.envelope.ranges().default_matrix(),
-                        None,
-                        String::new(),
-                        vec![],
-                    ),
+                let (matrix, chosen, reasoning) = match (arm, system) {
+                    (Arm::Baseline, _) | (_, None) => {
+                        (ctx.envelope.ranges().default_matrix(), None, String::new())
+                    }
                     (_, Some(sys)) => {
                         let retrieved = match (&store, arm) {
                             (Some(st), Arm::WithMemory) => rt
@@ -397,7 +394,7 @@ fn ride_passenger(
                             },
                         )
                         .map_err(|e| StudyError::Setup(format!("{:?}: {e}", ins.text)))?;
-                        (d.matrix, Some(d.style), d.reasoning, retrieved)
+                        (d.matrix, Some(d.style), d.reasoning)
                     }
                 };
                 let rider = Rider::new(p, ins.style, config);
@@ -441,7 +438,6 @@ fn ride_passenger(
                     }
                     _ => None,
                 };
-                drop(retrieved);
                 trips.push(StudyTrip {
                     passenger: p.name.clone(),
                     instruction: ins.text.clone(),

@@ -25,16 +25,7 @@ pub fn backend() -> Result<&'static LlamaBackend, String> {
         .map_err(Clone::clone)
 }
 
-/// Where model files live: `$DRIVETUNE_MODELS`, else `./models`.
-pub fn models_dir() -> std::path::PathBuf {
-    std::env::var_os("DRIVETUNE_MODELS").map_or_else(
-        || std::path::PathBuf::from("models"),
-        std::path::PathBuf::from,
-    )
-}
-
-/// Threads for inference: the machine's cores, at most 8 (our choice: beyond
-/// that small models gain nothing and the control loop loses a core).
-pub fn default_threads() -> i32 {
-    std::thread::available_parallelism().map_or(2, |n| n.get().min(8)) as i32
-}
+// Where model files live (`$DRIVETUNE_MODELS`, else `./models`) and how many
+// threads inference takes: one definition for every model the project loads,
+// the speech crate's (it cannot depend on this crate).
+pub use drivetune_speech::{default_threads, models_dir};
