@@ -1,7 +1,11 @@
 //! The passenger memory on LanceDB with the built-in embedder: inserting one
 //! entry, and top-5 retrieval (embedding the query included) over 1 000 and
-//! 10 000 rows (both past `INDEX_THRESHOLD_ROWS`, so through the vector
+//! 10 000 rows (both past the store's `index_threshold_rows`, so through the vector
 //! index), against a brute-force scan of the same vectors in memory.
+//! The store keeps rows it has read (its row cache), so criterion's loop
+//! measures searches whose rows are cached; with `--bench` the p50/p99 of
+//! the same 300 queries through a store that has not read them yet are
+//! printed too.
 //! With `--bench`, also prints p50/p99 over 300 queries and writes the
 //! vectors to target/memory_bench/ for `benches/chroma_retrieval.py`.
 
@@ -150,6 +154,26 @@ fn memory(c: &mut Criterion) {
                     t.elapsed().as_secs_f64() * 1e3
                 })
                 .collect();
+            // The same queries through a second store whose row cache starts
+            // empty (its index cache warmed by one search): each search then
+            // also takes its rows from LanceDB, as a process does the first
+            // time it meets them.
+            let cold_store = rt
+                .block_on(MemoryStore::open(
+                    dir.path().to_str().unwrap(),
+                    embedder.clone(),
+                ))
+                .unwrap();
+            rt.block_on(cold_store.retrieve(&user, "warm up", None, 5))
+                .unwrap();
+            let uncached: Vec<f64> = queries
+                .iter()
+                .map(|q| {
+                    let t = Instant::now();
+                    black_box(rt.block_on(cold_store.retrieve(&user, q, None, 5)).unwrap());
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
             let brute: Vec<f64> = queries
                 .iter()
                 .map(|q| {
@@ -175,8 +199,9 @@ fn memory(c: &mut Criterion) {
                 .count();
             let (lp50, lp99) = percentiles(lance);
             let (bp50, bp99) = percentiles(brute);
+            let (up50, up99) = percentiles(uncached);
             println!(
-                "top-5 over {n} rows, {} queries: LanceDB p50 {lp50:.3} ms p99 {lp99:.3} ms; brute force p50 {bp50:.3} ms p99 {bp99:.3} ms; best similarity exact {agree}/{}",
+                "top-5 over {n} rows, {} queries: LanceDB p50 {lp50:.3} ms p99 {lp99:.3} ms (rows not yet cached: p50 {up50:.3} ms p99 {up99:.3} ms); brute force p50 {bp50:.3} ms p99 {bp99:.3} ms; best similarity exact {agree}/{}",
                 queries.len(),
                 queries.len()
             );

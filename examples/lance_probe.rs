@@ -1,8 +1,10 @@
 //! Where a passenger-memory query's time goes in LanceDB: the store's
-//! `retrieve` (indexed from `INDEX_THRESHOLD_ROWS` rows), then the same top-5
-//! search flat (index dropped), and the share of taking the rows' columns.
+//! `retrieve` with its rows cached and for a store that has not read them
+//! yet, the bare top-5 search with one column, some and all, and the same
+//! search flat (index dropped). The table is indexed from
+//! `index_threshold_rows` (assets/memory/store.toml).
 //! `cargo run --release --example lance_probe -- 10000`
-//! The figures behind `INDEX_THRESHOLD_ROWS` come from this.
+//! The figures behind assets/memory/store.toml come from this.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -20,6 +22,11 @@ const WORDS: [&str; 10] = [
 fn percentiles(mut ms: Vec<f64>) -> (f64, f64) {
     ms.sort_by(|a, b| a.total_cmp(b));
     (ms[ms.len() / 2], ms[ms.len() * 99 / 100])
+}
+
+fn table_columns(rt: &tokio::runtime::Runtime, t: &lancedb::Table) -> anyhow::Result<Vec<String>> {
+    let schema = rt.block_on(t.schema())?;
+    Ok(schema.fields().iter().map(|f| f.name().clone()).collect())
 }
 
 fn main() -> anyhow::Result<()> {
@@ -45,7 +52,7 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     rt.block_on(store.add("probe", &entries))?;
-    let queries: Vec<String> = (0..200)
+    let queries: Vec<String> = (0..300)
         .map(|i| format!("{} {}", WORDS[i % 10], WORDS[(i / 3) % 10]))
         .collect();
     let vectors: Vec<Vec<f32>> = queries
@@ -54,7 +61,8 @@ fn main() -> anyhow::Result<()> {
         .collect::<Result<_, _>>()?;
 
     let time = |name: &str, f: &dyn Fn(usize) -> anyhow::Result<usize>| -> anyhow::Result<()> {
-        for i in 0..20 {
+        // Warm up on every query: the store's row cache then holds their rows.
+        for i in 0..queries.len() {
             f(i)?;
         }
         let mut ms = Vec::new();
@@ -69,12 +77,14 @@ fn main() -> anyhow::Result<()> {
     };
     let db = rt.block_on(lancedb::connect(&uri).execute())?;
     let table = rt.block_on(db.open_table("passenger_probe").execute())?;
+    // Every partition probed, as the store does.
     let knn = |i: usize, columns: Option<&[&str]>| -> anyhow::Result<usize> {
         let mut q = table
             .query()
             .nearest_to(vectors[i].as_slice())?
             .distance_type(DistanceType::Cosine)
-            .limit(5);
+            .limit(5)
+            .minimum_nprobes(1 << 20)?;
         if let Some(c) = columns {
             q = q.select(Select::columns(c));
         }
@@ -89,9 +99,45 @@ fn main() -> anyhow::Result<()> {
             .block_on(store.retrieve("probe", &queries[i], None, 5))?
             .len())
     })?;
+    // Cold: the first search of a store whose row cache is empty (a fresh
+    // process; a commit by anyone else empties it too). Opening the table is
+    // left out of the time.
+    let mut cold = Vec::new();
+    for q in queries.iter().take(50) {
+        let fresh = rt.block_on(MemoryStore::open(&uri, embedder.clone()))?;
+        rt.block_on(fresh.count("probe"))?;
+        let t = Instant::now();
+        std::hint::black_box(rt.block_on(fresh.retrieve("probe", q, None, 5))?);
+        cold.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let (p50, p99) = percentiles(cold);
+    println!(
+        "{rows} rows, {:34} p50 {p50:.2} ms  p99 {p99:.2} ms",
+        "store.retrieve, first of a store"
+    );
     time(&format!("top-5, id column only ({kind})"), &|i| {
         knn(i, Some(&["id"]))
     })?;
+    let no_vector: Vec<String> = table_columns(&rt, &table)?
+        .into_iter()
+        .filter(|c| c != "vector")
+        .collect();
+    let no_vector: Vec<&str> = no_vector.iter().map(String::as_str).collect();
+    time(&format!("top-5, all but vector ({kind})"), &|i| {
+        knn(i, Some(&no_vector))
+    })?;
+    time(&format!("top-5, every column ({kind})"), &|i| knn(i, None))?;
+    // What each column adds to the take of five rows.
+    for n in [2usize, 5, 10, 14] {
+        let cols = &no_vector[..n.min(no_vector.len())];
+        time(&format!("top-5, first {n} columns"), &|i| {
+            knn(i, Some(cols))
+        })?;
+    }
+    // The flat searches take a while at 10 000 rows; PROBE_INDEXED_ONLY skips them.
+    if std::env::var_os("PROBE_INDEXED_ONLY").is_some() {
+        return Ok(());
+    }
     if indexed {
         rt.block_on(table.drop_index(VECTOR_INDEX))?;
         time("top-5, every column (flat)", &|i| knn(i, None))?;

@@ -45,6 +45,10 @@ pub const EMBEDDER: (&str, &str) = (
     "memory/embedder.toml",
     include_str!("../assets/memory/embedder.toml"),
 );
+pub const MEMORY_STORE: (&str, &str) = (
+    "memory/store.toml",
+    include_str!("../assets/memory/store.toml"),
+);
 pub const PRESETS: (&str, &str) = (
     "memory/presets.toml",
     include_str!("../assets/memory/presets.toml"),

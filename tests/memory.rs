@@ -308,7 +308,8 @@ fn exact_top5(embedder: &dyn Embedder, texts: &[String], query: &str) -> Vec<f32
 
 #[tokio::test]
 async fn a_large_memory_is_indexed_and_the_search_stays_exact() {
-    use drivetune::memory::{INDEX_REFRESH_ROWS, INDEX_THRESHOLD_ROWS};
+    let shipped = drivetune::memory::StoreSettings::shipped().unwrap();
+    let (threshold, refresh) = (shipped.index_threshold_rows, shipped.index_refresh_rows);
     let dir = tempfile::tempdir().unwrap();
     let s = store(dir.path()).await;
     let embedder = HashEmbedder::shipped().unwrap();
@@ -332,7 +333,7 @@ async fn a_large_memory_is_indexed_and_the_search_stays_exact() {
         "near the school",
         "in fog",
     ];
-    let mut texts: Vec<String> = (0..INDEX_THRESHOLD_ROWS)
+    let mut texts: Vec<String> = (0..threshold)
         .map(|i| {
             format!(
                 "{} {} {} number {i}",
@@ -368,7 +369,7 @@ async fn a_large_memory_is_indexed_and_the_search_stays_exact() {
     s.add("big", &[last]).await.unwrap();
     assert_eq!(
         s.index_coverage("big").await.unwrap(),
-        Some((INDEX_THRESHOLD_ROWS, 0)),
+        Some((threshold, 0)),
         "indexed at the threshold"
     );
 
@@ -418,7 +419,7 @@ async fn a_large_memory_is_indexed_and_the_search_stays_exact() {
     s.add("big", &fresh).await.unwrap();
     assert_eq!(
         s.index_coverage("big").await.unwrap(),
-        Some((INDEX_THRESHOLD_ROWS, 10))
+        Some((threshold, 10))
     );
     let top = s
         .retrieve("big", "zebra crossing ahead", None, 3)
@@ -430,15 +431,12 @@ async fn a_large_memory_is_indexed_and_the_search_stays_exact() {
         "{top:?}"
     );
     // ...and folded into it once enough of them wait outside.
-    let more: Vec<MemoryEntry> = (0..INDEX_REFRESH_ROWS)
+    let more: Vec<MemoryEntry> = (0..refresh)
         .map(|i| entry(&format!("park behind the blue van {i}"), 20_000 + i as i64))
         .collect();
     s.add("big", &more).await.unwrap();
     let (indexed, unindexed) = s.index_coverage("big").await.unwrap().unwrap();
-    assert_eq!(
-        (indexed, unindexed),
-        (INDEX_THRESHOLD_ROWS + 10 + INDEX_REFRESH_ROWS, 0)
-    );
+    assert_eq!((indexed, unindexed), (threshold + 10 + refresh, 0));
     // A forgotten row is gone from the indexed search too.
     let gone = top[0].entry.id.clone();
     s.forget("big", Some(&gone)).await.unwrap();
@@ -447,8 +445,128 @@ async fn a_large_memory_is_indexed_and_the_search_stays_exact() {
         .await
         .unwrap();
     assert!(again.iter().all(|r| r.entry.id != gone));
+    assert_eq!(s.count("big").await.unwrap(), threshold + 10 + refresh - 1);
+}
+
+/// `retrieve` keeps the rows it has read; what was written since — by this
+/// store, or by another process on the same database — must still show.
+#[tokio::test]
+async fn retrieval_sees_every_later_write_through_its_row_cache() {
+    let dir = tempfile::tempdir().unwrap();
+    let car = store(dir.path()).await;
+    let hurry = entry("hurry, I'm going to be late", 1);
+    let gentle = entry("I feel sick, please drive gently", 2);
+    car.add("ana", &[hurry.clone(), gentle.clone()])
+        .await
+        .unwrap();
+    let first = car.retrieve("ana", "I'm late", None, 1).await.unwrap();
+    assert_eq!(first[0].entry, hurry);
+
+    // This store's own rating shows at once.
+    let rated = Outcome {
+        rating: Some(2),
+        feedback: Some("too harsh".into()),
+        ..Outcome::default()
+    };
+    car.record_outcome("ana", &hurry.id, &rated).await.unwrap();
+    let got = car.retrieve("ana", "I'm late", None, 1).await.unwrap();
+    assert_eq!(got[0].entry.rating, Some(2));
+    assert_eq!(got[0].entry.feedback.as_deref(), Some("too harsh"));
     assert_eq!(
-        s.count("big").await.unwrap(),
-        INDEX_THRESHOLD_ROWS + 10 + INDEX_REFRESH_ROWS - 1
+        car.get("ana", &hurry.id).await.unwrap().unwrap(),
+        got[0].entry
     );
+
+    // Another process (a second store on the same directory) rates the trip
+    // again and adds an entry; within the consistency interval (1 s) the car
+    // sees both.
+    let phone = store(dir.path()).await;
+    let again = Outcome {
+        rating: Some(5),
+        feedback: Some("perfect".into()),
+        takeover: true,
+        ..Outcome::default()
+    };
+    phone
+        .record_outcome("ana", &hurry.id, &again)
+        .await
+        .unwrap();
+    let late = entry("I'm so late, hurry", 3);
+    phone.add("ana", std::slice::from_ref(&late)).await.unwrap();
+    tokio::time::sleep(std::time::Duration::from_millis(1_200)).await;
+    let got = car
+        .retrieve("ana", "I'm late, hurry", None, 3)
+        .await
+        .unwrap();
+    let seen = got.iter().find(|r| r.entry.id == hurry.id).unwrap();
+    assert_eq!(seen.entry.rating, Some(5));
+    assert_eq!(seen.entry.feedback.as_deref(), Some("perfect"));
+    assert!(seen.entry.takeover);
+    assert!(got.iter().any(|r| r.entry == late));
+
+    // A forgotten entry is never served from the cache.
+    car.forget("ana", Some(&hurry.id)).await.unwrap();
+    let got = car
+        .retrieve("ana", "I'm late, hurry", None, 3)
+        .await
+        .unwrap();
+    assert!(got.iter().all(|r| r.entry.id != hurry.id));
+    assert_eq!(got.len(), 2);
+}
+
+/// A table whose `vector_idx` is of another kind (an earlier drivetune built
+/// IVF-PQ with L2 distance past 10 000 rows: approximate) gets the exact
+/// IVF-flat cosine index back on the next write.
+#[tokio::test]
+async fn an_index_of_another_kind_is_rebuilt_as_ours() {
+    use drivetune::memory::VECTOR_INDEX;
+    let threshold = drivetune::memory::StoreSettings::shipped()
+        .unwrap()
+        .index_threshold_rows;
+    use lancedb::DistanceType;
+    use lancedb::index::{Index, IndexType, vector::IvfPqIndexBuilder};
+    let dir = tempfile::tempdir().unwrap();
+    let uri = dir.path().to_str().unwrap().to_string();
+    let s = store(dir.path()).await;
+    let entries: Vec<MemoryEntry> = (0..threshold)
+        .map(|i| entry(&format!("brake gently near school {i}"), i as i64))
+        .collect();
+    s.add("old", &entries).await.unwrap();
+
+    let db = lancedb::connect(&uri).execute().await.unwrap();
+    let t = db.open_table("passenger_old").execute().await.unwrap();
+    let pq = IvfPqIndexBuilder::default()
+        .distance_type(DistanceType::L2)
+        .num_partitions(2)
+        .num_sub_vectors(16);
+    t.create_index(&["vector"], Index::IvfPq(pq))
+        .name(VECTOR_INDEX.to_string())
+        .replace(true)
+        .execute()
+        .await
+        .unwrap();
+    let kind = |t: lancedb::Table| async move {
+        let st = t.index_stats(VECTOR_INDEX).await.unwrap().unwrap();
+        (st.index_type, st.distance_type)
+    };
+    assert_eq!(
+        kind(t.clone()).await,
+        (IndexType::IvfPq, Some(DistanceType::L2))
+    );
+
+    let later = store(dir.path()).await;
+    later
+        .add("old", &[entry("hurry, I'm going to be late", 5_000)])
+        .await
+        .unwrap();
+    t.checkout_latest().await.unwrap();
+    assert_eq!(
+        kind(t).await,
+        (IndexType::IvfFlat, Some(DistanceType::Cosine))
+    );
+    let got = later
+        .retrieve("old", "I'm going to be late, hurry", None, 1)
+        .await
+        .unwrap();
+    assert_eq!(got[0].entry.instruction, "hurry, I'm going to be late");
 }

@@ -15,8 +15,7 @@ pub use embed::{EmbedError, Embedder, HashEmbedder, cosine, normalise, words};
 pub use minilm::MiniLmEmbedder;
 pub use profile::{MAX_NAME_LEN, Preset, Presets, Profile, validate_name};
 pub use store::{
-    INDEX_REFRESH_ROWS, INDEX_THRESHOLD_ROWS, MemoryEntry, MemoryStore, Outcome, Retrieved,
-    SCHEMA_VERSION, VECTOR_INDEX,
+    MemoryEntry, MemoryStore, Outcome, Retrieved, SCHEMA_VERSION, StoreSettings, VECTOR_INDEX,
 };
 
 #[derive(Debug, Error)]

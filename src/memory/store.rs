@@ -9,16 +9,17 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use arrow_array::types::Float32Type;
 use arrow_array::{
     Array, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
-    RecordBatch, RecordBatchIterator, StringArray,
+    RecordBatch, RecordBatchIterator, StringArray, UInt64Array,
 };
 use arrow_schema::{ArrowError, DataType, Field, Schema, SchemaRef};
 use futures::TryStreamExt;
 use lancedb::DistanceType;
-use lancedb::query::{ExecutableQuery, QueryBase};
+use lancedb::query::{ExecutableQuery, QueryBase, Select};
 use serde::{Deserialize, Serialize};
 
 use super::embed::Embedder;
 use super::{MemoryError, validate_name};
+use crate::assets::{self, AssetError};
 use crate::policy::{ActionMatrix, HistoryEntry};
 
 /// Bumped whenever the row layout changes; older tables are migrated or refused.
@@ -26,24 +27,37 @@ pub const SCHEMA_VERSION: u32 = 1;
 const META_VERSION: &str = "drivetune.memory.schema_version";
 const META_EMBEDDER: &str = "drivetune.memory.embedder";
 const META_PASSENGER: &str = "drivetune.memory.passenger";
-/// From this many rows a passenger's table carries a vector index. A flat
-/// search in LanceDB reads every vector from disk on each query (10 000 rows of
-/// 384 floats: 15 MB, 13 ms of copying before a distance is computed), while
-/// an IVF-flat index keeps its partitions in LanceDB's in-memory index cache.
-/// Measured with `examples/lance_probe.rs` on 2 cores: top-5 flat / indexed
-/// p50 3.7 / 3.2 ms at 1 000 rows, 5.4 / 3.6 ms at 3 000, 18 / 5 ms at 10 000,
-/// so the index pays from about 1 000 rows (the issue guessed ~10 000, which
-/// holds for vectors already in memory, not for a scan from disk).
-pub const INDEX_THRESHOLD_ROWS: usize = 1_000;
-/// Rows added since the index was last brought up to date that may stay
-/// outside it: those are scanned flat from disk next to the index search, so
-/// the tail is folded in once it grows past this (our choice: 256 rows of
-/// 384 floats are 0.4 MB, well under a millisecond to scan).
-pub const INDEX_REFRESH_ROWS: usize = 256;
-/// Rows per IVF partition. Every partition is probed (see `retrieve`), so the
-/// search stays exact; partitions only bound the work of one cache entry.
-/// Our choice: 8 192, LanceDB's own default target for IVF-flat.
-const INDEX_PARTITION_ROWS: usize = 8_192;
+/// When a passenger's table gets its vector index and how fresh another
+/// process's writes are: `assets/memory/store.toml`, where the reasons are.
+#[derive(Debug, Clone, Deserialize)]
+pub struct StoreSettings {
+    /// From this many rows a table carries an IVF-flat index.
+    pub index_threshold_rows: usize,
+    /// Rows that may wait outside the index before they are folded in.
+    pub index_refresh_rows: usize,
+    /// Rows per IVF partition.
+    pub index_partition_rows: usize,
+    /// LanceDB's read consistency interval, seconds.
+    pub consistency_interval_s: f64,
+}
+
+impl StoreSettings {
+    pub fn shipped() -> Result<StoreSettings, AssetError> {
+        let s: StoreSettings = assets::parse_toml(assets::MEMORY_STORE)?;
+        let bad = |m: &str| AssetError::Invalid {
+            path: assets::MEMORY_STORE.0.into(),
+            message: m.into(),
+        };
+        if s.index_threshold_rows == 0 || s.index_refresh_rows == 0 || s.index_partition_rows == 0 {
+            return Err(bad("row counts must be positive"));
+        }
+        if !(s.consistency_interval_s >= 0.0 && s.consistency_interval_s <= 3600.0) {
+            return Err(bad("consistency_interval_s must be in [0, 3600]"));
+        }
+        Ok(s)
+    }
+}
+
 /// The vector index's name in each passenger's table.
 pub const VECTOR_INDEX: &str = "vector_idx";
 /// More partitions than any index here has (LanceDB caps the probes at the count).
@@ -142,11 +156,31 @@ pub struct MemoryStore {
     embedder: Arc<dyn Embedder>,
     /// Tables already opened and checked (opening costs more than a search).
     open_tables: std::sync::Mutex<HashMap<String, lancedb::Table>>,
+    /// Rows already read or written, per table (see `RowCache`).
+    row_cache: std::sync::Mutex<HashMap<String, RowCache>>,
+    settings: StoreSettings,
 }
 
-/// How stale a view of a table another process writes to may be (our choice:
-/// a rating given from the command line shows up on screen within a second).
-const CONSISTENCY: std::time::Duration = std::time::Duration::from_secs(1);
+/// One search result before its row is read.
+struct Hit {
+    id: String,
+    row_id: u64,
+    distance: f32,
+}
+
+/// Entries this store has read or written, valid for one version of their
+/// table. With them a search asks LanceDB only for the nearest ids: taking
+/// the 18 columns of five rows costs about 0.1 ms a column, a third of a
+/// top-5 query at 10 000 rows (measured with `examples/lance_probe.rs`). Any
+/// commit to the table (another process rating a trip, an index update) gives
+/// it a new version and empties the cache, so a cached row is never staler
+/// than LanceDB's own view (`consistency_interval_s`); this store's own writes
+/// are applied to the cache when they are the only commit since.
+#[derive(Debug, Default)]
+struct RowCache {
+    version: u64,
+    rows: HashMap<String, MemoryEntry>,
+}
 
 const MATRIX_COLUMNS: [&str; 6] = ["kp", "ki", "kd", "w_lat", "w_heading", "w_steer"];
 
@@ -253,7 +287,7 @@ fn matrix_value(m: &ActionMatrix, c: &str) -> f64 {
 }
 
 /// Reads rows back; a column of the wrong type is a clear error, not a zero.
-fn from_batch(b: &RecordBatch) -> Result<Vec<(MemoryEntry, Option<f32>)>, String> {
+fn from_batch(b: &RecordBatch) -> Result<Vec<MemoryEntry>, String> {
     fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, String> {
         b.column_by_name(name)
             .ok_or_else(|| format!("column '{name}' is missing"))?
@@ -278,9 +312,6 @@ fn from_batch(b: &RecordBatch) -> Result<Vec<(MemoryEntry, Option<f32>)>, String
     let feedback = text("feedback")?;
     let takeover = col::<BooleanArray>(b, "takeover")?;
     let metrics = text("metrics")?;
-    let distance = b
-        .column_by_name("_distance")
-        .and_then(|c| c.as_any().downcast_ref::<Float32Array>());
     let opt = |a: &StringArray, i: usize| (!a.is_null(i)).then(|| a.value(i).to_string());
     (0..b.num_rows())
         .map(|i| {
@@ -290,31 +321,28 @@ fn from_batch(b: &RecordBatch) -> Result<Vec<(MemoryEntry, Option<f32>)>, String
                 Some(r @ 1..=5) => Some(r as u8),
                 Some(r) => return Err(format!("row {}: rating {r} outside 1-5", id.value(i))),
             };
-            Ok((
-                MemoryEntry {
-                    id: id.value(i).to_string(),
-                    created_at_ms: created.value(i),
-                    instruction: instruction.value(i).to_string(),
-                    scenario: opt(scenario, i),
-                    weather: opt(weather, i),
-                    scene: scene.value(i).to_string(),
-                    style: opt(style, i),
-                    matrix: ActionMatrix {
-                        kp: m[0].value(i),
-                        ki: m[1].value(i),
-                        kd: m[2].value(i),
-                        w_lat: m[3].value(i),
-                        w_heading: m[4].value(i),
-                        w_steer: m[5].value(i),
-                    },
-                    reasoning: reasoning.value(i).to_string(),
-                    rating,
-                    feedback: opt(feedback, i),
-                    takeover: takeover.value(i),
-                    metrics: opt(metrics, i),
+            Ok(MemoryEntry {
+                id: id.value(i).to_string(),
+                created_at_ms: created.value(i),
+                instruction: instruction.value(i).to_string(),
+                scenario: opt(scenario, i),
+                weather: opt(weather, i),
+                scene: scene.value(i).to_string(),
+                style: opt(style, i),
+                matrix: ActionMatrix {
+                    kp: m[0].value(i),
+                    ki: m[1].value(i),
+                    kd: m[2].value(i),
+                    w_lat: m[3].value(i),
+                    w_heading: m[4].value(i),
+                    w_steer: m[5].value(i),
                 },
-                distance.map(|d| d.value(i)),
-            ))
+                reasoning: reasoning.value(i).to_string(),
+                rating,
+                feedback: opt(feedback, i),
+                takeover: takeover.value(i),
+                metrics: opt(metrics, i),
+            })
         })
         .collect()
 }
@@ -346,6 +374,10 @@ fn scenario_filter(s: &str) -> Result<String, MemoryError> {
 impl MemoryStore {
     /// Opens (creating when absent) the memory database at `uri`.
     pub async fn open(uri: &str, embedder: Arc<dyn Embedder>) -> Result<MemoryStore, MemoryError> {
+        let settings = StoreSettings::shipped().map_err(|e| MemoryError::Open {
+            uri: uri.to_string(),
+            why: e.to_string(),
+        })?;
         if !uri.contains("://")
             && let Err(e) = std::fs::create_dir_all(uri)
         {
@@ -355,7 +387,9 @@ impl MemoryStore {
             });
         }
         let db = lancedb::connect(uri)
-            .read_consistency_interval(CONSISTENCY)
+            .read_consistency_interval(std::time::Duration::from_secs_f64(
+                settings.consistency_interval_s,
+            ))
             .execute()
             .await
             .map_err(|e| MemoryError::Open {
@@ -367,7 +401,13 @@ impl MemoryStore {
             uri: uri.to_string(),
             embedder,
             open_tables: std::sync::Mutex::new(HashMap::new()),
+            row_cache: std::sync::Mutex::new(HashMap::new()),
+            settings,
         })
+    }
+
+    pub fn settings(&self) -> &StoreSettings {
+        &self.settings
     }
 
     pub fn uri(&self) -> &str {
@@ -448,6 +488,74 @@ impl MemoryStore {
                 Some(t) => m.insert(name.to_string(), t.clone()),
                 None => m.remove(name),
             };
+        }
+    }
+
+    /// The cached entries among `ids` at table `version`, and the ids not cached.
+    fn cached_rows(
+        &self,
+        name: &str,
+        version: u64,
+        ids: &[String],
+    ) -> (HashMap<String, MemoryEntry>, Vec<String>) {
+        let mut found = HashMap::new();
+        let mut missing = Vec::new();
+        let Ok(mut caches) = self.row_cache.lock() else {
+            return (found, ids.to_vec());
+        };
+        let cache = caches.entry(name.to_string()).or_default();
+        if cache.version != version {
+            cache.rows.clear();
+            cache.version = version;
+        }
+        for id in ids {
+            match cache.rows.get(id) {
+                Some(e) => {
+                    found.insert(id.clone(), e.clone());
+                }
+                None => missing.push(id.clone()),
+            }
+        }
+        (found, missing)
+    }
+
+    /// Keeps rows read at table `version`.
+    fn cache_rows(&self, name: &str, version: u64, rows: &[MemoryEntry]) {
+        if let Ok(mut caches) = self.row_cache.lock()
+            && let Some(cache) = caches.get_mut(name)
+            && cache.version == version
+        {
+            for e in rows {
+                cache.rows.insert(e.id.clone(), e.clone());
+            }
+        }
+    }
+
+    /// Applies this store's own commit, which made table version `committed`,
+    /// to the cache; when some other commit came in between (or the version is
+    /// unknown, 0), the cache is emptied instead.
+    fn cache_own_write(
+        &self,
+        name: &str,
+        committed: u64,
+        apply: impl FnOnce(&mut HashMap<String, MemoryEntry>),
+    ) {
+        if let Ok(mut caches) = self.row_cache.lock() {
+            match caches.get_mut(name) {
+                Some(cache) if committed != 0 && cache.version + 1 == committed => {
+                    apply(&mut cache.rows);
+                    cache.version = committed;
+                }
+                _ => {
+                    caches.remove(name);
+                }
+            }
+        }
+    }
+
+    fn forget_cached_rows(&self, name: &str) {
+        if let Ok(mut caches) = self.row_cache.lock() {
+            caches.remove(name);
         }
     }
 
@@ -548,16 +656,23 @@ impl MemoryStore {
             }
         }
         let batch = self.batch(user, entries)?;
+        let name = Self::table_name(user)?;
         let table = match self.table(user).await? {
             Some(t) => {
-                t.add(batch)
+                let done = t
+                    .add(batch)
                     .execute()
                     .await
                     .map_err(|e| self.db_error(user, e))?;
+                self.cache_own_write(&name, done.version, |rows| {
+                    for e in entries {
+                        rows.insert(e.id.clone(), e.clone());
+                    }
+                });
                 t
             }
             None => {
-                let name = Self::table_name(user)?;
+                self.forget_cached_rows(&name);
                 let t = self
                     .db
                     .create_table(&name, batch)
@@ -571,8 +686,8 @@ impl MemoryStore {
         self.index_when_large(user, &table).await
     }
 
-    /// Builds the vector index once a table reaches `INDEX_THRESHOLD_ROWS`,
-    /// and folds newly added rows into it once `INDEX_REFRESH_ROWS` wait outside.
+    /// Builds the vector index once a table reaches `index_threshold_rows`, and
+    /// folds newly added rows into it once `index_refresh_rows` wait outside.
     async fn index_when_large(
         &self,
         user: &str,
@@ -580,11 +695,26 @@ impl MemoryStore {
     ) -> Result<(), MemoryError> {
         let db = |e| self.db_error(user, e);
         let rows = table.count_rows(None).await.map_err(db)?;
-        if rows < INDEX_THRESHOLD_ROWS {
+        if rows < self.settings.index_threshold_rows {
             return Ok(());
         }
-        match table.index_stats(VECTOR_INDEX).await.map_err(db)? {
-            Some(stats) if stats.num_unindexed_rows < INDEX_REFRESH_ROWS => Ok(()),
+        let stats = table.index_stats(VECTOR_INDEX).await.map_err(db)?;
+        // An index of another kind under our name (an earlier drivetune built
+        // IVF-PQ with L2 distance, which is approximate) is rebuilt as ours.
+        let ours = |s: &lancedb::index::IndexStatistics| {
+            s.index_type == lancedb::index::IndexType::IvfFlat
+                && s.distance_type == Some(DistanceType::Cosine)
+        };
+        match stats {
+            Some(stats) if !ours(&stats) => {
+                tracing::info!(
+                    "memory of {user}: replacing a {:?} / {:?} vector index with IVF-flat / cosine",
+                    stats.index_type,
+                    stats.distance_type
+                );
+                self.build_index(user, table, rows).await
+            }
+            Some(stats) if stats.num_unindexed_rows < self.settings.index_refresh_rows => Ok(()),
             Some(stats) => {
                 tracing::info!(
                     "memory of {user}: folding {} new rows into the vector index",
@@ -600,19 +730,29 @@ impl MemoryStore {
             }
             None => {
                 tracing::info!("memory of {user}: {rows} rows, building the vector index");
-                let partitions = rows.div_ceil(INDEX_PARTITION_ROWS).max(1);
-                let ivf = lancedb::index::vector::IvfFlatIndexBuilder::default()
-                    .distance_type(DistanceType::Cosine)
-                    .num_partitions(partitions as u32);
-                table
-                    .create_index(&["vector"], lancedb::index::Index::IvfFlat(ivf))
-                    .name(VECTOR_INDEX.to_string())
-                    .replace(true)
-                    .execute()
-                    .await
-                    .map_err(db)
+                self.build_index(user, table, rows).await
             }
         }
+    }
+
+    /// (Re)builds the IVF-flat cosine index over a table of `rows` rows.
+    async fn build_index(
+        &self,
+        user: &str,
+        table: &lancedb::Table,
+        rows: usize,
+    ) -> Result<(), MemoryError> {
+        let partitions = rows.div_ceil(self.settings.index_partition_rows).max(1);
+        let ivf = lancedb::index::vector::IvfFlatIndexBuilder::default()
+            .distance_type(DistanceType::Cosine)
+            .num_partitions(partitions as u32);
+        table
+            .create_index(&["vector"], lancedb::index::Index::IvfFlat(ivf))
+            .name(VECTOR_INDEX.to_string())
+            .replace(true)
+            .execute()
+            .await
+            .map_err(|e| self.db_error(user, e))
     }
 
     /// How many rows the vector index covers and how many wait outside it;
@@ -634,26 +774,77 @@ impl MemoryStore {
         }
     }
 
-    /// Runs a query and reads its rows (with `_distance` when it is a search).
-    async fn read_rows(
+    async fn batches(
         &self,
         user: &str,
         q: impl ExecutableQuery,
-    ) -> Result<Vec<(MemoryEntry, Option<f32>)>, MemoryError> {
-        let batches: Vec<RecordBatch> = q
-            .execute()
+    ) -> Result<Vec<RecordBatch>, MemoryError> {
+        q.execute()
             .await
             .map_err(|e| self.db_error(user, e))?
             .try_collect()
             .await
-            .map_err(|e| self.db_error(user, e))?;
+            .map_err(|e| self.db_error(user, e))
+    }
+
+    /// Runs a query and reads its rows as entries.
+    async fn read_rows(
+        &self,
+        user: &str,
+        q: impl ExecutableQuery,
+    ) -> Result<Vec<MemoryEntry>, MemoryError> {
         let mut out = Vec::new();
-        for b in &batches {
+        for b in &self.batches(user, q).await? {
             out.extend(from_batch(b).map_err(|why| MemoryError::Corrupt {
                 user: user.to_string(),
                 uri: self.uri.clone(),
                 why,
             })?);
+        }
+        Ok(out)
+    }
+
+    /// Every column of an entry (all but the vector).
+    fn entry_columns(&self, user: &str) -> Vec<String> {
+        self.expected_schema(user)
+            .fields()
+            .iter()
+            .map(|f| f.name().clone())
+            .filter(|n| n != "vector")
+            .collect()
+    }
+
+    /// Runs a search that selects only `id` (and `_rowid`).
+    async fn nearest_ids(
+        &self,
+        user: &str,
+        q: impl ExecutableQuery,
+    ) -> Result<Vec<Hit>, MemoryError> {
+        let batches = self.batches(user, q).await?;
+        let corrupt = |why: &str| MemoryError::Corrupt {
+            user: user.to_string(),
+            uri: self.uri.clone(),
+            why: why.to_string(),
+        };
+        let mut out = Vec::new();
+        for b in &batches {
+            let ids = b
+                .column_by_name("id")
+                .and_then(|c| c.as_any().downcast_ref::<StringArray>())
+                .ok_or_else(|| corrupt("column 'id' is missing or not text"))?;
+            let d = b
+                .column_by_name("_distance")
+                .and_then(|c| c.as_any().downcast_ref::<Float32Array>())
+                .ok_or_else(|| corrupt("the search returned no distances"))?;
+            let row_ids = b
+                .column_by_name("_rowid")
+                .and_then(|c| c.as_any().downcast_ref::<UInt64Array>())
+                .ok_or_else(|| corrupt("the search returned no row ids"))?;
+            out.extend((0..b.num_rows()).map(|i| Hit {
+                id: ids.value(i).to_string(),
+                row_id: row_ids.value(i),
+                distance: d.value(i),
+            }));
         }
         Ok(out)
     }
@@ -666,16 +857,12 @@ impl MemoryStore {
         let Some(t) = self.table(user).await? else {
             return Ok(vec![]);
         };
-        let mut q = t.query();
+        // Every column but the vector: an entry does not carry it.
+        let mut q = t.query().select(Select::columns(&self.entry_columns(user)));
         if let Some(f) = filter {
             q = q.only_if(f);
         }
-        let mut out: Vec<MemoryEntry> = self
-            .read_rows(user, q)
-            .await?
-            .into_iter()
-            .map(|(e, _)| e)
-            .collect();
+        let mut out: Vec<MemoryEntry> = self.read_rows(user, q).await?;
         out.sort_by(|a, b| (a.created_at_ms, &a.id).cmp(&(b.created_at_ms, &b.id)));
         Ok(out)
     }
@@ -730,6 +917,20 @@ impl MemoryStore {
                 id: id.to_string(),
             });
         }
+        self.cache_own_write(&Self::table_name(user)?, done.version, |rows| {
+            if let Some(e) = rows.get_mut(id) {
+                e.takeover = outcome.takeover;
+                if let Some(r) = outcome.rating {
+                    e.rating = Some(r);
+                }
+                if let Some(f) = &outcome.feedback {
+                    e.feedback = Some(f.clone());
+                }
+                if let Some(m) = &outcome.metrics {
+                    e.metrics = Some(m.clone());
+                }
+            }
+        });
         Ok(())
     }
 
@@ -745,6 +946,8 @@ impl MemoryStore {
         let Some(t) = self.table(user).await? else {
             return Ok(vec![]);
         };
+        let name = Self::table_name(user)?;
+        let version = t.version().await.map_err(|e| self.db_error(user, e))?;
         let query = self.embedder.embed(instruction)?;
         if query.iter().all(|x| *x == 0.0) {
             // Nothing to compare by (no content words): no history, not noise.
@@ -764,13 +967,44 @@ impl MemoryStore {
         if let Some(s) = scenario {
             q = q.only_if(scenario_filter(s)?);
         }
-        let mut out: Vec<Retrieved> = self
-            .read_rows(user, q)
-            .await?
+        let hits = self
+            .nearest_ids(user, q.select(Select::columns(&["id"])).with_row_id())
+            .await?;
+        let ids: Vec<String> = hits.iter().map(|h| h.id.clone()).collect();
+        let (mut rows, missing) = self.cached_rows(&name, version, &ids);
+        if !missing.is_empty() {
+            let row_ids = hits
+                .iter()
+                .filter(|h| missing.contains(&h.id))
+                .map(|h| h.row_id)
+                .collect();
+            let q = t
+                .take_row_ids(row_ids)
+                .select(Select::columns(&self.entry_columns(user)));
+            let mut fetched: Vec<MemoryEntry> = self.read_rows(user, q).await?;
+            // Row ids belong to one table version: should a commit have come
+            // between the search and the take, look the rows up by id instead.
+            if fetched.len() != missing.len() || fetched.iter().any(|e| !missing.contains(&e.id)) {
+                let listed: Vec<String> = missing
+                    .iter()
+                    .map(|id| check_id(id).map(sql_text))
+                    .collect::<Result<_, _>>()?;
+                fetched = self
+                    .rows(user, Some(format!("id IN ({})", listed.join(", "))))
+                    .await?;
+            }
+            self.cache_rows(&name, version, &fetched);
+            rows.extend(fetched.into_iter().map(|e| (e.id.clone(), e)));
+        }
+        // A row deleted between the search and the fetch is simply not returned.
+        let mut out: Vec<Retrieved> = hits
             .into_iter()
-            .map(|(entry, d)| Retrieved {
-                entry,
-                similarity: 1.0 - d.unwrap_or(1.0),
+            .map(|h| (h.id, h.distance))
+            .filter_map(|(id, d)| {
+                rows.remove(&id).map(|entry| Retrieved {
+                    entry,
+                    similarity: 1.0 - d,
+                })
             })
             .collect();
         out.sort_by(|a, b| b.similarity.total_cmp(&a.similarity));
@@ -788,6 +1022,7 @@ impl MemoryStore {
             .count_rows(None)
             .await
             .map_err(|e| self.db_error(user, e))?;
+        self.forget_cached_rows(&name);
         match id {
             Some(id) => {
                 t.delete(format!("id = {}", sql_text(check_id(id)?)).as_str())
@@ -816,17 +1051,13 @@ impl MemoryStore {
     pub async fn reembed(&self, user: &str) -> Result<usize, MemoryError> {
         let name = Self::table_name(user)?;
         self.remember_table(&name, None);
+        self.forget_cached_rows(&name);
         let t = match self.db.open_table(&name).execute().await {
             Ok(t) => t,
             Err(lancedb::Error::TableNotFound { .. }) => return Ok(0),
             Err(e) => return Err(self.db_error(user, e)),
         };
-        let entries: Vec<MemoryEntry> = self
-            .read_rows(user, t.query())
-            .await?
-            .into_iter()
-            .map(|(e, _)| e)
-            .collect();
+        let entries: Vec<MemoryEntry> = self.read_rows(user, t.query()).await?;
         let schema = self.expected_schema(user);
         let batch = self.batch(user, &entries)?;
         let reader = RecordBatchIterator::new(vec![Ok(batch)], schema);
