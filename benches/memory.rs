@@ -146,6 +146,13 @@ fn memory(c: &mut Criterion) {
             })
         });
         if full {
+            // One untimed pass first: the brute-force loop just before has
+            // pushed LanceDB's index out of the CPU caches, and its first few
+            // queries would otherwise measure that (up to ~6 ms at 10 000
+            // rows), not the search.
+            for q in &queries {
+                black_box(rt.block_on(store.retrieve(&user, q, None, 5)).unwrap());
+            }
             let lance: Vec<f64> = queries
                 .iter()
                 .map(|q| {

@@ -71,6 +71,17 @@ fn main() -> anyhow::Result<()> {
             std::hint::black_box(f(i)?);
             ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
+        // PROBE_TAIL: which queries were slowest (a run of neighbours is the
+        // machine or a background refresh, the same query each time is the search).
+        if std::env::var_os("PROBE_TAIL").is_some() {
+            let mut idx: Vec<usize> = (0..ms.len()).collect();
+            idx.sort_by(|a, b| ms[*b].total_cmp(&ms[*a]));
+            let tail: Vec<String> = idx[..8]
+                .iter()
+                .map(|&i| format!("q{i}:{:.1}", ms[i]))
+                .collect();
+            println!("   slowest: {}", tail.join(" "));
+        }
         let (p50, p99) = percentiles(ms);
         println!("{rows} rows, {name:34} p50 {p50:.2} ms  p99 {p99:.2} ms");
         Ok(())
