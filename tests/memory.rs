@@ -459,8 +459,14 @@ async fn retrieval_sees_every_later_write_through_its_row_cache() {
     car.add("ana", &[hurry.clone(), gentle.clone()])
         .await
         .unwrap();
+    // Reading the whole memory (the screen's memory view does) fills the cache.
+    let fresh = store(dir.path()).await;
+    assert_eq!(fresh.cached_entries("ana"), 0);
+    assert_eq!(fresh.entries("ana").await.unwrap().len(), 2);
+    assert_eq!(fresh.cached_entries("ana"), 2);
     let first = car.retrieve("ana", "I'm late", None, 1).await.unwrap();
     assert_eq!(first[0].entry, hurry);
+    assert_eq!(car.cached_entries("ana"), 1);
 
     // This store's own rating shows at once.
     let rated = Outcome {

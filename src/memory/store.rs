@@ -519,16 +519,33 @@ impl MemoryStore {
         (found, missing)
     }
 
-    /// Keeps rows read at table `version`.
+    /// Keeps rows read at table `version` (a cache of an older version is
+    /// replaced; rows older than the cache are not kept).
     fn cache_rows(&self, name: &str, version: u64, rows: &[MemoryEntry]) {
-        if let Ok(mut caches) = self.row_cache.lock()
-            && let Some(cache) = caches.get_mut(name)
-            && cache.version == version
-        {
-            for e in rows {
-                cache.rows.insert(e.id.clone(), e.clone());
+        if let Ok(mut caches) = self.row_cache.lock() {
+            let cache = caches.entry(name.to_string()).or_default();
+            if cache.version < version {
+                cache.rows.clear();
+                cache.version = version;
+            }
+            if cache.version == version {
+                for e in rows {
+                    cache.rows.insert(e.id.clone(), e.clone());
+                }
             }
         }
+    }
+
+    /// How many of a passenger's entries the row cache holds.
+    pub fn cached_entries(&self, user: &str) -> usize {
+        let Ok(name) = Self::table_name(user) else {
+            return 0;
+        };
+        self.row_cache
+            .lock()
+            .ok()
+            .and_then(|c| c.get(&name).map(|c| c.rows.len()))
+            .unwrap_or(0)
     }
 
     /// Applies this store's own commit, which made table version `committed`,
@@ -857,12 +874,16 @@ impl MemoryStore {
         let Some(t) = self.table(user).await? else {
             return Ok(vec![]);
         };
+        let version = t.version().await.map_err(|e| self.db_error(user, e))?;
         // Every column but the vector: an entry does not carry it.
         let mut q = t.query().select(Select::columns(&self.entry_columns(user)));
         if let Some(f) = filter {
             q = q.only_if(f);
         }
         let mut out: Vec<MemoryEntry> = self.read_rows(user, q).await?;
+        // What was read is what a later search will want (the screen's memory
+        // view reads a passenger's whole memory when a trip starts).
+        self.cache_rows(&Self::table_name(user)?, version, &out);
         out.sort_by(|a, b| (a.created_at_ms, &a.id).cmp(&(b.created_at_ms, &b.id)));
         Ok(out)
     }
