@@ -96,6 +96,18 @@ fn percentiles(mut ms: Vec<f64>) -> (f64, f64) {
     (ms[ms.len() / 2], ms[ms.len() * 99 / 100])
 }
 
+/// Milliseconds each query takes through `f`, in order.
+fn per_query_ms(queries: &[String], mut f: impl FnMut(&str)) -> Vec<f64> {
+    queries
+        .iter()
+        .map(|q| {
+            let t = Instant::now();
+            f(q);
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect()
+}
+
 fn write_f32(path: &std::path::Path, rows: &[Vec<f32>]) {
     let bytes: Vec<u8> = rows
         .iter()
@@ -153,14 +165,9 @@ fn memory(c: &mut Criterion) {
             for q in &queries {
                 black_box(rt.block_on(store.retrieve(&user, q, None, 5)).unwrap());
             }
-            let lance: Vec<f64> = queries
-                .iter()
-                .map(|q| {
-                    let t = Instant::now();
-                    black_box(rt.block_on(store.retrieve(&user, q, None, 5)).unwrap());
-                    t.elapsed().as_secs_f64() * 1e3
-                })
-                .collect();
+            let lance = per_query_ms(&queries, |q| {
+                black_box(rt.block_on(store.retrieve(&user, q, None, 5)).unwrap());
+            });
             // The same queries through a second store whose row cache starts
             // empty (its index cache warmed by one search): each search then
             // also takes its rows from LanceDB, as a process does the first
@@ -173,23 +180,13 @@ fn memory(c: &mut Criterion) {
                 .unwrap();
             rt.block_on(cold_store.retrieve(&user, "warm up", None, 5))
                 .unwrap();
-            let uncached: Vec<f64> = queries
-                .iter()
-                .map(|q| {
-                    let t = Instant::now();
-                    black_box(rt.block_on(cold_store.retrieve(&user, q, None, 5)).unwrap());
-                    t.elapsed().as_secs_f64() * 1e3
-                })
-                .collect();
-            let brute: Vec<f64> = queries
-                .iter()
-                .map(|q| {
-                    let t = Instant::now();
-                    let v = embedder.embed(q).unwrap();
-                    black_box(brute_force(&rows, &v));
-                    t.elapsed().as_secs_f64() * 1e3
-                })
-                .collect();
+            let uncached = per_query_ms(&queries, |q| {
+                black_box(rt.block_on(cold_store.retrieve(&user, q, None, 5)).unwrap());
+            });
+            let brute = per_query_ms(&queries, |q| {
+                let v = embedder.embed(q).unwrap();
+                black_box(brute_force(&rows, &v));
+            });
             // Same answers: flat or through the index, every partition is
             // probed, so the best similarity equals the brute-force one (ties
             // between equal sentences may pick another row).

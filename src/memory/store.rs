@@ -182,6 +182,19 @@ struct RowCache {
     rows: HashMap<String, MemoryEntry>,
 }
 
+impl RowCache {
+    /// Brings the cache to table `version` (emptied when it held an older
+    /// one) and says whether it now stands for that version; a cache already
+    /// past it (a newer view seen by another task) stays as it is.
+    fn at(&mut self, version: u64) -> bool {
+        if self.version < version {
+            self.rows.clear();
+            self.version = version;
+        }
+        self.version == version
+    }
+}
+
 const MATRIX_COLUMNS: [&str; 6] = ["kp", "ki", "kd", "w_lat", "w_heading", "w_steer"];
 
 fn schema(dim: usize, embedder: &str, passenger: &str) -> SchemaRef {
@@ -406,10 +419,6 @@ impl MemoryStore {
         })
     }
 
-    pub fn settings(&self) -> &StoreSettings {
-        &self.settings
-    }
-
     pub fn uri(&self) -> &str {
         &self.uri
     }
@@ -443,11 +452,7 @@ impl MemoryStore {
     fn db_error(&self, user: &str, e: lancedb::Error) -> MemoryError {
         match e {
             lancedb::Error::TableCorrupted { .. } | lancedb::Error::Lance { .. } => {
-                MemoryError::Corrupt {
-                    user: user.to_string(),
-                    uri: self.uri.clone(),
-                    why: e.to_string(),
-                }
+                self.corrupt(user, e.to_string())
             }
             other => MemoryError::Database {
                 user: user.to_string(),
@@ -504,9 +509,8 @@ impl MemoryStore {
             return (found, ids.to_vec());
         };
         let cache = caches.entry(name.to_string()).or_default();
-        if cache.version != version {
-            cache.rows.clear();
-            cache.version = version;
+        if !cache.at(version) {
+            return (found, ids.to_vec());
         }
         for id in ids {
             match cache.rows.get(id) {
@@ -524,11 +528,7 @@ impl MemoryStore {
     fn cache_rows(&self, name: &str, version: u64, rows: &[MemoryEntry]) {
         if let Ok(mut caches) = self.row_cache.lock() {
             let cache = caches.entry(name.to_string()).or_default();
-            if cache.version < version {
-                cache.rows.clear();
-                cache.version = version;
-            }
-            if cache.version == version {
+            if cache.at(version) {
                 for e in rows {
                     cache.rows.insert(e.id.clone(), e.clone());
                 }
@@ -791,6 +791,14 @@ impl MemoryStore {
         }
     }
 
+    fn corrupt(&self, user: &str, why: String) -> MemoryError {
+        MemoryError::Corrupt {
+            user: user.to_string(),
+            uri: self.uri.clone(),
+            why,
+        }
+    }
+
     async fn batches(
         &self,
         user: &str,
@@ -812,11 +820,7 @@ impl MemoryStore {
     ) -> Result<Vec<MemoryEntry>, MemoryError> {
         let mut out = Vec::new();
         for b in &self.batches(user, q).await? {
-            out.extend(from_batch(b).map_err(|why| MemoryError::Corrupt {
-                user: user.to_string(),
-                uri: self.uri.clone(),
-                why,
-            })?);
+            out.extend(from_batch(b).map_err(|why| self.corrupt(user, why))?);
         }
         Ok(out)
     }
@@ -838,11 +842,7 @@ impl MemoryStore {
         q: impl ExecutableQuery,
     ) -> Result<Vec<Hit>, MemoryError> {
         let batches = self.batches(user, q).await?;
-        let corrupt = |why: &str| MemoryError::Corrupt {
-            user: user.to_string(),
-            uri: self.uri.clone(),
-            why: why.to_string(),
-        };
+        let corrupt = |why: &str| self.corrupt(user, why.to_string());
         let mut out = Vec::new();
         for b in &batches {
             let ids = b
@@ -1004,7 +1004,8 @@ impl MemoryStore {
                 .select(Select::columns(&self.entry_columns(user)));
             let mut fetched: Vec<MemoryEntry> = self.read_rows(user, q).await?;
             // Row ids belong to one table version: should a commit have come
-            // between the search and the take, look the rows up by id instead.
+            // between the search and the take, look the rows up by id instead
+            // (`rows` caches what it reads).
             if fetched.len() != missing.len() || fetched.iter().any(|e| !missing.contains(&e.id)) {
                 let listed: Vec<String> = missing
                     .iter()
@@ -1013,8 +1014,9 @@ impl MemoryStore {
                 fetched = self
                     .rows(user, Some(format!("id IN ({})", listed.join(", "))))
                     .await?;
+            } else {
+                self.cache_rows(&name, version, &fetched);
             }
-            self.cache_rows(&name, version, &fetched);
             rows.extend(fetched.into_iter().map(|e| (e.id.clone(), e)));
         }
         // A row deleted between the search and the fetch is simply not returned.
