@@ -3,6 +3,7 @@
 //! Each controller is a step `(state, reference, matrix) -> command`; its
 //! settings come from `assets/control/controller.toml`.
 
+mod estimator;
 mod motion;
 mod mpc;
 mod pid;
@@ -10,6 +11,7 @@ mod planner;
 
 use serde::Deserialize;
 
+pub use estimator::{EstimatorSettings, LateralEstimator, LateralMeasurement};
 pub use motion::{Command, MotionController, Observation};
 pub use mpc::{CondensedQp, LateralError, LateralModel, LateralMpc, MpcError, MpcSolution};
 pub use pid::{PidSettings, SpeedPid};
@@ -22,6 +24,7 @@ pub struct MpcSettings {
     pub horizon: usize,
     pub step_s: f64,
     pub steer_tau_s: f64,
+    pub understeer_gradient: f64,
     pub steer_input_weight: f64,
     pub terminal_weight_factor: f64,
 }
@@ -32,6 +35,7 @@ pub struct ControllerConfig {
     pub pid: PidSettings,
     pub mpc: MpcSettings,
     pub planner: PlannerSettings,
+    pub estimator: EstimatorSettings,
 }
 
 impl ControllerConfig {
@@ -55,6 +59,24 @@ impl ControllerConfig {
             && c.pid.jerk_max > 0.0)
         {
             return Err(bad("pid acceleration and jerk limits must bracket zero"));
+        }
+        let e = &c.estimator;
+        if !(e.lateral_noise_m > 0.0
+            && e.heading_noise_rad > 0.0
+            && e.lateral_process_noise >= 0.0
+            && e.heading_process_noise >= 0.0)
+        {
+            return Err(bad(
+                "estimator measurement noises must be > 0 and process noises >= 0",
+            ));
+        }
+        if !(c.mpc.understeer_gradient >= 0.0 && c.mpc.understeer_gradient < 0.1) {
+            return Err(bad(
+                "mpc understeer_gradient must be in [0, 0.1) rad per m/s^2",
+            ));
+        }
+        if !(c.planner.reference_accel_limit > 0.0) {
+            return Err(bad("planner reference_accel_limit must be > 0"));
         }
         Ok(c)
     }
