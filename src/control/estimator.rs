@@ -36,22 +36,15 @@ pub struct LateralMeasurement {
 #[derive(Debug, Clone)]
 pub struct LateralEstimator {
     settings: EstimatorSettings,
-    /// L + K v^2 as a function of v comes from the MPC's model.
     wheelbase_m: f64,
-    understeer_gradient: f64,
     state: Option<(Vector2<f64>, Matrix2<f64>)>,
 }
 
 impl LateralEstimator {
-    pub fn new(
-        settings: EstimatorSettings,
-        wheelbase_m: f64,
-        understeer_gradient: f64,
-    ) -> LateralEstimator {
+    pub fn new(settings: EstimatorSettings, wheelbase_m: f64) -> LateralEstimator {
         LateralEstimator {
             settings,
             wheelbase_m,
-            understeer_gradient,
             state: None,
         }
     }
@@ -81,10 +74,9 @@ impl LateralEstimator {
             return (z.e_y, z.e_psi);
         };
         let v = z.speed_mps.max(0.0);
-        let l_eff = self.wheelbase_m + self.understeer_gradient * v * v;
         let predicted = Vector2::new(
             x[0] + v * dt * x[1].sin(),
-            x[1] + v * dt * (z.steer_rad.tan() / l_eff - z.curvature),
+            x[1] + v * dt * (z.steer_rad.tan() / self.wheelbase_m - z.curvature),
         );
         let f = Matrix2::new(1.0, v * dt * x[1].cos(), 0.0, 1.0);
         let q = Matrix2::new(
@@ -120,7 +112,7 @@ mod tests {
 
     fn estimator() -> LateralEstimator {
         let c = ControllerConfig::shipped().unwrap();
-        LateralEstimator::new(c.estimator, 2.79, c.mpc.understeer_gradient)
+        LateralEstimator::new(c.estimator, 2.79)
     }
 
     fn rms(xs: &[f64]) -> f64 {
@@ -170,9 +162,8 @@ mod tests {
     #[test]
     fn predicts_with_the_steering_the_curve_needs() {
         let mut est = estimator();
-        let (v, kappa) = (8.33, 1.0 / 23.89);
-        let k_us = ControllerConfig::shipped().unwrap().mpc.understeer_gradient;
-        let steer = ((2.79 + k_us * v * v) * kappa).atan();
+        let (v, kappa): (f64, f64) = (8.33, 1.0 / 23.89);
+        let steer = (2.79 * kappa).atan();
         for _ in 0..500 {
             let (y, psi) = est.update(
                 &LateralMeasurement {
@@ -209,7 +200,7 @@ mod tests {
     fn disabled_passes_measurements_through() {
         let mut c = ControllerConfig::shipped().unwrap().estimator;
         c.enabled = false;
-        let mut est = LateralEstimator::new(c, 2.79, 0.0);
+        let mut est = LateralEstimator::new(c, 2.79);
         for e in [0.1, -0.2, 0.3] {
             let z = LateralMeasurement {
                 e_y: e,

@@ -24,7 +24,6 @@ pub struct MpcSettings {
     pub horizon: usize,
     pub step_s: f64,
     pub steer_tau_s: f64,
-    pub understeer_gradient: f64,
     pub steer_input_weight: f64,
     pub terminal_weight_factor: f64,
 }
@@ -69,14 +68,6 @@ impl ControllerConfig {
             return Err(bad(
                 "estimator measurement noises must be > 0 and process noises >= 0",
             ));
-        }
-        if !(c.mpc.understeer_gradient >= 0.0 && c.mpc.understeer_gradient < 0.1) {
-            return Err(bad(
-                "mpc understeer_gradient must be in [0, 0.1) rad per m/s^2",
-            ));
-        }
-        if !(c.planner.reference_accel_limit > 0.0) {
-            return Err(bad("planner reference_accel_limit must be > 0"));
         }
         Ok(c)
     }

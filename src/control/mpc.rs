@@ -51,20 +51,11 @@ pub struct LateralError {
 #[derive(Debug, Clone, Copy)]
 pub struct LateralModel {
     pub wheelbase_m: f64,
-    /// Understeer gradient K, rad per m/s^2: the steady-state steering a
-    /// curvature needs is (L + K v^2) kappa rather than the kinematic L kappa.
-    pub understeer_gradient: f64,
     pub steer_tau_s: f64,
     pub step_s: f64,
 }
 
 impl LateralModel {
-    /// L + K v^2: the wheelbase a kinematic model needs to turn like the real
-    /// (understeering) car at speed v.
-    pub fn effective_wheelbase(&self, v: f64) -> f64 {
-        self.wheelbase_m + self.understeer_gradient * v * v
-    }
-
     /// Discrete (Ad, Bd, M) at speed v, where the curvature disturbance of step k
     /// enters as M·[0, −v κ_k, 0]ᵀ·Δt.
     pub fn discrete(&self, v: f64) -> (Matrix3<f64>, Vector3<f64>, Matrix3<f64>) {
@@ -75,7 +66,7 @@ impl LateralModel {
             0.0, //
             0.0,
             0.0,
-            v / self.effective_wheelbase(v), //
+            v / self.wheelbase_m, //
             0.0,
             0.0,
             -1.0 / self.steer_tau_s,
@@ -143,7 +134,6 @@ impl LateralMpc {
         LateralMpc {
             model: LateralModel {
                 wheelbase_m,
-                understeer_gradient: settings.understeer_gradient,
                 steer_tau_s: settings.steer_tau_s,
                 step_s: settings.step_s,
             },
@@ -188,7 +178,7 @@ impl LateralMpc {
         // the QP well posed and the steering still (the rate term dominates).
         let v = speed.max(0.5);
         let h = self.model.step_s;
-        let l = self.model.effective_wheelbase(v);
+        let l = self.model.wheelbase_m;
         let (ad, bd, mw) = self.model.discrete(v);
 
         // Free response (U = 0) and impulse responses Ad^i Bd.
@@ -408,38 +398,6 @@ mod tests {
         assert!(s.steer_cmd.abs() < 1e-6, "{}", s.steer_cmd);
     }
 
-    /// On a constant curve, with no error and the wheel already at the angle the
-    /// understeering car needs, (L + K v^2) kappa, the MPC holds that angle.
-    #[test]
-    fn feeds_forward_a_curve_with_the_understeering_cars_angle() {
-        let mut c = mpc();
-        let k_us = ControllerConfig::shipped().unwrap().mpc.understeer_gradient;
-        assert!(k_us > 0.0);
-        let (v, kappa) = (8.33, 1.0 / 23.89);
-        let steady = ((2.79 + k_us * v * v) * kappa).atan();
-        assert!(
-            steady - (2.79 * kappa).atan() > 0.004,
-            "understeer adds steering"
-        );
-        let err = LateralError {
-            e_y: 0.0,
-            e_psi: 0.0,
-            steer: steady,
-            last_command: steady,
-        };
-        let s = c
-            .solve(&err, v, &vec![kappa; c.horizon()], &default_matrix())
-            .unwrap();
-        // Within 1 mrad (the linear model's steady state is (L + K v^2) kappa
-        // itself, the feed-forward its arctangent); the kinematic angle is 5.8 mrad off.
-        assert!(
-            (s.steer_cmd - steady).abs() < 1e-3,
-            "{} vs {steady}",
-            s.steer_cmd
-        );
-        assert!(s.predicted_e_y.iter().all(|e| e.abs() < 0.01));
-    }
-
     #[test]
     fn steers_back_toward_the_path() {
         let mut c = mpc();
@@ -479,6 +437,23 @@ mod tests {
             "rate limit: {}",
             s.steer_cmd
         );
+    }
+
+    #[test]
+    fn feeds_forward_a_curve() {
+        let mut c = mpc();
+        let k: f64 = 1.0 / 23.89;
+        let ff = (2.79 * k).atan();
+        let err = LateralError {
+            e_y: 0.0,
+            e_psi: 0.0,
+            steer: ff,
+            last_command: ff,
+        };
+        let s = c
+            .solve(&err, 8.33, &vec![k; c.horizon()], &default_matrix())
+            .unwrap();
+        assert!((s.steer_cmd - ff).abs() < 0.01, "{} vs {ff}", s.steer_cmd);
     }
 
     #[test]

@@ -52,21 +52,6 @@ impl SpeedPid {
     /// One control period: acceleration command (m/s^2) for the speed error
     /// `v_ref - v`, with gains from the matrix in force.
     pub fn step(&mut self, v_ref: f64, v: f64, m: &ActionMatrix, dt: f64) -> f64 {
-        self.step_with_feed_forward(v_ref, v, 0.0, m, dt)
-    }
-
-    /// As `step`, plus the acceleration the reference itself asks for
-    /// (`feed_forward`, m/s^2), added before the limits: the feedback terms
-    /// then only correct what the feed-forward misses, as in Autoware's
-    /// pid_longitudinal_controller (enable_feedforward).
-    pub fn step_with_feed_forward(
-        &mut self,
-        v_ref: f64,
-        v: f64,
-        feed_forward: f64,
-        m: &ActionMatrix,
-        dt: f64,
-    ) -> f64 {
         let s = &self.settings;
         let e = v_ref - v;
         let raw_derivative = match self.last_error {
@@ -80,8 +65,7 @@ impl SpeedPid {
         let candidate_integral = self.integral + e * dt;
         let i_term =
             |integral: f64| (m.ki * integral).clamp(-s.integral_term_limit, s.integral_term_limit);
-        let unclamped =
-            feed_forward + m.kp * e + i_term(candidate_integral) + m.kd * self.derivative;
+        let unclamped = m.kp * e + i_term(candidate_integral) + m.kd * self.derivative;
         let saturated = unclamped.clamp(s.accel_min, s.accel_max);
         let lo = self.last_command + s.jerk_min * dt;
         let hi = self.last_command + s.jerk_max * dt;
@@ -203,31 +187,6 @@ mod tests {
             t_reach(crate::policy::Style::Aggressive),
         );
         assert!(a < c, "aggressive {a} s vs conservative {c} s");
-    }
-
-    #[test]
-    fn feed_forward_is_added_before_the_limits() {
-        let s = pid().settings().clone();
-        let m = ActionMatrix {
-            kp: 0.0,
-            ki: 0.0,
-            kd: 0.0,
-            w_lat: 1.0,
-            w_heading: 0.1,
-            w_steer: 1.0,
-        };
-        let mut c = pid();
-        c.reset(1.2);
-        // No feedback at all: the command is the feed-forward.
-        assert!((c.step_with_feed_forward(10.0, 10.0, 1.2, &m, 0.02) - 1.2).abs() < 1e-12);
-        // A feed-forward beyond the limits is still limited (jerk, then accel_max).
-        let mut last = 1.2;
-        for _ in 0..200 {
-            let u = c.step_with_feed_forward(10.0, 10.0, 50.0, &m, 0.02);
-            assert!(u - last <= s.jerk_max * 0.02 + 1e-9);
-            last = u;
-        }
-        assert_eq!(last, s.accel_max);
     }
 
     #[test]

@@ -10,8 +10,6 @@ pub struct PlannerSettings {
     pub standstill_gap_m: f64,
     pub gap_gain: f64,
     pub visibility_decel: f64,
-    /// Fastest rise of the reference the PID is given, m/s^2 (falls pass at once).
-    pub reference_accel_limit: f64,
 }
 
 /// What the perception stack reports about the vehicle ahead in our lane.

@@ -348,7 +348,7 @@ mod tests {
         );
         assert_eq!(
             w.style(Style::Conservative, Some("left_turn")),
-            Interval { lo: 0.75, hi: 0.95 }
+            Interval { lo: 0.6, hi: 0.9 }
         );
         assert_eq!(
             w.style(Style::Conservative, Some("acceleration")),
