@@ -1,6 +1,7 @@
 //! Lateral state estimate for the MPC: a Kalman filter on [e_y, e_psi] that
-//! predicts with the same kinematic error model the MPC plans with (driven by
-//! the measured road-wheel angle and the path curvature under the car) and
+//! predicts with the kinematic error model whose linearisation the MPC plans
+//! with (driven by the measured road-wheel angle and the path curvature under
+//! the car; the steering lag needs no state here, the angle is measured) and
 //! corrects with the noisy lane measurement. Without it every centimetre of
 //! sensor noise reaches the QP's initial state, and a matrix with a large W_l
 //! or a small W_s turns that noise into steering and lateral jerk.
@@ -55,13 +56,22 @@ impl LateralEstimator {
         self.state = None;
     }
 
-    /// One period: the estimate of (e_y, e_psi) after measurement `z`.
+    /// One period: the estimate of (e_y, e_psi) after measurement `z`. Where
+    /// there is none (filter disabled, a non-finite measurement, a degenerate
+    /// covariance) the measurement is passed through as it is and the next
+    /// finite one starts the estimate afresh.
     pub fn update(&mut self, z: &LateralMeasurement, dt: f64) -> (f64, f64) {
+        self.state = self.next_state(z, dt);
+        self.state.map_or((z.e_y, z.e_psi), |(x, _)| (x[0], x[1]))
+    }
+
+    /// Predict with the kinematic error model and correct with `z`; the first
+    /// finite measurement is taken as it is, with the measurement covariance.
+    fn next_state(&self, z: &LateralMeasurement, dt: f64) -> Option<(Vector2<f64>, Matrix2<f64>)> {
         let s = &self.settings;
         let measured = Vector2::new(z.e_y, z.e_psi);
         if !s.enabled || !measured.iter().all(|v| v.is_finite()) {
-            self.state = None;
-            return (z.e_y, z.e_psi);
+            return None;
         }
         let r = Matrix2::new(
             s.lateral_noise_m.powi(2),
@@ -70,8 +80,7 @@ impl LateralEstimator {
             s.heading_noise_rad.powi(2),
         );
         let Some((x, p)) = self.state else {
-            self.state = Some((measured, r));
-            return (z.e_y, z.e_psi);
+            return Some((measured, r));
         };
         let v = z.speed_mps.max(0.0);
         let predicted = Vector2::new(
@@ -88,19 +97,13 @@ impl LateralEstimator {
         let p_pred = f * p * f.transpose() + q;
         // The innovation covariance is positive definite (R > 0), so the
         // inverse exists; a degenerate setting falls back to the measurement.
-        let Some(s_inv) = (p_pred + r).try_inverse() else {
-            self.state = None;
-            return (z.e_y, z.e_psi);
-        };
-        let k = p_pred * s_inv;
+        let k = p_pred * (p_pred + r).try_inverse()?;
         let x_new = predicted + k * (measured - predicted);
         let p_new = (Matrix2::identity() - k) * p_pred;
-        if !x_new.iter().all(|v| v.is_finite()) {
-            self.state = None;
-            return (z.e_y, z.e_psi);
-        }
-        self.state = Some((x_new, p_new));
-        (x_new[0], x_new[1])
+        x_new
+            .iter()
+            .all(|v| v.is_finite())
+            .then_some((x_new, p_new))
     }
 }
 
