@@ -126,6 +126,7 @@ fn control_tick(c: &mut Criterion) {
                 curvature_ahead,
                 lead: None,
                 visibility_m: 200.0,
+                road_friction: None,
             };
             black_box(ctrl.step(&obs, &m))
         })

@@ -9,6 +9,10 @@ pub const RANGES: (&str, &str) = (
     "policy/ranges.toml",
     include_str!("../assets/policy/ranges.toml"),
 );
+pub const PLACEMENT: (&str, &str) = (
+    "policy/placement.toml",
+    include_str!("../assets/policy/placement.toml"),
+);
 pub const LEXICON: (&str, &str) = (
     "policy/lexicon.toml",
     include_str!("../assets/policy/lexicon.toml"),

@@ -53,6 +53,43 @@ fn mpc_holds_the_curve_at_30_kmh() {
     assert!(ay_max > 2.6 && ay_max < 3.6, "{ay_max}");
 }
 
+/// 30 km/h in the 23.89 m curve needs 2.9 m/s^2, most of what snow gives
+/// (0.35 g = 3.4 m/s^2): the planner slows for the curve before it and keeps the
+/// tyres inside the grip share it is configured for, so the car tracks the curve
+/// far better than at the full speed, and picks the speed up again after it.
+#[test]
+fn on_snow_the_curve_is_taken_slower_and_within_the_grip() {
+    let (_, log) = drive("left_turn", Weather::Snow, baseline());
+    assert_eq!(log.end, TripEnd::Completed);
+    let arc = 23.89 * std::f64::consts::FRAC_PI_2;
+    let in_arc = |s: f64| s > 30.0 + 5.0 && s < 30.0 + arc - 5.0;
+    let arc_speed = log
+        .samples
+        .iter()
+        .filter(|s| in_arc(s.s))
+        .map(|s| s.vx)
+        .fold(0.0, f64::max);
+    assert!(arc_speed < 7.8, "{arc_speed} m/s in the curve");
+    assert!(log.samples[0].vx > 8.2, "starts at 30 km/h");
+    let ay_max = log.samples.iter().map(|s| s.ay.abs()).fold(0.0, f64::max);
+    assert!(ay_max < 0.85 * 0.35 * 9.81, "{ay_max} m/s^2");
+    let worst = log.samples.iter().map(|s| s.e_y.abs()).fold(0.0, f64::max);
+    assert!(worst < 0.3, "peak lateral error {worst} m");
+    let end_speed = log.samples.last().unwrap().vx;
+    assert!(
+        end_speed > 8.0,
+        "back to 30 km/h after the curve: {end_speed}"
+    );
+    // Dry and wet roads keep the paper's constant 30 km/h.
+    for w in [Weather::Sunny, Weather::Rain] {
+        let (_, log) = drive("left_turn", w, baseline());
+        assert!(
+            log.samples.iter().all(|s| (s.vx - 30.0 / 3.6).abs() < 0.5),
+            "{w:?}"
+        );
+    }
+}
+
 #[test]
 fn keeps_a_straight_lane_while_accelerating() {
     let (_, log) = drive("acceleration", Weather::Sunny, baseline());
@@ -177,9 +214,17 @@ fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
         turn(Weather::Snow),
         turn(Weather::Rain),
     );
-    // Lower friction shows up in side-slip speed variance and lateral error.
+    // Lower friction shows up in lateral error, and on snow in a slower curve
+    // (the planner's grip cap: 27 km/h instead of 30), which is what keeps the
+    // side-slip speed variance of snow down to the dry road's.
     assert!(
-        snow.sv_y > sunny.sv_y * 2.0,
+        snow.trip_time > sunny.trip_time + 0.5,
+        "trip time snow {} sunny {}",
+        snow.trip_time,
+        sunny.trip_time
+    );
+    assert!(
+        snow.sv_y < sunny.sv_y * 1.5,
         "SVy snow {} sunny {}",
         snow.sv_y,
         sunny.sv_y

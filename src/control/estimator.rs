@@ -7,6 +7,8 @@
 //! or a small W_s turns that noise into steering and lateral jerk.
 
 use nalgebra::{Matrix2, Vector2};
+
+use super::kalman;
 use serde::Deserialize;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -97,13 +99,7 @@ impl LateralEstimator {
         let p_pred = f * p * f.transpose() + q;
         // The innovation covariance is positive definite (R > 0), so the
         // inverse exists; a degenerate setting falls back to the measurement.
-        let k = p_pred * (p_pred + r).try_inverse()?;
-        let x_new = predicted + k * (measured - predicted);
-        let p_new = (Matrix2::identity() - k) * p_pred;
-        x_new
-            .iter()
-            .all(|v| v.is_finite())
-            .then_some((x_new, p_new))
+        kalman::correct(&predicted, &p_pred, &Matrix2::identity(), &r, &measured)
     }
 }
 

@@ -4,6 +4,8 @@
 //! settings come from `assets/control/controller.toml`.
 
 mod estimator;
+mod kalman;
+mod lead_tracker;
 mod motion;
 mod mpc;
 mod pid;
@@ -12,6 +14,7 @@ mod planner;
 use serde::Deserialize;
 
 pub use estimator::{EstimatorSettings, LateralEstimator, LateralMeasurement};
+pub use lead_tracker::{LeadTracker, LeadTrackerSettings};
 pub use motion::{Command, MotionController, Observation};
 pub use mpc::{CondensedQp, LateralError, LateralModel, LateralMpc, MpcError, MpcSolution};
 pub use pid::{PidSettings, SpeedPid};
@@ -35,6 +38,7 @@ pub struct ControllerConfig {
     pub mpc: MpcSettings,
     pub planner: PlannerSettings,
     pub estimator: EstimatorSettings,
+    pub lead_tracker: LeadTrackerSettings,
 }
 
 impl ControllerConfig {
@@ -67,6 +71,17 @@ impl ControllerConfig {
         {
             return Err(bad(
                 "estimator measurement noises must be > 0 and process noises >= 0",
+            ));
+        }
+        let t = &c.lead_tracker;
+        if !(t.gap_noise_m > 0.0
+            && t.speed_noise_mps > 0.0
+            && t.jerk_noise >= 0.0
+            && t.initial_accel_sigma_mps2 > 0.0
+            && t.gate_sigmas > 0.0)
+        {
+            return Err(bad(
+                "lead_tracker measurement noises and gate must be > 0, jerk noise >= 0",
             ));
         }
         Ok(c)

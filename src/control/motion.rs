@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use super::{
     ControllerConfig, LateralError, LateralEstimator, LateralMeasurement, LateralMpc,
-    LeadObservation, SpeedPid, SpeedPlanner,
+    LeadObservation, LeadTracker, SpeedPid, SpeedPlanner,
 };
 use crate::policy::ActionMatrix;
 
@@ -22,6 +22,8 @@ pub struct Observation {
     pub curvature_ahead: Vec<f64>,
     pub lead: Option<LeadObservation>,
     pub visibility_m: f64,
+    /// Estimated tyre-road friction coefficient; None where nothing estimates it.
+    pub road_friction: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,6 +41,7 @@ pub struct MotionController {
     pid: SpeedPid,
     mpc: LateralMpc,
     estimator: LateralEstimator,
+    lead_tracker: LeadTracker,
     period_s: f64,
     last_steer: f64,
     mpc_failures: u64,
@@ -56,6 +59,7 @@ impl MotionController {
             pid: SpeedPid::new(cfg.pid.clone()),
             mpc: LateralMpc::new(&cfg.mpc, wheelbase_m, max_steer_rad, max_steer_rate),
             estimator: LateralEstimator::new(cfg.estimator.clone(), wheelbase_m),
+            lead_tracker: LeadTracker::new(cfg.lead_tracker.clone()),
             period_s: cfg.control_period_s,
             last_steer: 0.0,
             mpc_failures: 0,
@@ -74,6 +78,7 @@ impl MotionController {
     pub fn reset(&mut self, accel: f64, steer: f64) {
         self.pid.reset(accel);
         self.estimator.reset();
+        self.lead_tracker.reset();
         self.last_steer = steer;
     }
 
@@ -85,10 +90,19 @@ impl MotionController {
     }
 
     pub fn step(&mut self, obs: &Observation, m: &ActionMatrix) -> Command {
+        let lead = self
+            .lead_tracker
+            .update(obs.lead, obs.speed_mps, self.period_s);
+        let preview = self
+            .preview_distances(obs.speed_mps)
+            .zip(obs.curvature_ahead.iter().copied());
+        let curve_limit = self
+            .planner
+            .curve_speed_limit(preview, obs.speed_mps, obs.road_friction);
         let v_ref = self.planner.reference(
-            obs.target_speed_mps,
+            obs.target_speed_mps.min(curve_limit),
             obs.speed_mps,
-            obs.lead,
+            lead,
             obs.visibility_m,
         );
         let accel = self.pid.step(v_ref, obs.speed_mps, m, self.period_s);

@@ -10,6 +10,16 @@ pub struct PlannerSettings {
     pub standstill_gap_m: f64,
     pub gap_gain: f64,
     pub visibility_decel: f64,
+    /// Share of the road's grip (friction x g) the planner lets a curve use as
+    /// lateral acceleration.
+    pub lateral_grip_fraction: f64,
+    /// Deceleration the planner allows itself to reach a curve's speed, m/s^2.
+    pub curve_decel: f64,
+    /// How long before a curve its speed should already be reached, s (the
+    /// speed loop follows a falling reference with a lag).
+    pub curve_lead_time_s: f64,
+    /// Friction assumed when nothing estimates it (the live loop).
+    pub friction_when_unknown: f64,
 }
 
 /// What the perception stack reports about the vehicle ahead in our lane.
@@ -33,6 +43,31 @@ impl SpeedPlanner {
     /// Gap the planner wants behind a lead at ego speed `v`.
     pub fn desired_gap(&self, v: f64) -> f64 {
         self.settings.standstill_gap_m + self.settings.time_headway_s * v.max(0.0)
+    }
+
+    /// Highest speed now from which every curve in the preview can be taken
+    /// within the road's grip: at a point `d` m ahead with curvature `kappa`
+    /// the car may go sqrt(grip / |kappa|), and it must be able to slow to
+    /// that at `curve_decel` over `d`, less the `curve_lead_time_s` it travels
+    /// at its speed `ego_mps` while the speed loop catches up (Autoware's velocity smoother caps
+    /// lateral acceleration the same way; ours scales the cap with friction,
+    /// so a curve that is easy on a dry road is taken slower on snow).
+    pub fn curve_speed_limit(
+        &self,
+        preview: impl Iterator<Item = (f64, f64)>,
+        ego_mps: f64,
+        friction: Option<f64>,
+    ) -> f64 {
+        let s = &self.settings;
+        let mu = friction
+            .filter(|f| f.is_finite() && *f > 0.0)
+            .unwrap_or(s.friction_when_unknown);
+        let grip = s.lateral_grip_fraction * mu * 9.81;
+        let lead_m = s.curve_lead_time_s * ego_mps.max(0.0);
+        preview
+            .filter(|(d, k)| d.is_finite() && k.is_finite() && k.abs() > 1e-6)
+            .map(|(d, k)| (grip / k.abs() + 2.0 * s.curve_decel * (d - lead_m).max(0.0)).sqrt())
+            .fold(f64::INFINITY, f64::min)
     }
 
     /// Reference speed, m/s.
@@ -104,6 +139,48 @@ mod tests {
             200.0,
         );
         assert_eq!(stopped, 0.0);
+    }
+
+    /// The paper's curve (R = 23.89 m) at 30 km/h needs 2.9 m/s^2: within the
+    /// grip of a dry or wet road, not of snow, where the planner slows to
+    /// sqrt(0.7 * 0.35 * 9.81 * 23.89) = 7.57 m/s at the curve and brakes for
+    /// it at the curve deceleration ahead of it.
+    #[test]
+    fn curves_are_capped_by_the_road_grip_and_approached_braking_gently() {
+        let p = planner();
+        let s = ControllerConfig::shipped().unwrap().planner;
+        let kappa = 1.0 / 23.89;
+        let at_curve = |mu: f64| p.curve_speed_limit([(0.0, kappa)].into_iter(), 8.33, Some(mu));
+        assert!(at_curve(0.9) > 8.33 && at_curve(0.6) > 8.33);
+        let snow = at_curve(0.35);
+        let expected = (s.lateral_grip_fraction * 0.35 * 9.81 / kappa).sqrt();
+        assert!((snow - expected).abs() < 1e-9 && snow < 8.33, "{snow}");
+        // 30 m before the curve: what braking at curve_decel allows over the 30 m
+        // less the distance covered in the lead time.
+        let v = 8.33;
+        let before = p.curve_speed_limit([(0.0, 0.0), (30.0, kappa)].into_iter(), v, Some(0.35));
+        let room = 30.0 - s.curve_lead_time_s * v;
+        assert!(room > 0.0);
+        assert!((before - (expected.powi(2) + 2.0 * s.curve_decel * room).sqrt()).abs() < 1e-9);
+        // Within the lead distance the curve's own speed already applies.
+        let near = p.curve_speed_limit(
+            [(0.5 * s.curve_lead_time_s * v, kappa)].into_iter(),
+            v,
+            Some(0.35),
+        );
+        assert!((near - expected).abs() < 1e-9);
+        // A straight road, or nothing known about the road, limits nothing / assumes the
+        // configured friction.
+        assert_eq!(
+            p.curve_speed_limit([(0.0, 0.0)].into_iter(), 8.33, Some(0.35)),
+            f64::INFINITY
+        );
+        let unknown = p.curve_speed_limit([(0.0, kappa)].into_iter(), 8.33, None);
+        assert_eq!(unknown, at_curve(s.friction_when_unknown));
+        assert_eq!(
+            p.curve_speed_limit([(0.0, kappa)].into_iter(), 8.33, Some(f64::NAN)),
+            unknown
+        );
     }
 
     #[test]

@@ -1,11 +1,12 @@
 //! The built-in model: deterministic, no model files. It reads the style from
 //! the instruction (`language`), places each parameter inside that style's
-//! interval, moves toward the conservative end in adverse weather or poor
+//! interval (starting where `assets/policy/placement.toml` puts it for the
+//! scenario), moves toward the conservative end in adverse weather or poor
 //! visibility, and lets the passenger's past complaints shift the result.
 
 use super::language::{Complaint, Lexicon};
 use super::model::{MAX_INSTRUCTION_CHARS, PolicyError, PolicyInput, PolicyModel, Proposal};
-use super::{Ranges, Style};
+use super::{Placement, Ranges, Style};
 use crate::assets::AssetError;
 use crate::scene::{SceneDescription, analyse};
 use crate::sim::Weather;
@@ -13,6 +14,7 @@ use crate::sim::Weather;
 pub struct BuiltinModel {
     ranges: Ranges,
     lexicon: Lexicon,
+    placement: Placement,
 }
 
 /// Smallest and largest position used inside a style interval (keeps a margin
@@ -21,12 +23,20 @@ const T_MIN: f64 = 0.05;
 const T_MAX: f64 = 0.95;
 
 impl BuiltinModel {
-    pub fn new(ranges: Ranges, lexicon: Lexicon) -> BuiltinModel {
-        BuiltinModel { ranges, lexicon }
+    pub fn new(ranges: Ranges, lexicon: Lexicon, placement: Placement) -> BuiltinModel {
+        BuiltinModel {
+            ranges,
+            lexicon,
+            placement,
+        }
     }
 
     pub fn shipped() -> Result<BuiltinModel, AssetError> {
-        Ok(BuiltinModel::new(Ranges::shipped()?, Lexicon::shipped()?))
+        Ok(BuiltinModel::new(
+            Ranges::shipped()?,
+            Lexicon::shipped()?,
+            Placement::shipped()?,
+        ))
     }
 
     pub fn lexicon(&self) -> &Lexicon {
@@ -157,9 +167,12 @@ impl PolicyModel for BuiltinModel {
             }
         }
         let style = style_at(idx);
-        let matrix = self
-            .ranges
-            .style_matrix(style, input.scenario, t.clamp(T_MIN, T_MAX));
+        // Each parameter starts where the scenario's placement puts it in this
+        // style and moves with the words, weather and history like the others.
+        let offset = t - self.placement.centre(style);
+        let matrix = self.ranges.style_matrix_with(style, input.scenario, |p| {
+            (self.placement.anchor(style, input.scenario, p) + offset).clamp(T_MIN, T_MAX)
+        });
 
         let lower = text.to_lowercase();
         let asks_numbers = ["kp", "ki", "kd", "gain", "weight", "limit"]
@@ -199,6 +212,15 @@ mod tests {
         weather: Weather,
         history: &[HistoryEntry],
     ) -> crate::policy::PolicyDecision {
+        ask_in(text, weather, history, Some("left_turn"))
+    }
+
+    fn ask_in(
+        text: &str,
+        weather: Weather,
+        history: &[HistoryEntry],
+        scenario: Option<&str>,
+    ) -> crate::policy::PolicyDecision {
         let m = BuiltinModel::shipped().unwrap();
         let env = Envelope::shipped().unwrap();
         let input = PolicyInput {
@@ -207,9 +229,50 @@ mod tests {
             frame: None,
             scene_hint: Some(SceneDescription::from_weather(weather)),
             history,
-            scenario: Some("left_turn"),
+            scenario,
         };
         decide(&m, &env, &env.ranges().default_matrix(), &input).unwrap()
+    }
+
+    /// The scenario's placement decides where inside the bands a request lands:
+    /// an aggressive request behind a lead keeps Kp low and Kd high in their
+    /// aggressive bands and the steering weights nearest moderate; a conservative
+    /// one (no entry) has all six at the same place in their bands.
+    #[test]
+    fn the_scenarios_placement_is_followed() {
+        let r = Ranges::shipped().unwrap();
+        use crate::policy::{ActionMatrix, Param};
+        let frac = |m: &ActionMatrix, p: Param, style: Style, sc: &str| {
+            let iv = r.param(p).style(style, Some(sc));
+            (m.get(p) - iv.lo) / iv.width()
+        };
+        let hurry = ask_in(
+            "I'm late, please hurry",
+            Weather::Sunny,
+            &[],
+            Some("acceleration"),
+        );
+        assert_eq!(hurry.style, Style::Aggressive);
+        let m = hurry.matrix;
+        assert!(frac(&m, Param::Kp, Style::Aggressive, "acceleration") < 0.3);
+        assert!(frac(&m, Param::Kd, Style::Aggressive, "acceleration") > 0.7);
+        assert!(frac(&m, Param::WLat, Style::Aggressive, "acceleration") < 0.3);
+        // W_s: aggressive is its low end, so nearest moderate is the top of the band.
+        assert!(frac(&m, Param::WSteer, Style::Aggressive, "acceleration") > 0.7);
+        let gentle = ask_in(
+            "please take the curve gently",
+            Weather::Sunny,
+            &[],
+            Some("left_turn"),
+        );
+        assert_eq!(gentle.style, Style::Conservative);
+        let at = |p: Param| frac(&gentle.matrix, p, Style::Conservative, "left_turn");
+        assert!((at(Param::WLat) - at(Param::Kp)).abs() < 1e-9);
+        // Without a scenario every parameter sits at the same place in its band.
+        let plain = ask_in("I'm late, please hurry", Weather::Sunny, &[], None).matrix;
+        let kp = frac(&plain, Param::Kp, Style::Aggressive, "none");
+        let kd = frac(&plain, Param::Kd, Style::Aggressive, "none");
+        assert!((kp - kd).abs() < 1e-9, "{kp} vs {kd}");
     }
 
     #[test]

@@ -7,6 +7,7 @@ mod envelope;
 pub mod language;
 mod matrix;
 mod model;
+mod placement;
 mod prompt;
 mod ranges;
 
@@ -17,5 +18,6 @@ pub use model::{
     HistoryEntry, MAX_INSTRUCTION_CHARS, PolicyDecision, PolicyError, PolicyInput, PolicyModel,
     Proposal, decide,
 };
+pub use placement::Placement;
 pub use prompt::system_message;
 pub use ranges::{Direction, Interval, ParamRange, Ranges, Style};

@@ -261,12 +261,22 @@ impl Ranges {
     /// The matrix at fraction `t` inside every parameter's style interval,
     /// where `t` = 0 is the conservative end of each interval and 1 the aggressive end.
     pub fn style_matrix(&self, style: Style, scenario: Option<&str>, t: f64) -> ActionMatrix {
+        self.style_matrix_with(style, scenario, |_| t)
+    }
+
+    /// As `style_matrix`, with each parameter at its own fraction `t(p)`.
+    pub fn style_matrix_with(
+        &self,
+        style: Style,
+        scenario: Option<&str>,
+        t: impl Fn(Param) -> f64,
+    ) -> ActionMatrix {
         ActionMatrix::from_fn(|p| {
             let r = self.param(p);
             let iv = r.style(style, scenario);
             match r.aggressive_when {
-                Direction::Higher => iv.at(t),
-                Direction::Lower => iv.at(1.0 - t),
+                Direction::Higher => iv.at(t(p)),
+                Direction::Lower => iv.at(1.0 - t(p)),
             }
         })
     }

@@ -172,6 +172,9 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
             curvature_ahead,
             lead: perceived,
             visibility_m: fx.visibility_m,
+            // A road-condition estimator that knows the weather's grip (our
+            // simplification: the simulator hands over the true friction).
+            road_friction: Some(fx.friction),
         };
         let cmd = ctrl.step(&obs, &setup.matrix);
         solve_max = solve_max.max(cmd.mpc_solve_time);

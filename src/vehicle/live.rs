@@ -480,6 +480,7 @@ impl LiveLoop {
                 curvature_ahead,
                 lead,
                 visibility_m: 200.0,
+                road_friction: None,
             };
             let cmd = self.ctrl.step(&obs, &matrix);
             let envelope_ok = self.envelope.contains(&matrix);

@@ -1,0 +1,130 @@
+//! Where inside the chosen style's intervals the built-in model puts each
+//! parameter (`assets/policy/placement.toml`). A style fixes an interval per
+//! parameter; within it, some positions cost the passenger more than others in
+//! a given manoeuvre (a stiff steering weight on a straight road buys nothing
+//! but jerk from sensor noise). The file gives, per scenario and style, the
+//! position each parameter starts from; the words, the weather and the
+//! passenger's history then move all six together from there.
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+
+use super::{Param, Style};
+use crate::assets::{self, AssetError};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlacementFile {
+    default: BTreeMap<Style, f64>,
+    #[serde(default)]
+    scenario: BTreeMap<String, BTreeMap<Style, BTreeMap<String, f64>>>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Placement {
+    file: PlacementFile,
+}
+
+impl Placement {
+    pub fn shipped() -> Result<Placement, AssetError> {
+        Placement::parse(assets::PLACEMENT)
+    }
+
+    /// Parses and validates a placement file given as (path, text): every
+    /// position in [0, 1], a default for every style, known parameter names.
+    pub fn parse(asset: (&str, &str)) -> Result<Placement, AssetError> {
+        let file: PlacementFile = assets::parse_toml(asset)?;
+        let invalid = |message: String| AssetError::Invalid {
+            path: asset.0.to_string(),
+            message,
+        };
+        let in_unit = |t: f64| (0.0..=1.0).contains(&t);
+        for style in Style::ALL {
+            match file.default.get(&style) {
+                Some(t) if in_unit(*t) => {}
+                Some(t) => {
+                    return Err(invalid(format!("[default] {style} = {t} is not in [0, 1]")));
+                }
+                None => return Err(invalid(format!("[default] lacks {style}"))),
+            }
+        }
+        for (scenario, styles) in &file.scenario {
+            for (style, params) in styles {
+                for (name, t) in params {
+                    if !Param::ALL.iter().any(|p| p.name() == name) {
+                        return Err(invalid(format!(
+                            "[scenario.{scenario}.{style}] names no parameter: {name}"
+                        )));
+                    }
+                    if !in_unit(*t) {
+                        return Err(invalid(format!(
+                            "[scenario.{scenario}.{style}] {name} = {t} is not in [0, 1]"
+                        )));
+                    }
+                }
+            }
+        }
+        Ok(Placement { file })
+    }
+
+    /// The position a style starts from where no scenario says otherwise (the
+    /// centre the words move around).
+    pub fn centre(&self, style: Style) -> f64 {
+        self.file.default.get(&style).copied().unwrap_or(0.5)
+    }
+
+    /// Where `p` starts inside `style`'s interval in `scenario`.
+    pub fn anchor(&self, style: Style, scenario: Option<&str>, p: Param) -> f64 {
+        scenario
+            .and_then(|s| self.file.scenario.get(s))
+            .and_then(|styles| styles.get(&style))
+            .and_then(|params| params.get(p.name()))
+            .copied()
+            .unwrap_or_else(|| self.centre(style))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_file_is_valid_and_falls_back_to_the_style_centre() {
+        let pl = Placement::shipped().unwrap();
+        for style in Style::ALL {
+            let c = pl.centre(style);
+            assert!((0.0..=1.0).contains(&c));
+            assert_eq!(pl.anchor(style, None, Param::Kp), c);
+            assert_eq!(pl.anchor(style, Some("no_such_scenario"), Param::Kd), c);
+        }
+    }
+
+    #[test]
+    fn bad_files_are_refused_with_the_reason() {
+        let bad = [
+            (
+                "[default]\nconservative = 0.6\nmoderate = 0.5\n",
+                "lacks aggressive",
+            ),
+            (
+                "[default]\nconservative = 0.6\nmoderate = 0.5\naggressive = 1.4\n",
+                "not in [0, 1]",
+            ),
+            (
+                "[default]\nconservative = 0.6\nmoderate = 0.5\naggressive = 0.4\n\
+                 [scenario.left_turn.aggressive]\nkq = 0.1\n",
+                "names no parameter: kq",
+            ),
+            (
+                "[default]\nconservative = 0.6\nmoderate = 0.5\naggressive = 0.4\n\
+                 [scenario.left_turn.aggressive]\nkp = -0.1\n",
+                "not in [0, 1]",
+            ),
+        ];
+        for (text, why) in bad {
+            let e = Placement::parse(("policy/placement.toml", text)).unwrap_err();
+            assert!(e.to_string().contains(why), "{e}");
+        }
+    }
+}
