@@ -1,11 +1,11 @@
 //! Lead-vehicle track for the speed planner: a Kalman filter on [gap, lead
-//! speed, lead acceleration] with a constant-acceleration model for the lead, as a radar tracker does
-//! (openpilot's radard keeps a Kalman filter per radar track for the same
-//! reason). The planner turns the gap into a speed reference through its gap
-//! gain, so every decimetre of raw radar noise would become a step in the
-//! reference, and a stiff PID (a large Kp or Kd) would turn that into jerk.
-//! A measurement the track cannot explain (another car cutting in, the lead
-//! leaving the beam and a new one appearing) starts a new track.
+//! speed, lead acceleration] with a constant-acceleration model of the lead,
+//! as a radar tracker keeps (openpilot's radard filters each radar track for
+//! the same reason). The planner turns the gap into a speed reference through
+//! its gap gain, so every decimetre of raw radar noise would become a step in
+//! the reference, and a stiff PID (a large Kp or Kd) would turn that into
+//! jerk. A measurement the track cannot explain (another car cutting in, the
+//! lead leaving the beam and a new one appearing) starts a new track.
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector2, Vector3};
 use serde::Deserialize;

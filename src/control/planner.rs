@@ -22,6 +22,8 @@ pub struct PlannerSettings {
     pub friction_when_unknown: f64,
 }
 
+const GRAVITY_MPS2: f64 = 9.81;
+
 /// What the perception stack reports about the vehicle ahead in our lane.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LeadObservation {
@@ -49,9 +51,9 @@ impl SpeedPlanner {
     /// within the road's grip: at a point `d` m ahead with curvature `kappa`
     /// the car may go sqrt(grip / |kappa|), and it must be able to slow to
     /// that at `curve_decel` over `d`, less the `curve_lead_time_s` it travels
-    /// at its speed `ego_mps` while the speed loop catches up (Autoware's velocity smoother caps
-    /// lateral acceleration the same way; ours scales the cap with friction,
-    /// so a curve that is easy on a dry road is taken slower on snow).
+    /// at `ego_mps` while the speed loop catches up. Autoware's velocity
+    /// smoother caps lateral acceleration too; ours scales the cap with the
+    /// friction, so a curve that is easy on a dry road is taken slower on snow.
     pub fn curve_speed_limit(
         &self,
         preview: impl Iterator<Item = (f64, f64)>,
@@ -62,7 +64,7 @@ impl SpeedPlanner {
         let mu = friction
             .filter(|f| f.is_finite() && *f > 0.0)
             .unwrap_or(s.friction_when_unknown);
-        let grip = s.lateral_grip_fraction * mu * 9.81;
+        let grip = s.lateral_grip_fraction * mu * GRAVITY_MPS2;
         let lead_m = s.curve_lead_time_s * ego_mps.max(0.0);
         preview
             .filter(|(d, k)| d.is_finite() && k.is_finite() && k.abs() > 1e-6)
