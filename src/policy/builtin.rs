@@ -44,6 +44,29 @@ impl BuiltinModel {
     }
 }
 
+/// Where inside the style's interval the words put the matrix (0 =
+/// conservative end, 1 = aggressive end): on the side nearest the moderate band
+/// (the smoothest way to honour the request), further out the stronger the
+/// words (`score`, the lexicon's signed reading). Per style the centre of the
+/// positions the words can reach and their half-width.
+fn word_positions(style: Style) -> (f64, f64) {
+    match style {
+        Style::Aggressive => (0.375, 0.125),
+        Style::Conservative => (0.625, 0.125),
+        Style::Moderate => (0.5, 0.2),
+    }
+}
+
+fn position(style: Style, score: f64) -> f64 {
+    let (centre, half) = word_positions(style);
+    let strength = 0.5 + 0.5 * (score.abs() - 1.0).tanh();
+    match style {
+        Style::Aggressive => (centre - half) + 2.0 * half * strength,
+        Style::Conservative => (centre + half) - 2.0 * half * strength,
+        Style::Moderate => centre + half * score.tanh(),
+    }
+}
+
 fn style_index(s: Style) -> i32 {
     match s {
         Style::Conservative => 0,
@@ -75,15 +98,7 @@ impl PolicyModel for BuiltinModel {
         let reading = self.lexicon.read(&text);
         let mut notes = Vec::new();
 
-        // Where inside the style's interval: on the side nearest the moderate
-        // band (the smoothest way to honour the request), further out the
-        // stronger the words. 0 = conservative end, 1 = aggressive end.
-        let strength = 0.5 + 0.5 * (reading.score.abs() - 1.0).tanh();
-        let mut t = match reading.style {
-            Style::Aggressive => 0.25 + 0.25 * strength,
-            Style::Conservative => 0.75 - 0.25 * strength,
-            Style::Moderate => 0.5 + 0.2 * reading.score.tanh(),
-        };
+        let mut t = position(reading.style, reading.score);
         if reading.cues.is_empty() {
             notes.push(
                 "I did not recognise a driving request, so I keep the moderate style".to_string(),
@@ -167,11 +182,13 @@ impl PolicyModel for BuiltinModel {
             }
         }
         let style = style_at(idx);
-        // Each parameter starts where the scenario's placement puts it in this
-        // style and moves with the words, weather and history like the others.
-        let offset = t - self.placement.centre(style);
+        // A parameter the scenario's placement names starts there instead of
+        // at the centre of the style's word positions, and moves with the
+        // words, weather and history like the others.
+        let offset = t - word_positions(style).0;
         let matrix = self.ranges.style_matrix_with(style, input.scenario, |p| {
-            (self.placement.anchor(style, input.scenario, p) + offset).clamp(T_MIN, T_MAX)
+            let start = self.placement.anchor(style, input.scenario, p);
+            start.map_or(t, |a| a + offset).clamp(T_MIN, T_MAX)
         });
 
         let lower = text.to_lowercase();

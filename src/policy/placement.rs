@@ -16,7 +16,6 @@ use crate::assets::{self, AssetError};
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct PlacementFile {
-    default: BTreeMap<Style, f64>,
     #[serde(default)]
     scenario: BTreeMap<String, BTreeMap<Style, BTreeMap<String, f64>>>,
 }
@@ -32,7 +31,7 @@ impl Placement {
     }
 
     /// Parses and validates a placement file given as (path, text): every
-    /// position in [0, 1], a default for every style, known parameter names.
+    /// position in [0, 1], known parameter names.
     pub fn parse(asset: (&str, &str)) -> Result<Placement, AssetError> {
         let file: PlacementFile = assets::parse_toml(asset)?;
         let invalid = |message: String| AssetError::Invalid {
@@ -40,15 +39,6 @@ impl Placement {
             message,
         };
         let in_unit = |t: f64| (0.0..=1.0).contains(&t);
-        for style in Style::ALL {
-            match file.default.get(&style) {
-                Some(t) if in_unit(*t) => {}
-                Some(t) => {
-                    return Err(invalid(format!("[default] {style} = {t} is not in [0, 1]")));
-                }
-                None => return Err(invalid(format!("[default] lacks {style}"))),
-            }
-        }
         for (scenario, styles) in &file.scenario {
             for (style, params) in styles {
                 for (name, t) in params {
@@ -68,20 +58,14 @@ impl Placement {
         Ok(Placement { file })
     }
 
-    /// The position a style starts from where no scenario says otherwise (the
-    /// centre the words move around).
-    pub fn centre(&self, style: Style) -> f64 {
-        self.file.default.get(&style).copied().unwrap_or(0.5)
-    }
-
-    /// Where `p` starts inside `style`'s interval in `scenario`.
-    pub fn anchor(&self, style: Style, scenario: Option<&str>, p: Param) -> f64 {
+    /// Where `p` starts inside `style`'s interval in `scenario`; None where
+    /// the file says nothing (the parameter stays where the words put it).
+    pub fn anchor(&self, style: Style, scenario: Option<&str>, p: Param) -> Option<f64> {
         scenario
             .and_then(|s| self.file.scenario.get(s))
             .and_then(|styles| styles.get(&style))
             .and_then(|params| params.get(p.name()))
             .copied()
-            .unwrap_or_else(|| self.centre(style))
     }
 }
 
@@ -90,37 +74,33 @@ mod tests {
     use super::*;
 
     #[test]
-    fn shipped_file_is_valid_and_falls_back_to_the_style_centre() {
+    fn shipped_file_is_valid_and_silent_where_it_names_nothing() {
         let pl = Placement::shipped().unwrap();
         for style in Style::ALL {
-            let c = pl.centre(style);
-            assert!((0.0..=1.0).contains(&c));
-            assert_eq!(pl.anchor(style, None, Param::Kp), c);
-            assert_eq!(pl.anchor(style, Some("no_such_scenario"), Param::Kd), c);
+            assert_eq!(pl.anchor(style, None, Param::Kp), None);
+            assert_eq!(pl.anchor(style, Some("no_such_scenario"), Param::Kd), None);
         }
+        let kd = pl.anchor(Style::Aggressive, Some("acceleration"), Param::Kd);
+        assert!(kd.is_some_and(|t| (0.0..=1.0).contains(&t)));
     }
 
     #[test]
     fn bad_files_are_refused_with_the_reason() {
         let bad = [
             (
-                "[default]\nconservative = 0.6\nmoderate = 0.5\n",
-                "lacks aggressive",
-            ),
-            (
-                "[default]\nconservative = 0.6\nmoderate = 0.5\naggressive = 1.4\n",
-                "not in [0, 1]",
-            ),
-            (
-                "[default]\nconservative = 0.6\nmoderate = 0.5\naggressive = 0.4\n\
-                 [scenario.left_turn.aggressive]\nkq = 0.1\n",
+                "[scenario.left_turn.aggressive]\nkq = 0.1\n",
                 "names no parameter: kq",
             ),
             (
-                "[default]\nconservative = 0.6\nmoderate = 0.5\naggressive = 0.4\n\
-                 [scenario.left_turn.aggressive]\nkp = -0.1\n",
+                "[scenario.left_turn.aggressive]\nkp = -0.1\n",
                 "not in [0, 1]",
             ),
+            (
+                "[scenario.left_turn.aggressive]\nkp = 1.4\n",
+                "not in [0, 1]",
+            ),
+            ("[scenario.left_turn.reckless]\nkp = 0.5\n", "reckless"),
+            ("[default]\naggressive = 0.4\n", "default"),
         ];
         for (text, why) in bad {
             let e = Placement::parse(("policy/placement.toml", text)).unwrap_err();
