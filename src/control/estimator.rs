@@ -7,9 +7,9 @@
 //! or a small W_s turns that noise into steering and lateral jerk.
 
 use nalgebra::{Matrix2, Vector2};
+use serde::Deserialize;
 
 use super::kalman;
-use serde::Deserialize;
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct EstimatorSettings {
@@ -99,7 +99,8 @@ impl LateralEstimator {
         let p_pred = f * p * f.transpose() + q;
         // The innovation covariance is positive definite (R > 0), so the
         // inverse exists; a degenerate setting falls back to the measurement.
-        kalman::correct(&predicted, &p_pred, &Matrix2::identity(), &r, &measured)
+        let nu = kalman::innovation(&predicted, &p_pred, &Matrix2::identity(), &r, &measured);
+        kalman::correct(&predicted, &p_pred, &nu)
     }
 }
 

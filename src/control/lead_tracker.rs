@@ -106,14 +106,13 @@ impl LeadTracker {
                 dt,
             );
         let p_pred = f * p * f.transpose() + q;
-        let innovation_cov = h * p_pred * h.transpose() + r;
-        let innovation = measured - h * predicted;
-        let outside_gate = (0..2)
-            .any(|i| innovation[i].abs() > s.gate_sigmas * innovation_cov[(i, i)].max(0.0).sqrt());
+        let nu = kalman::innovation(&predicted, &p_pred, &h, &r, &measured);
+        let outside_gate =
+            (0..2).any(|i| nu.residual[i].abs() > s.gate_sigmas * nu.cov[(i, i)].max(0.0).sqrt());
         if outside_gate {
             return fresh;
         }
-        kalman::correct(&predicted, &p_pred, &h, &r, &measured)
+        kalman::correct(&predicted, &p_pred, &nu)
     }
 }
 
