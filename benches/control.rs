@@ -29,12 +29,7 @@ fn representative_qp(mpc: &LateralMpc) -> drivetune::control::CondensedQp {
 fn mpc_solvers(c: &mut Criterion) {
     let cfg = ControllerConfig::shipped().unwrap();
     let vp = VehicleParams::shipped().unwrap();
-    let mut mpc = LateralMpc::new(
-        &cfg.mpc,
-        vp.wheelbase_m,
-        vp.max_steer_rad,
-        vp.max_steer_rate_rad_s,
-    );
+    let mut mpc = LateralMpc::new(&cfg.mpc, &vp.chassis());
     let qp = representative_qp(&mpc);
     mpc.solve_condensed(&qp).unwrap();
 
@@ -102,12 +97,7 @@ fn mpc_solvers(c: &mut Criterion) {
 fn control_tick(c: &mut Criterion) {
     let cfg = ControllerConfig::shipped().unwrap();
     let vp = VehicleParams::shipped().unwrap();
-    let mut ctrl = MotionController::new(
-        &cfg,
-        vp.wheelbase_m,
-        vp.max_steer_rad,
-        vp.max_steer_rate_rad_s,
-    );
+    let mut ctrl = MotionController::new(&cfg, &vp.chassis());
     let sc = Scenario::by_name("left_turn").unwrap();
     let m = Ranges::shipped().unwrap().default_matrix();
     c.bench_function("control_tick", |b| {

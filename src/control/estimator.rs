@@ -9,7 +9,7 @@
 use nalgebra::{Matrix2, Vector2};
 use serde::Deserialize;
 
-use super::kalman;
+use super::{Chassis, kalman};
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct EstimatorSettings {
@@ -39,15 +39,15 @@ pub struct LateralMeasurement {
 #[derive(Debug, Clone)]
 pub struct LateralEstimator {
     settings: EstimatorSettings,
-    wheelbase_m: f64,
+    chassis: Chassis,
     state: Option<(Vector2<f64>, Matrix2<f64>)>,
 }
 
 impl LateralEstimator {
-    pub fn new(settings: EstimatorSettings, wheelbase_m: f64) -> LateralEstimator {
+    pub fn new(settings: EstimatorSettings, chassis: &Chassis) -> LateralEstimator {
         LateralEstimator {
             settings,
-            wheelbase_m,
+            chassis: *chassis,
             state: None,
         }
     }
@@ -87,7 +87,7 @@ impl LateralEstimator {
         let v = z.speed_mps.max(0.0);
         let predicted = Vector2::new(
             x[0] + v * dt * x[1].sin(),
-            x[1] + v * dt * (z.steer_rad.tan() / self.wheelbase_m - z.curvature),
+            x[1] + v * dt * (z.steer_rad.tan() / self.chassis.effective_wheelbase(v) - z.curvature),
         );
         let f = Matrix2::new(1.0, v * dt * x[1].cos(), 0.0, 1.0);
         let q = Matrix2::new(
@@ -112,7 +112,10 @@ mod tests {
 
     fn estimator() -> LateralEstimator {
         let c = ControllerConfig::shipped().unwrap();
-        LateralEstimator::new(c.estimator, 2.79)
+        LateralEstimator::new(
+            c.estimator,
+            &crate::sim::VehicleParams::shipped().unwrap().chassis(),
+        )
     }
 
     fn rms(xs: &[f64]) -> f64 {
@@ -163,7 +166,8 @@ mod tests {
     fn predicts_with_the_steering_the_curve_needs() {
         let mut est = estimator();
         let (v, kappa): (f64, f64) = (8.33, 1.0 / 23.89);
-        let steer = (2.79 * kappa).atan();
+        let chassis = crate::sim::VehicleParams::shipped().unwrap().chassis();
+        let steer = (chassis.effective_wheelbase(v) * kappa).atan();
         for _ in 0..500 {
             let (y, psi) = est.update(
                 &LateralMeasurement {
@@ -200,7 +204,8 @@ mod tests {
     fn disabled_passes_measurements_through() {
         let mut c = ControllerConfig::shipped().unwrap().estimator;
         c.enabled = false;
-        let mut est = LateralEstimator::new(c, 2.79);
+        let mut est =
+            LateralEstimator::new(c, &crate::sim::VehicleParams::shipped().unwrap().chassis());
         for e in [0.1, -0.2, 0.3] {
             let z = LateralMeasurement {
                 e_y: e,

@@ -22,6 +22,28 @@ pub use planner::{LeadObservation, PlannerSettings, SpeedPlanner};
 
 use crate::assets::{self, AssetError};
 
+/// What the controllers know of the car they steer (from its vehicle file).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Chassis {
+    pub wheelbase_m: f64,
+    /// Road-wheel angle the tyres' slip adds per m/s² of lateral acceleration
+    /// in a steady curve, rad/(m/s²): the car needs δ = (L + K v²) κ where
+    /// the kinematic model says L κ (Rajamani, "Vehicle Dynamics and
+    /// Control", Sec. 3.3; positive = understeer).
+    pub understeer_gradient: f64,
+    pub max_steer_rad: f64,
+    pub max_steer_rate: f64,
+}
+
+impl Chassis {
+    /// The wheelbase a kinematic model needs at speed `v` to turn as much as
+    /// the car does in a steady curve. An oversteering car's would shrink to
+    /// nothing at its critical speed; it is kept at half the wheelbase or more.
+    pub fn effective_wheelbase(&self, v: f64) -> f64 {
+        (self.wheelbase_m + self.understeer_gradient * v * v).max(0.5 * self.wheelbase_m)
+    }
+}
+
 #[derive(Debug, Clone, Deserialize)]
 pub struct MpcSettings {
     pub horizon: usize,

@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use super::{
-    ControllerConfig, LateralError, LateralEstimator, LateralMeasurement, LateralMpc,
+    Chassis, ControllerConfig, LateralError, LateralEstimator, LateralMeasurement, LateralMpc,
     LeadObservation, LeadTracker, SpeedPid, SpeedPlanner,
 };
 use crate::policy::ActionMatrix;
@@ -48,17 +48,12 @@ pub struct MotionController {
 }
 
 impl MotionController {
-    pub fn new(
-        cfg: &ControllerConfig,
-        wheelbase_m: f64,
-        max_steer_rad: f64,
-        max_steer_rate: f64,
-    ) -> MotionController {
+    pub fn new(cfg: &ControllerConfig, chassis: &Chassis) -> MotionController {
         MotionController {
             planner: SpeedPlanner::new(cfg.planner.clone()),
             pid: SpeedPid::new(cfg.pid.clone()),
-            mpc: LateralMpc::new(&cfg.mpc, wheelbase_m, max_steer_rad, max_steer_rate),
-            estimator: LateralEstimator::new(cfg.estimator.clone(), wheelbase_m),
+            mpc: LateralMpc::new(&cfg.mpc, chassis),
+            estimator: LateralEstimator::new(cfg.estimator.clone(), chassis),
             lead_tracker: LeadTracker::new(cfg.lead_tracker.clone()),
             period_s: cfg.control_period_s,
             last_steer: 0.0,

@@ -5,7 +5,7 @@
 //!
 //!   min_U  ½ Uᵀ H U + fᵀ U    s.t.  |u_k| <= δ_max,  |u_k − u_{k−1}| <= rate·Δt
 //!
-//! with cost J = Σ Eᵀ Q E + Σ W_s (Δu/Δt)² + ρ Σ (u − u_ff)², Q = diag(W_l, W_h),
+//! with cost J = Σ Eᵀ Q E + Σ W_s (Δu/Δt)² + ρ Σ (u − u_ff)², Q = diag(W_l, W_h v²),
 //! and solved with clarabel. The QP's sparsity pattern is built once; every
 //! tick only its values are refilled.
 
@@ -19,7 +19,7 @@ use clarabel::solver::{
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use thiserror::Error;
 
-use super::MpcSettings;
+use super::{Chassis, MpcSettings};
 use crate::policy::ActionMatrix;
 
 #[derive(Debug, Error)]
@@ -47,10 +47,13 @@ pub struct LateralError {
     pub last_command: f64,
 }
 
-/// The linear model x = [e_y, e_psi, δ], u = δ_cmd.
+/// The linear model x = [e_y, e_psi, δ], u = δ_cmd. The yaw rate a road-wheel
+/// angle gives is the steady-state one, v δ / (L + K v²): the kinematic model
+/// with the tyres' understeer, which a curve otherwise turns into a lateral
+/// error that only the W_l feedback removes (the slacker the weights, the larger).
 #[derive(Debug, Clone, Copy)]
 pub struct LateralModel {
-    pub wheelbase_m: f64,
+    pub chassis: Chassis,
     pub steer_tau_s: f64,
     pub step_s: f64,
 }
@@ -66,7 +69,7 @@ impl LateralModel {
             0.0, //
             0.0,
             0.0,
-            v / self.wheelbase_m, //
+            v / self.chassis.effective_wheelbase(v), //
             0.0,
             0.0,
             -1.0 / self.steer_tau_s,
@@ -125,23 +128,18 @@ pub struct LateralMpc {
 }
 
 impl LateralMpc {
-    pub fn new(
-        settings: &MpcSettings,
-        wheelbase_m: f64,
-        max_steer_rad: f64,
-        max_steer_rate: f64,
-    ) -> LateralMpc {
+    pub fn new(settings: &MpcSettings, chassis: &Chassis) -> LateralMpc {
         LateralMpc {
             model: LateralModel {
-                wheelbase_m,
+                chassis: *chassis,
                 steer_tau_s: settings.steer_tau_s,
                 step_s: settings.step_s,
             },
             horizon: settings.horizon,
             steer_input_weight: settings.steer_input_weight,
             terminal_factor: settings.terminal_weight_factor,
-            max_steer: max_steer_rad,
-            max_rate: max_steer_rate,
+            max_steer: chassis.max_steer_rad,
+            max_rate: chassis.max_steer_rate,
             solver: None,
         }
     }
@@ -178,7 +176,7 @@ impl LateralMpc {
         // the QP well posed and the steering still (the rate term dominates).
         let v = speed.max(0.5);
         let h = self.model.step_s;
-        let l = self.model.wheelbase_m;
+        let l = self.model.chassis.effective_wheelbase(v);
         let (ad, bd, mw) = self.model.discrete(v);
 
         // Free response (U = 0) and impulse responses Ad^i Bd.
@@ -204,6 +202,11 @@ impl LateralMpc {
                 g[(2 * k + 1, j)] = r[1];
             }
         }
+        // W_h weighs the lateral speed the heading error causes, (v e_psi)²,
+        // as Autoware's mpc_weight_heading_error_squared_vel does: a plain
+        // weight on e_psi² (radians) is negligible against W_l's metres at
+        // road speeds, and it is the lateral speed that makes the car weave.
+        let heading_scale = v * v;
         let mut qdiag = DVector::zeros(2 * n);
         for k in 0..n {
             let f = if k == n - 1 {
@@ -212,7 +215,7 @@ impl LateralMpc {
                 1.0
             };
             qdiag[2 * k] = m.w_lat * f;
-            qdiag[2 * k + 1] = m.w_heading * f;
+            qdiag[2 * k + 1] = m.w_heading * heading_scale * f;
         }
         let rate_w = m.w_steer / (h * h);
         let rho = self.steer_input_weight;
@@ -374,9 +377,13 @@ mod tests {
     use crate::control::ControllerConfig;
     use crate::policy::Ranges;
 
+    fn chassis() -> Chassis {
+        crate::sim::VehicleParams::shipped().unwrap().chassis()
+    }
+
     fn mpc() -> LateralMpc {
         let c = ControllerConfig::shipped().unwrap();
-        LateralMpc::new(&c.mpc, 2.79, 0.45, 0.4)
+        LateralMpc::new(&c.mpc, &chassis())
     }
 
     fn default_matrix() -> ActionMatrix {
@@ -440,10 +447,13 @@ mod tests {
     }
 
     #[test]
-    fn feeds_forward_a_curve() {
+    fn feeds_forward_a_curve_with_the_understeer() {
         let mut c = mpc();
         let k: f64 = 1.0 / 23.89;
-        let ff = (2.79 * k).atan();
+        let kinematic = (2.79 * k).atan();
+        let ff = (chassis().effective_wheelbase(8.33) * k).atan();
+        // The RX450h understeers: 0.0019 rad/(m/s²) at 2.9 m/s² is 0.006 rad more.
+        assert!(ff - kinematic > 0.004, "{ff} vs {kinematic}");
         let err = LateralError {
             e_y: 0.0,
             e_psi: 0.0,
@@ -453,7 +463,38 @@ mod tests {
         let s = c
             .solve(&err, 8.33, &vec![k; c.horizon()], &default_matrix())
             .unwrap();
-        assert!((s.steer_cmd - ff).abs() < 0.01, "{} vs {ff}", s.steer_cmd);
+        assert!((s.steer_cmd - ff).abs() < 0.002, "{} vs {ff}", s.steer_cmd);
+    }
+
+    #[test]
+    fn the_heading_weight_counts_the_lateral_speed_it_causes() {
+        // W_h weighs (v e_psi)²: the same heading error costs four times as
+        // much at twice the speed, so the quadratic term of a heading-only
+        // cost grows with v² (the model's own growth with v aside, compare
+        // the W_h share of P at one speed with W_l's).
+        let err = LateralError {
+            e_y: 0.0,
+            e_psi: 0.05,
+            steer: 0.0,
+            last_command: 0.0,
+        };
+        let c = mpc();
+        let straight = vec![0.0; c.horizon()];
+        let mut heading_only = default_matrix();
+        heading_only.w_lat = 0.0;
+        heading_only.w_heading = 1.0;
+        let mut none = heading_only;
+        none.w_heading = 0.0;
+        let share = |v: f64| {
+            let with = c.condense(&err, v, &straight, &heading_only).unwrap();
+            let without = c.condense(&err, v, &straight, &none).unwrap();
+            with.p_nzval[0] - without.p_nzval[0]
+        };
+        let (slow, fast) = (share(5.0), share(10.0));
+        // The impulse response of e_psi to u grows with v / L_eff too.
+        let gain = |v: f64| v / chassis().effective_wheelbase(v);
+        let ratio = fast / slow / (gain(10.0) / gain(5.0)).powi(2);
+        assert!((ratio - 4.0).abs() < 1e-6, "{ratio}");
     }
 
     #[test]

@@ -254,7 +254,7 @@ mod tests {
     /// The scenario's placement decides where inside the bands a request lands:
     /// an aggressive request behind a lead keeps Kp low and Kd high in their
     /// aggressive bands and the steering weights nearest moderate; a conservative
-    /// one (no entry) has all six at the same place in their bands.
+    /// one in the curve has its steering weights on the firm side of their bands.
     #[test]
     fn the_scenarios_placement_is_followed() {
         let r = Ranges::shipped().unwrap();
@@ -284,7 +284,13 @@ mod tests {
         );
         assert_eq!(gentle.style, Style::Conservative);
         let at = |p: Param| frac(&gentle.matrix, p, Style::Conservative, "left_turn");
-        assert!((at(Param::WLat) - at(Param::Kp)).abs() < 1e-9);
+        // The curve's placement names only the steering weights (on the firm side:
+        // a slack conservative steering weaves); the PID stays where the words put it.
+        assert!(at(Param::WLat) > 0.8, "{}", at(Param::WLat));
+        assert!(at(Param::WHeading) > 0.8, "{}", at(Param::WHeading));
+        // W_s: the firm side is its low end.
+        assert!(at(Param::WSteer) < 0.2, "{}", at(Param::WSteer));
+        assert!(at(Param::Kp) < 0.8, "{}", at(Param::Kp));
         // Without a scenario every parameter sits at the same place in its band.
         let plain = ask_in("I'm late, please hurry", Weather::Sunny, &[], None).matrix;
         let kp = frac(&plain, Param::Kp, Style::Aggressive, "none");

@@ -80,12 +80,7 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
     let fx = setup.effects;
     let mut rng = Rng::new(setup.seed);
     let mut car = VehicleSim::new(vp.clone(), sc.initial_state(vp), fx.friction);
-    let mut ctrl = MotionController::new(
-        setup.controller,
-        vp.wheelbase_m,
-        vp.max_steer_rad,
-        vp.max_steer_rate_rad_s,
-    );
+    let mut ctrl = MotionController::new(setup.controller, &vp.chassis());
     ctrl.reset(0.0, 0.0);
     let mut lead = sc
         .lead

@@ -63,6 +63,21 @@ impl VehicleParams {
     pub fn cg_to_rear_m(&self) -> f64 {
         self.wheelbase_m - self.cg_to_front_m
     }
+
+    /// What the controllers are told of this car. The understeer gradient of
+    /// the linear bicycle model, K = m/L (lr/Cf − lf/Cr) with per-axle
+    /// cornering stiffnesses (0.0019 rad/(m/s²) for the RX450h: 0.006 rad more
+    /// road-wheel angle than L κ in the 23.89 m curve at 30 km/h).
+    pub fn chassis(&self) -> crate::control::Chassis {
+        let (lf, lr) = (self.cg_to_front_m, self.cg_to_rear_m());
+        crate::control::Chassis {
+            wheelbase_m: self.wheelbase_m,
+            understeer_gradient: self.mass_kg / self.wheelbase_m
+                * (lr / self.cornering_stiffness_front - lf / self.cornering_stiffness_rear),
+            max_steer_rad: self.max_steer_rad,
+            max_steer_rate: self.max_steer_rate_rad_s,
+        }
+    }
 }
 
 /// Ground truth of the simulated car.
@@ -272,6 +287,35 @@ mod tests {
             s.state.ay
         );
         assert!(s.state.r > 0.0);
+    }
+
+    #[test]
+    fn the_understeer_gradient_predicts_the_steering_a_curve_needs() {
+        let p = VehicleParams::shipped().unwrap();
+        let chassis = p.chassis();
+        assert!(
+            (chassis.understeer_gradient - 0.00192).abs() < 0.0001,
+            "{}",
+            chassis.understeer_gradient
+        );
+        let kappa = 1.0 / 23.89;
+        let curvature_driven = |delta: f64| {
+            let mut s = sim(0.9, 8.33);
+            s.command(Actuators {
+                accel: 0.0,
+                steer: delta,
+            });
+            s.advance(6.0);
+            s.state.r / s.state.vx
+        };
+        let with_understeer = curvature_driven((chassis.effective_wheelbase(8.33) * kappa).atan());
+        let kinematic = curvature_driven((p.wheelbase_m * kappa).atan());
+        let miss = |c: f64| (c - kappa).abs() / kappa;
+        assert!(miss(with_understeer) < 0.02, "{with_understeer} vs {kappa}");
+        assert!(
+            miss(kinematic) > 2.0 * miss(with_understeer),
+            "{kinematic} vs {with_understeer}"
+        );
     }
 
     #[test]

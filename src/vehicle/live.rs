@@ -171,12 +171,7 @@ impl LiveLoop {
             rx: RxChecker::new(dbc.clone()),
             dbc,
             safety,
-            ctrl: MotionController::new(
-                controller,
-                vehicle.wheelbase_m,
-                vehicle.max_steer_rad,
-                vehicle.max_steer_rate_rad_s,
-            ),
+            ctrl: MotionController::new(controller, &vehicle.chassis()),
             envelope,
             scenario,
             vehicle,
