@@ -188,7 +188,12 @@ impl PolicyModel for BuiltinModel {
         let offset = t - word_positions(style).0;
         let matrix = self.ranges.style_matrix_with(style, input.scenario, |p| {
             let start = self.placement.anchor(style, input.scenario, p);
-            start.map_or(t, |a| a + offset).clamp(T_MIN, T_MAX)
+            let held = if self.placement.holds_against_weather(input.scenario, p) {
+                caution
+            } else {
+                0.0
+            };
+            (start.map_or(t, |a| a + offset) + held).clamp(T_MIN, T_MAX)
         });
 
         let lower = text.to_lowercase();
@@ -316,6 +321,21 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// In the curve the weather's caution goes into the speed loop and W_s;
+    /// the lateral and heading weights keep their hold on the lane. On the
+    /// straight road every parameter moves.
+    #[test]
+    fn in_the_curve_the_weather_leaves_the_lane_hold_alone() {
+        let text = "Take the turn slowly";
+        let sunny = ask(text, Weather::Sunny, &[]).matrix;
+        let snow = ask(text, Weather::Snow, &[]).matrix;
+        assert_eq!(snow.w_lat, sunny.w_lat);
+        assert_eq!(snow.w_heading, sunny.w_heading);
+        assert!(snow.kp < sunny.kp && snow.w_steer > sunny.w_steer);
+        let straight = |w| ask_in(text, w, &[], Some("acceleration")).matrix;
+        assert!(straight(Weather::Snow).w_lat < straight(Weather::Sunny).w_lat);
     }
 
     #[test]

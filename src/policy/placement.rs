@@ -18,6 +18,9 @@ use crate::assets::{self, AssetError};
 struct PlacementFile {
     #[serde(default)]
     scenario: BTreeMap<String, BTreeMap<Style, BTreeMap<String, f64>>>,
+    /// Per scenario, the parameters the weather's caution leaves where they are.
+    #[serde(default)]
+    weather_holds: BTreeMap<String, Vec<String>>,
 }
 
 #[derive(Debug, Clone)]
@@ -55,7 +58,24 @@ impl Placement {
                 }
             }
         }
+        for (scenario, names) in &file.weather_holds {
+            if let Some(name) = names
+                .iter()
+                .find(|n| !Param::ALL.iter().any(|p| p.name() == *n))
+            {
+                return Err(invalid(format!(
+                    "[weather_holds] {scenario} names no parameter: {name}"
+                )));
+            }
+        }
         Ok(Placement { file })
+    }
+
+    /// Whether adverse weather leaves `p` where the words put it in `scenario`.
+    pub fn holds_against_weather(&self, scenario: Option<&str>, p: Param) -> bool {
+        scenario
+            .and_then(|s| self.file.weather_holds.get(s))
+            .is_some_and(|names| names.iter().any(|n| n == p.name()))
     }
 
     /// Where `p` starts inside `style`'s interval in `scenario`; None where
@@ -82,6 +102,9 @@ mod tests {
         }
         let kd = pl.anchor(Style::Aggressive, Some("acceleration"), Param::Kd);
         assert!(kd.is_some_and(|t| (0.0..=1.0).contains(&t)));
+        assert!(pl.holds_against_weather(Some("left_turn"), Param::WLat));
+        assert!(!pl.holds_against_weather(Some("left_turn"), Param::Kp));
+        assert!(!pl.holds_against_weather(None, Param::WLat));
     }
 
     #[test]
@@ -101,6 +124,10 @@ mod tests {
             ),
             ("[scenario.left_turn.reckless]\nkp = 0.5\n", "reckless"),
             ("[default]\naggressive = 0.4\n", "default"),
+            (
+                "[weather_holds]\nleft_turn = [\"w_lateral\"]\n",
+                "names no parameter: w_lateral",
+            ),
         ];
         for (text, why) in bad {
             let e = Placement::parse(("policy/placement.toml", text)).unwrap_err();
