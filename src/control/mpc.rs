@@ -469,9 +469,9 @@ mod tests {
     #[test]
     fn the_heading_weight_counts_the_lateral_speed_it_causes() {
         // W_h weighs (v e_psi)²: the same heading error costs four times as
-        // much at twice the speed, so the quadratic term of a heading-only
-        // cost grows with v² (the model's own growth with v aside, compare
-        // the W_h share of P at one speed with W_l's).
+        // much at twice the speed. The W_h part of the QP's first diagonal
+        // entry also grows with the model's gain from steering to heading
+        // (v / L_eff, squared); divided by that, what is left is the v².
         let err = LateralError {
             e_y: 0.0,
             e_psi: 0.05,

@@ -4,7 +4,9 @@
 //! a given manoeuvre (a stiff steering weight on a straight road buys nothing
 //! but jerk from sensor noise). The file gives, per scenario and style, the
 //! position each parameter starts from; the words, the weather and the
-//! passenger's history then move all six together from there.
+//! passenger's history then move all six together from there, except that a
+//! scenario may name parameters the weather's caution leaves alone
+//! (`[weather_holds]`: in the curve the lane hold is a safety margin).
 
 use std::collections::BTreeMap;
 
