@@ -51,6 +51,11 @@ impl LeadTracker {
         self.state = None;
     }
 
+    /// The tracked lead's acceleration, m/s² (0 without a track).
+    pub fn lead_accel(&self) -> f64 {
+        self.state.map_or(0.0, |(x, _)| x[2])
+    }
+
     /// One period: the tracked lead after measurement `z` (None: no lead seen,
     /// which ends the track). `ego_speed` moves the predicted gap. Where there
     /// is no estimate (tracker disabled, a non-finite measurement) the

@@ -85,6 +85,10 @@ impl ControllerConfig {
         {
             return Err(bad("pid acceleration and jerk limits must bracket zero"));
         }
+        let look = c.planner.lead_accel_lookahead_s;
+        if !(look.is_finite() && (0.0..=5.0).contains(&look)) {
+            return Err(bad("planner lead_accel_lookahead_s must be in [0, 5] s"));
+        }
         let e = &c.estimator;
         if !(e.lateral_noise_m > 0.0
             && e.heading_noise_rad > 0.0

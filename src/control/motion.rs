@@ -87,7 +87,8 @@ impl MotionController {
     pub fn step(&mut self, obs: &Observation, m: &ActionMatrix) -> Command {
         let lead = self
             .lead_tracker
-            .update(obs.lead, obs.speed_mps, self.period_s);
+            .update(obs.lead, obs.speed_mps, self.period_s)
+            .map(|l| self.planner.anticipate(l, self.lead_tracker.lead_accel()));
         let preview = self
             .preview_distances(obs.speed_mps)
             .zip(obs.curvature_ahead.iter().copied());

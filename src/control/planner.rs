@@ -20,6 +20,9 @@ pub struct PlannerSettings {
     pub curve_lead_time_s: f64,
     /// Friction assumed when nothing estimates it (the live loop).
     pub friction_when_unknown: f64,
+    /// How far ahead the lead's tracked acceleration is played forward before
+    /// its speed enters the gap rule, s.
+    pub lead_accel_lookahead_s: f64,
 }
 
 const GRAVITY_MPS2: f64 = 9.81;
@@ -73,6 +76,22 @@ impl SpeedPlanner {
     }
 
     /// Reference speed, m/s.
+    /// The lead as it will be `lead_accel_lookahead_s` from now: its speed
+    /// moved by its tracked acceleration, so the gap rule answers a lead that
+    /// speeds up or brakes before the gap has changed (openpilot's planner
+    /// also predicts the lead with its acceleration).
+    pub fn anticipate(&self, lead: LeadObservation, lead_accel_mps2: f64) -> LeadObservation {
+        let ahead = lead.speed_mps + self.settings.lead_accel_lookahead_s * lead_accel_mps2;
+        LeadObservation {
+            speed_mps: if ahead.is_finite() {
+                ahead.max(0.0)
+            } else {
+                lead.speed_mps
+            },
+            ..lead
+        }
+    }
+
     pub fn reference(
         &self,
         target_mps: f64,
@@ -99,6 +118,28 @@ mod tests {
 
     fn planner() -> SpeedPlanner {
         SpeedPlanner::new(ControllerConfig::shipped().unwrap().planner)
+    }
+
+    #[test]
+    fn the_lead_is_anticipated_by_its_acceleration() {
+        let p = planner();
+        let look = ControllerConfig::shipped()
+            .unwrap()
+            .planner
+            .lead_accel_lookahead_s;
+        let lead = LeadObservation {
+            gap_m: 20.0,
+            speed_mps: 5.0,
+        };
+        let a = p.anticipate(lead, 1.5);
+        assert_eq!(a.gap_m, 20.0);
+        assert!((a.speed_mps - (5.0 + 1.5 * look)).abs() < 1e-12);
+        // A braking lead lowers the reference before the gap closes; never below 0.
+        assert!(p.anticipate(lead, -2.0).speed_mps < 5.0);
+        assert_eq!(p.anticipate(lead, -100.0).speed_mps, 0.0);
+        assert_eq!(p.anticipate(lead, f64::NAN).speed_mps, 5.0);
+        let slow = p.reference(20.0, 8.0, Some(p.anticipate(lead, -2.0)), 200.0);
+        assert!(slow < p.reference(20.0, 8.0, Some(lead), 200.0));
     }
 
     #[test]
