@@ -164,3 +164,34 @@ fn can_replay_plays_a_candump_log_onto_a_udp_link() {
         "same frames, same order"
     );
 }
+
+/// The policy engine's acceptance check (issue 3): on the dev set the built-in
+/// model drives at least as well as the baseline matrix in every scenario,
+/// and is more conservative in adverse weather than in sunshine.
+#[test]
+fn eval_drive_builtin_scores_at_least_the_baseline_in_every_scenario() {
+    let instructions = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/instructions/dev.jsonl");
+    let v = json_output(drivetune("cli").args([
+        "eval",
+        "drive",
+        "--policy",
+        "builtin",
+        "--instructions",
+        instructions,
+        "--json",
+    ]));
+    let rows = v["rows"].as_array().unwrap();
+    let builtin: Vec<_> = rows.iter().filter(|r| r["policy"] == "builtin").collect();
+    assert_eq!(builtin.len(), 3, "{rows:?}");
+    for r in builtin {
+        let score = r["driving_score"].as_f64().unwrap();
+        let aligned = r["scenario_alignment"].as_f64().unwrap();
+        assert!(score >= 100.0, "{}: driving score {score}", r["scenario"]);
+        assert!(
+            aligned >= 90.0,
+            "{}: scenario alignment {aligned}",
+            r["scenario"]
+        );
+        assert_eq!(r["completed_rate"].as_f64().unwrap(), 100.0);
+    }
+}
