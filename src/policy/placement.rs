@@ -47,7 +47,7 @@ impl Placement {
         for (scenario, styles) in &file.scenario {
             for (style, params) in styles {
                 for (name, t) in params {
-                    if !Param::ALL.iter().any(|p| p.name() == name) {
+                    if Param::from_name(name).is_none() {
                         return Err(invalid(format!(
                             "[scenario.{scenario}.{style}] names no parameter: {name}"
                         )));
@@ -61,10 +61,7 @@ impl Placement {
             }
         }
         for (scenario, names) in &file.weather_holds {
-            if let Some(name) = names
-                .iter()
-                .find(|n| !Param::ALL.iter().any(|p| p.name() == *n))
-            {
+            if let Some(name) = names.iter().find(|n| Param::from_name(n).is_none()) {
                 return Err(invalid(format!(
                     "[weather_holds] {scenario} names no parameter: {name}"
                 )));
