@@ -11,6 +11,19 @@ use std::process::Command;
 use common::{drivetune, fetched_model, json_output, skip_when_missing};
 use drivetune_speech::{normalised_words, word_error_rate};
 
+/// The model tests take turns. ggml's worker threads spin while they wait for
+/// each other, so four whisper/llama runs sharing CI's two cores slowed one
+/// another about tenfold (the llama test: 6 s alone, over its 60 s budget
+/// beside the other three on CI). Each measures a model, not the scheduler.
+static MODEL_CORES: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn take_the_cores() -> std::sync::MutexGuard<'static, ()> {
+    // A test that failed while holding the cores poisoned nothing it owns.
+    MODEL_CORES
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 const JFK: &str = "And so my fellow Americans ask not what your country can do for you ask what you can do for your country.";
 
 /// A word without its inflection, so "lane" hears "lanes" and "accelerating"
@@ -173,6 +186,7 @@ fn no_microphone_is_stated_plainly_and_typed_input_still_works() {
 
 #[test]
 fn jfk_in_every_common_wav_layout_transcribes_within_10_percent_word_error_rate() {
+    let _cores = take_the_cores();
     let (Some(_model), Some(jfk)) = (
         fetched_model("ggml-tiny.en.bin", "whisper"),
         fetched_model("jfk.wav", "jfk"),
@@ -248,6 +262,7 @@ fn jfk_in_every_common_wav_layout_transcribes_within_10_percent_word_error_rate(
 
 #[test]
 fn white_noise_is_a_result_with_low_confidence_not_a_crash() {
+    let _cores = take_the_cores();
     let Some(_model) = fetched_model("ggml-tiny.en.bin", "whisper") else {
         return;
     };
@@ -300,6 +315,7 @@ fn ask_style(text: &str) -> String {
 
 #[test]
 fn spoken_commands_keep_their_key_words_and_their_style() {
+    let _cores = take_the_cores();
     let (Some(_model), Some(espeak)) = (fetched_model("ggml-tiny.en.bin", "whisper"), espeak())
     else {
         return;
@@ -372,6 +388,7 @@ fn spoken_commands_keep_their_key_words_and_their_style() {
 
 #[test]
 fn whisper_transcribes_correctly_while_a_llama_model_is_loaded_in_this_process() {
+    let _cores = take_the_cores();
     use drivetune::llm::{LlmConfig, LlmPolicy};
     use drivetune::policy::{Envelope, PolicyInput, Ranges, decide, system_message};
     use drivetune::scene::SceneDescription;
