@@ -81,6 +81,7 @@ struct LexiconFile {
     hedge_factor: f64,
     intensifier_factor: f64,
     too_factor: f64,
+    complaint_markers: Vec<String>,
     aggressive_threshold: f64,
     conservative_threshold: f64,
     negators: Vec<String>,
@@ -164,6 +165,7 @@ pub struct Lexicon {
     negators: HashSet<String>,
     hedges: HashSet<String>,
     intensifiers: HashSet<String>,
+    complaint_markers: HashSet<String>,
     too_aggressive: Vec<Pattern>,
     too_timid: Vec<Pattern>,
 }
@@ -201,6 +203,7 @@ impl Lexicon {
             negators: set(&file.negators),
             hedges: set(&file.hedges),
             intensifiers: set(&file.intensifiers),
+            complaint_markers: set(&file.complaint_markers),
             too_aggressive: file
                 .feedback
                 .too_aggressive
@@ -244,6 +247,18 @@ impl Lexicon {
         false
     }
 
+    /// Whether the negation of the previous cue (ending at `floor`) carries on
+    /// to a cue at `i` that pushes the same way: "don't swing around so
+    /// abruptly" negates both manner words, as one negator does in speech when
+    /// nothing but words without meaning for us lie between them.
+    fn negation_carries(&self, tokens: &[String], floor: usize, i: usize) -> bool {
+        i >= floor
+            && i - floor <= self.file.negation_window
+            && !tokens[floor..i]
+                .iter()
+                .any(|t| t == "|" || t == "but" || t == "and")
+    }
+
     fn modifier_before(&self, tokens: &[String], i: usize) -> f64 {
         let from = i.saturating_sub(2);
         let mut f = 1.0;
@@ -265,12 +280,18 @@ impl Lexicon {
         let mut recognised = 0;
         let mut i = 0;
         let mut floor = 0;
+        // Direction of the previous cue when a negator turned it round.
+        let mut last_negated_sign: Option<f64> = None;
         while i < tokens.len() {
             if let Some((p, w, negatable)) =
                 self.cues.iter().find(|(p, _, _)| p.matches_at(&tokens, i))
             {
-                let too = *negatable && i > 0 && tokens[i - 1] == "too";
-                let negated = *negatable && !too && self.negated_before(&tokens, i, floor);
+                let too = *negatable && i > 0 && self.complaint_markers.contains(&tokens[i - 1]);
+                let carried = last_negated_sign == Some(w.signum())
+                    && self.negation_carries(&tokens, floor, i);
+                let negated =
+                    *negatable && !too && (carried || self.negated_before(&tokens, i, floor));
+                last_negated_sign = negated.then(|| w.signum());
                 let mut weight = *w * self.modifier_before(&tokens, i);
                 if too {
                     weight = -weight * self.file.too_factor;
@@ -292,6 +313,7 @@ impl Lexicon {
                 if !self.negated_before(&tokens, i, floor) {
                     ordinary += self.file.moderate_weight;
                 }
+                last_negated_sign = None;
                 recognised += p.words.len();
                 hits.push(CueHit {
                     cue: tokens[i..i + p.words.len()].join(" "),
@@ -370,6 +392,19 @@ mod tests {
         assert_eq!(style("Don't be timid"), Style::Aggressive);
         assert_eq!(style("a bit faster"), Style::Aggressive);
         assert_eq!(style("I'm not in a hurry"), Style::Conservative);
+        // One negator reaches over two manner words pushing the same way.
+        assert_eq!(
+            style("Please don't swing around so abruptly"),
+            Style::Conservative
+        );
+        assert_eq!(style("Don't be slow and careful"), Style::Moderate);
+    }
+
+    #[test]
+    fn complaints_about_the_ride_ask_for_the_opposite() {
+        assert_eq!(style("This is painfully slow"), Style::Aggressive);
+        assert_eq!(style("way too fast"), Style::Conservative);
+        assert_eq!(style("That was ridiculously sharp"), Style::Conservative);
     }
 
     #[test]
