@@ -30,8 +30,8 @@ fn smollm2_answers_always_parse_and_stay_in_the_envelope() {
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/instructions/dev.jsonl");
     let all = read_instructions(&path).unwrap();
-    // Every 23rd line (8): all three levels and scenarios, in CI time.
-    let sample: Vec<_> = all.iter().step_by(23).collect();
+    // Eight lines spread over the file: all three levels and scenarios, in CI time.
+    let sample: Vec<_> = all.iter().step_by(all.len().div_ceil(8)).collect();
     let env = Envelope::shipped().unwrap();
     for mode in [OutputMode::Style, OutputMode::Full] {
         let Some(p) = policy(mode) else { return };
