@@ -84,6 +84,7 @@ struct LexiconFile {
     complaint_markers: Vec<String>,
     aggressive_threshold: f64,
     conservative_threshold: f64,
+    two_sided_ratio: f64,
     negators: Vec<String>,
     hedges: Vec<String>,
     intensifiers: Vec<String>,
@@ -177,6 +178,12 @@ impl Lexicon {
 
     pub fn parse(asset: (&str, &str)) -> Result<Lexicon, AssetError> {
         let file: LexiconFile = assets::parse_toml(asset)?;
+        if !(file.two_sided_ratio > 0.0 && file.two_sided_ratio <= 1.0) {
+            return Err(AssetError::Invalid {
+                path: asset.0.into(),
+                message: "two_sided_ratio must be in (0, 1]".into(),
+            });
+        }
         if file.aggressive_threshold <= 0.0 || file.conservative_threshold >= 0.0 {
             return Err(AssetError::Invalid {
                 path: asset.0.into(),
@@ -328,7 +335,14 @@ impl Lexicon {
         }
         // An explicit "as usual" outweighs weak directional words.
         let threshold_boost = 1.0 + 0.5 * ordinary;
-        let style = if ordinary > 0.0 && score.abs() < threshold_boost {
+        // A request that asks clearly for both ("no rush, but no dawdling")
+        // is a request for the middle.
+        let firmer: f64 = hits.iter().map(|h| h.weight.max(0.0)).sum();
+        let gentler: f64 = hits.iter().map(|h| (-h.weight).max(0.0)).sum();
+        let two_sided = firmer >= self.file.aggressive_threshold
+            && -gentler <= self.file.conservative_threshold
+            && firmer.min(gentler) >= self.file.two_sided_ratio * firmer.max(gentler);
+        let style = if two_sided || (ordinary > 0.0 && score.abs() < threshold_boost) {
             Style::Moderate
         } else if score >= self.file.aggressive_threshold {
             Style::Aggressive
@@ -398,6 +412,20 @@ mod tests {
             Style::Conservative
         );
         assert_eq!(style("Don't be slow and careful"), Style::Moderate);
+    }
+
+    #[test]
+    fn a_request_for_both_is_a_request_for_the_middle() {
+        assert_eq!(style("No rush, but no dawdling"), Style::Moderate);
+        assert_eq!(
+            style("Don't go crazy, but don't crawl either"),
+            Style::Moderate
+        );
+        // One side clearly stronger still decides.
+        assert_eq!(
+            style("Hurry to the hospital, the baby is coming, I feel sick"),
+            Style::Aggressive
+        );
     }
 
     #[test]
