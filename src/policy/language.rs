@@ -411,6 +411,7 @@ mod tests {
             style("Please don't swing around so abruptly"),
             Style::Conservative
         );
+        // "and" may start a new request: the negation stays with "slow".
         assert_eq!(style("Don't be slow and careful"), Style::Moderate);
     }
 
