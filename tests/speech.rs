@@ -388,11 +388,11 @@ fn spoken_commands_keep_their_key_words_and_their_style() {
 
 #[test]
 fn whisper_transcribes_correctly_while_a_llama_model_is_loaded_in_this_process() {
-    let _cores = take_the_cores();
     use drivetune::llm::{LlmConfig, LlmPolicy};
     use drivetune::policy::{Envelope, PolicyInput, Ranges, decide, system_message};
     use drivetune::scene::SceneDescription;
     use drivetune::sim::Weather;
+    let _cores = take_the_cores();
     let (Some(_w), Some(jfk), Some(_l)) = (
         fetched_model("ggml-tiny.en.bin", "whisper"),
         fetched_model("jfk.wav", "jfk"),

@@ -75,7 +75,6 @@ impl SpeedPlanner {
             .fold(f64::INFINITY, f64::min)
     }
 
-    /// Reference speed, m/s.
     /// The lead as it will be `lead_accel_lookahead_s` from now: its speed
     /// moved by its tracked acceleration, so the gap rule answers a lead that
     /// speeds up or brakes before the gap has changed (openpilot's planner
@@ -92,6 +91,7 @@ impl SpeedPlanner {
         }
     }
 
+    /// Reference speed, m/s.
     pub fn reference(
         &self,
         target_mps: f64,

@@ -61,6 +61,12 @@ impl Pattern {
     }
 }
 
+/// A comma, full stop or the like (tokenised as `|`) or "but": where a
+/// negator's reach ends.
+fn ends_clause(token: &str) -> bool {
+    token == "|" || token == "but"
+}
+
 /// Lower-case words; letters, digits, apostrophes and a trailing `*` survive.
 /// Clause breaks (`,.;:!?`) become a `|` token: negation does not reach across them.
 pub fn tokenize(text: &str) -> Vec<String> {
@@ -244,7 +250,7 @@ impl Lexicon {
             .saturating_sub(self.file.negation_window)
             .max(floor.min(i));
         for t in tokens[from..i].iter().rev() {
-            if t == "|" || t == "but" {
+            if ends_clause(t) {
                 return false;
             }
             if self.negators.contains(t) || t.ends_with("n't") {
@@ -263,7 +269,7 @@ impl Lexicon {
             && i - floor <= self.file.negation_window
             && !tokens[floor..i]
                 .iter()
-                .any(|t| t == "|" || t == "but" || t == "and")
+                .any(|t| ends_clause(t) || t == "and")
     }
 
     fn modifier_before(&self, tokens: &[String], i: usize) -> f64 {
@@ -287,18 +293,19 @@ impl Lexicon {
         let mut recognised = 0;
         let mut i = 0;
         let mut floor = 0;
-        // Direction of the previous cue when a negator turned it round.
-        let mut last_negated_sign: Option<f64> = None;
         while i < tokens.len() {
             if let Some((p, w, negatable)) =
                 self.cues.iter().find(|(p, _, _)| p.matches_at(&tokens, i))
             {
                 let too = *negatable && i > 0 && self.complaint_markers.contains(&tokens[i - 1]);
-                let carried = last_negated_sign == Some(w.signum())
+                // The previous cue was turned round and pushed the same way as
+                // this one before it was (its weight now has the other sign).
+                let carried = hits
+                    .last()
+                    .is_some_and(|h: &CueHit| h.negated && -h.weight.signum() == w.signum())
                     && self.negation_carries(&tokens, floor, i);
                 let negated =
                     *negatable && !too && (carried || self.negated_before(&tokens, i, floor));
-                last_negated_sign = negated.then(|| w.signum());
                 let mut weight = *w * self.modifier_before(&tokens, i);
                 if too {
                     weight = -weight * self.file.too_factor;
@@ -320,7 +327,6 @@ impl Lexicon {
                 if !self.negated_before(&tokens, i, floor) {
                     ordinary += self.file.moderate_weight;
                 }
-                last_negated_sign = None;
                 recognised += p.words.len();
                 hits.push(CueHit {
                     cue: tokens[i..i + p.words.len()].join(" "),
