@@ -524,9 +524,16 @@ def main():
     args = ap.parse_args()
     rng = random.Random(SEED)
     rows = []
+    # A group per written phrase: its decorated, speech-like and per-scenario
+    # copies share it, so cross-validation never tests a phrase on its own copy.
+    groups = {}
 
-    def add(text, scenario, style, level):
-        rows.append({"text": text, "scenario": scenario, "style": style, "level": level})
+    def group_of(phrase):
+        return groups.setdefault(phrase, len(groups))
+
+    def add(text, scenario, style, level, group):
+        rows.append({"text": text, "scenario": scenario, "style": style, "level": level,
+                     "group": group})
 
     # 1. Manner requests, alone and decorated, in their scenario (ANY: all three).
     for key, table in MANNER.items():
@@ -534,15 +541,16 @@ def main():
             for ph in phrases:
                 scs = SCENARIOS if key == "ANY" else [key]
                 for sc in scs:
-                    add(ph, sc, style, level)
+                    add(ph, sc, style, level, group_of(ph))
                     if rng.random() < 0.5:
-                        add(decorate(ph, rng), sc, style, level)
+                        add(decorate(ph, rng), sc, style, level, group_of(ph))
 
     # 2. Situations alone (level 3) in a random scenario, some twice.
     for style, phrases in SITUATIONS.items():
         for ph in phrases:
             for sc in rng.sample(SCENARIOS, 3 if style != "moderate" else 2):
-                add(ph if rng.random() < 0.6 else decorate(ph, rng, situation=True), sc, style, 3)
+                text = ph if rng.random() < 0.6 else decorate(ph, rng, situation=True)
+                add(text, sc, style, 3, group_of(ph))
 
     # 3. A situation with a manner request that agrees (the request's level).
     for style in ("aggressive", "conservative"):
@@ -551,11 +559,11 @@ def main():
             level = rng.choice([1, 2])
             pool = MANNER["ANY"][(style, level)] + MANNER[sc][(style, level)]
             req = rng.choice(pool)
-            add(ph + " " + req, sc, style, level)
+            add(ph + " " + req, sc, style, level, group_of(ph))
     for ph in SITUATIONS["moderate"]:
         sc = rng.choice(SCENARIOS)
         req = rng.choice(MANNER["ANY"][("moderate", 1)] + MANNER["ANY"][("moderate", 2)])
-        add(ph + " " + req, sc, "moderate", 2)
+        add(ph + " " + req, sc, "moderate", 2, group_of(ph))
 
     # 4. Navigation: alone (moderate), and with a manner request (that style).
     nav = []
@@ -568,30 +576,31 @@ def main():
     rng.shuffle(nav)
     for cmd in nav[:300]:
         text = cmd[0].upper() + cmd[1:] + "." if rng.random() < 0.5 else cmd
-        add(text, rng.choice(SCENARIOS), "moderate", 3)
+        add(text, rng.choice(SCENARIOS), "moderate", 3, group_of(cmd))
     for cmd in NAV_STANDALONE:
-        add(cmd, rng.choice(SCENARIOS), "moderate", 3)
+        add(cmd, rng.choice(SCENARIOS), "moderate", 3, group_of(cmd))
     for cmd in nav[300:]:
         style = rng.choice(["aggressive", "conservative"])
         level = rng.choice([1, 2])
         sc = rng.choice(SCENARIOS)
         req = rng.choice(MANNER["ANY"][(style, level)] + MANNER[sc][(style, level)])
         joiner = rng.choice([", and ", ". ", " - ", ", "])
-        add(cmd[0].upper() + cmd[1:] + joiner + req[0].lower() + req[1:], sc, style, level)
+        add(cmd[0].upper() + cmd[1:] + joiner + req[0].lower() + req[1:], sc, style, level,
+            group_of(req))
 
     # 5. Double negation and two-sided requests.
     for style, phrases in DOUBLE_NEG.items():
         for ph in phrases:
             for sc in SCENARIOS:
-                add(ph, sc, style, 2)
+                add(ph, sc, style, 2, group_of(ph))
     for ph in TWO_SIDED:
         for sc in SCENARIOS:
-            add(ph, sc, "moderate", 2)
+            add(ph, sc, "moderate", 2, group_of(ph))
 
     # 6. Speech-like copies of a quarter of everything so far.
     for r in list(rows):
         if rng.random() < 0.25:
-            add(speechify(r["text"], rng), r["scenario"], r["style"], r["level"])
+            add(speechify(r["text"], rng), r["scenario"], r["style"], r["level"], r["group"])
 
     # Drop duplicates and anything the dev or sealed set holds.
     held = set()
