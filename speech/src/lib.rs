@@ -78,9 +78,23 @@ pub fn default_threads() -> i32 {
     std::thread::available_parallelism().map_or(2, |n| n.get().min(8)) as i32
 }
 
-/// Where model files live: `$DRIVETUNE_MODELS`, else `./models`.
+/// Where model files live: `$DRIVETUNE_MODELS`; else `./models` when the
+/// working directory has one; else the `models/` of the checkout this binary
+/// was built from, so `drivetune` run from any directory finds what
+/// `scripts/fetch_models.py` fetched; else `./models` (and the messages name it).
 pub fn models_dir() -> PathBuf {
-    std::env::var_os("DRIVETUNE_MODELS").map_or_else(|| PathBuf::from("models"), PathBuf::from)
+    if let Some(dir) = std::env::var_os("DRIVETUNE_MODELS") {
+        return PathBuf::from(dir);
+    }
+    let local = PathBuf::from("models");
+    if local.is_dir() {
+        return local;
+    }
+    let built = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    if built.is_dir() {
+        return built;
+    }
+    local
 }
 
 /// Every way speech can fail, each with a message a passenger can act on.
