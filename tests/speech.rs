@@ -440,3 +440,86 @@ fn whisper_transcribes_correctly_while_a_llama_model_is_loaded_in_this_process()
     // And the language model still answers after it.
     ask(&t.text);
 }
+
+/// Real recordings, not synthetic speech: Debian's `pocketsphinx-testdata`
+/// (16 kHz mono read speech from LibriVox, spoken card names, and
+/// `goforward.raw`, "go forward ten meters") through `drivetune transcribe`,
+/// scored by word error rate against their transcripts.
+#[test]
+fn real_recordings_transcribe_within_their_word_error_rate() {
+    let _cores = take_the_cores();
+    let data = Path::new("/usr/share/pocketsphinx/test/data");
+    let Some(_model) = fetched_model("ggml-tiny.en.bin", "whisper") else {
+        return;
+    };
+    if !data.is_dir() {
+        skip_when_missing(
+            "pocketsphinx-testdata is not installed (apt-get install pocketsphinx-testdata)",
+        );
+        return;
+    }
+    // "(id)" at the end of each transcript line names its WAV.
+    let read_transcripts = |file: &Path, dir: &Path| -> Vec<(PathBuf, String)> {
+        std::fs::read_to_string(file)
+            .unwrap()
+            .lines()
+            .filter_map(|l| {
+                let (text, id) = l.rsplit_once('(')?;
+                let id = id.trim().trim_end_matches(')');
+                let text = text.replace("<s>", "").replace("</s>", "");
+                Some((dir.join(format!("{id}.wav")), text.trim().to_string()))
+            })
+            .filter(|(p, _)| p.is_file())
+            .collect()
+    };
+    let mut items = read_transcripts(&data.join("librivox/transcription"), &data.join("librivox"));
+    let cards = read_transcripts(&data.join("cards/cards.transcription"), &data.join("cards"));
+    items.extend(cards.into_iter().take(5));
+    // goforward.raw: raw s16le 16 kHz mono, wrapped in a WAV here.
+    let dir = tempfile::tempdir().unwrap();
+    let raw = std::fs::read(data.join("goforward.raw")).unwrap();
+    let samples: Vec<f32> = raw
+        .chunks_exact(2)
+        .map(|b| f32::from(i16::from_le_bytes([b[0], b[1]])) / 32_768.0)
+        .collect();
+    let goforward = dir.path().join("goforward.wav");
+    write_wav(&goforward, spec(16_000, 1, 16, false), &samples);
+    items.push((goforward, "go forward ten meters".to_string()));
+    assert!(items.len() >= 8, "only {} recordings found", items.len());
+    // Scored as Whisper's own English normaliser does: numbers as digits on
+    // both sides ("ten" = "10"), hyphens as spaces, "Mr." as "mister".
+    let standard = |text: &str| -> String {
+        const NUMBERS: [&str; 11] = [
+            "zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten",
+        ];
+        normalised_words(&text.replace('-', " "))
+            .into_iter()
+            .map(|w| match NUMBERS.iter().position(|n| *n == w) {
+                Some(i) => i.to_string(),
+                None if w == "mr" => "mister".to_string(),
+                None => w,
+            })
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let (mut errors, mut words) = (0.0, 0usize);
+    for (wav, expected) in &items {
+        let v = json_output(drivetune("speech").arg("transcribe").arg(wav).arg("--json"));
+        let got = v["text"].as_str().unwrap().to_string();
+        let n = normalised_words(expected).len();
+        let wer = word_error_rate(&standard(expected), &standard(&got));
+        errors += wer * n as f64;
+        words += n;
+        eprintln!("{:>5.1} % {expected:?} -> {got:?}", 100.0 * wer);
+    }
+    let wer = errors / words as f64;
+    eprintln!(
+        "word error rate over {} recordings ({words} words): {:.1} %",
+        items.len(),
+        100.0 * wer
+    );
+    // Measured 7.3 % here (96 words; "ill disposed" heard as "old-sposed",
+    // "clubs" as "cloves"); the floor leaves room for another CPU, not for a
+    // broken conversion or resampler.
+    assert!(wer <= 0.12, "word error rate {wer}");
+}
