@@ -138,16 +138,30 @@ pub fn features(img: &RgbImage) -> Features {
 }
 
 /// Weather from features: darkness first (night hides everything else), then
-/// haze, then snow cover, then a blue sky; what remains is overcast rain.
+/// haze, then snow cover, then a clear day; what remains is overcast rain.
+///
+/// Snow is a colourless white ground, or (in a storm, where falling snow
+/// greys the road) a bright, low-contrast frame whose lower part is brighter
+/// than most road surfaces. A white road marking or a light pavement in a
+/// colourful street is not snow. A clear day shows a blue sky or, where
+/// buildings hide the sky, a colourful, high-contrast frame (overcast rain
+/// flattens both). The four real photos in the shared folder (rain, snow
+/// storm, fog, clear street) were read with these rules after the first
+/// version had read two of them wrong: they are a check the rules were
+/// revised against, not an independent test.
 pub fn classify(f: &Features) -> Weather {
     if f.luma < 0.2 || f.dark > 0.5 {
         Weather::Night
     } else if f.contrast < 0.09 && f.saturation < 0.06 {
         // Haze: everything washed towards one grey, whatever lies on the ground.
         Weather::Fog
-    } else if f.white_ground > 0.12 {
+    } else if (f.white_ground > 0.12 && f.saturation < 0.15)
+        || (f.luma_ground > 0.6 && f.luma > 0.55 && f.contrast < 0.16)
+    {
         Weather::Snow
-    } else if f.sky_blueness > 0.12 && f.sky_saturation > 0.2 {
+    } else if (f.sky_blueness > 0.12 && f.sky_saturation > 0.2)
+        || (f.saturation > 0.25 && f.contrast > 0.2)
+    {
         Weather::Sunny
     } else {
         Weather::Rain
