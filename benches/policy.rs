@@ -1,6 +1,8 @@
 //! `ask` with the built-in model: one decision including scene analysis of a
-//! 1280x720 camera frame. Criterion gives the distribution's centre; the p50 /
-//! p99 over 2 000 timed decisions are printed as well (the goal is on p99).
+//! 1280x720 camera frame, with the lexicon alone and with the learned reader
+//! (all-MiniLM-L6-v2 through llama.cpp, when `models/` has it). Criterion gives
+//! the distribution's centre; the p50 / p99 over timed decisions are printed as
+//! well (the goal is on p99: 20 ms including the encoder).
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -12,7 +14,19 @@ use drivetune::scene::synth::{DrawStyle, render};
 use drivetune::sim::Weather;
 
 fn ask(c: &mut Criterion) {
-    let model = BuiltinModel::shipped().unwrap();
+    let lexicon = BuiltinModel::shipped().unwrap();
+    run(c, "ask_builtin_1280x720", &lexicon, 2000);
+    let path = drivetune::memory::MiniLmEmbedder::default_path();
+    match drivetune::onboard::open_understanding(&path) {
+        Ok(u) => {
+            let learned = BuiltinModel::shipped().unwrap().with_understanding(u);
+            run(c, "ask_builtin_learned_1280x720", &learned, 500);
+        }
+        Err(e) => println!("ask_builtin_learned_1280x720 skipped: {e}"),
+    }
+}
+
+fn run(c: &mut Criterion, name: &str, model: &BuiltinModel, n: usize) {
     let env = Envelope::shipped().unwrap();
     let frame = render("left_turn", Weather::Rain, DrawStyle::Shipped, 7, 1280, 720);
     let system = system_message(env.ranges(), "demo", Some("left_turn"), "camera");
@@ -26,11 +40,11 @@ fn ask(c: &mut Criterion) {
             history: &[],
             scenario: Some("left_turn"),
         };
-        decide(&model, &env, &current, &input).unwrap()
+        decide(model, &env, &current, &input).unwrap()
     };
-    c.bench_function("ask_builtin_1280x720", |b| b.iter(|| black_box(once())));
+    c.bench_function(name, |b| b.iter(|| black_box(once())));
 
-    let mut times: Vec<f64> = (0..2000)
+    let mut times: Vec<f64> = (0..n)
         .map(|_| {
             let t = Instant::now();
             black_box(once());
@@ -39,7 +53,7 @@ fn ask(c: &mut Criterion) {
         .collect();
     times.sort_by(|a, b| a.total_cmp(b));
     println!(
-        "ask_builtin_1280x720 latency over {} decisions: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+        "{name} latency over {} decisions: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
         times.len(),
         times[times.len() / 2],
         times[times.len() * 99 / 100],

@@ -433,6 +433,58 @@ NAV_STANDALONE = [
     "Turn on the air conditioning.", "Play some music.", "Call my mum.",
 ]
 
+# Errands and manoeuvres told the way people instruct a driver: who to pick up,
+# where to stop, which car to go behind. They name cars "in front", "behind",
+# buses and passing, and still ask for no style.
+NAV_ERRANDS = [
+    "pick up my sister, she is standing by the bakery", "stop next to the man in the red jacket",
+    "park behind the grey hatchback", "pull in behind the bus so I can get out",
+    "drop me off in front of the hotel", "that's my friend on the corner, stop by him",
+    "park in the first free spot on the right", "let me out after the traffic light",
+    "follow the car in front of us to the car park", "stay behind this truck until the junction",
+    "go behind the white van and then turn right", "park next to the black car over there",
+    "pull up beside the woman with the umbrella", "wait here until my colleague comes out",
+    "turn right after the bus stop", "go past the school and take the next left",
+    "find a parking space near the entrance", "stop at the kerb in front of the pharmacy",
+    "pull over behind the taxi", "drive up to the gate and stop", "turn into the driveway on the left",
+    "go around the parked delivery truck", "pass the cyclist when there is room and then go left",
+    "overtake the tractor when the road is clear", "change lanes to get behind the blue car",
+    "move into the right lane for the exit", "merge behind the silver car", "get in the left lane",
+    "follow the police car", "keep following the car ahead until I tell you",
+    "stop behind the car at the red light", "park in front of the red car on the other side",
+    "pick up the guy waving at us", "that is my mum by the bus shelter, pick her up",
+    "let the bus pull out first, then continue", "go straight through the intersection",
+    "turn left where the white car is turning", "take the same road as the truck ahead",
+    "there is a parking spot behind that van, take it", "pull into the petrol station on the right",
+    "drop me at the back entrance", "head for the car park behind the supermarket",
+    "stop where the man in the yellow vest is pointing", "park close to the lamp post",
+    "follow the signs to the airport", "stay in lane behind the lorry", "go right at the next corner",
+    "turn around and go back to the shop", "make a u-turn when you can", "reverse into that space",
+    "pull up next to the white pickup", "get behind the motorbike", "go after the green car",
+    "park between the two black cars", "stop by the fire hydrant", "drop my son at the school gate",
+    "pick up the package from the man at the door", "wait behind the parked van",
+    "when the light turns green go straight", "turn right behind the grey car",
+    "follow that cab", "get in line behind the cars at the toll", "stop before the crossing",
+    "let that car out of the junction", "go towards the tall building", "turn left after the church",
+    "the car in front is turning, go around it on the left", "follow the bus to the station",
+    "move over so the ambulance can pass", "let the cyclist go first", "park by the blue sign",
+    "stop in front of that house with the green door", "take the exit after the bridge",
+    "go to the end of the street and turn right", "pull forward a little", "back up a bit",
+    "stop right here", "park on the street, not in the garage", "pull in over there on the left",
+    "go and park next to my car", "follow my wife's car, the red one", "pass the parked bus",
+    "overtake the car that is parked", "pick up my friend Jeff next to the blue truck",
+    "see that man with the dog? stop near him", "that's our hotel on the right",
+    "the entrance is behind the white building", "stop so I can buy a newspaper",
+    "drop me off by the lights", "let's go to the petrol station ahead",
+    "turn left into the car park after the van", "take the second street on the right",
+]
+# A few more where the car in front or the gap is named, but nothing about speed.
+NAV_CAR_IN_FRONT = [
+    "follow the car in front", "stay behind the car in front", "keep following the car ahead",
+    "go where the car in front goes", "turn the same way as the car in front",
+    "stop behind the car in front", "park behind the car ahead", "follow the vehicle ahead of us",
+    "change lanes and follow the car in front", "stay in this lane behind that car",
+]
 # --------------------------------------------------------------------- helpers
 FILLERS = ["um", "uh", "erm", "like", "so", "well", "you know", "actually"]
 # Homophones and merged words whisper writes for spoken requests.
@@ -579,6 +631,10 @@ def main():
         add(text, rng.choice(SCENARIOS), "moderate", 3, group_of(cmd))
     for cmd in NAV_STANDALONE:
         add(cmd, rng.choice(SCENARIOS), "moderate", 3, group_of(cmd))
+    for cmd in NAV_ERRANDS + NAV_CAR_IN_FRONT:
+        for sc in rng.sample(SCENARIOS, 2):
+            text = cmd if rng.random() < 0.5 else cmd[0].upper() + cmd[1:] + "."
+            add(text, sc, "moderate", 3, group_of(cmd))
     for cmd in nav[300:]:
         style = rng.choice(["aggressive", "conservative"])
         level = rng.choice([1, 2])

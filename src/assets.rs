@@ -17,6 +17,15 @@ pub const LEXICON: (&str, &str) = (
     "policy/lexicon.toml",
     include_str!("../assets/policy/lexicon.toml"),
 );
+pub const UNDERSTANDING: (&str, &str) = (
+    "policy/understanding.toml",
+    include_str!("../assets/policy/understanding.toml"),
+);
+/// Written by `drivetune train understanding`.
+pub const UNDERSTANDING_HEAD: (&str, &str) = (
+    "policy/understanding_head.json",
+    include_str!("../assets/policy/understanding_head.json"),
+);
 pub const SYSTEM_PROMPT: (&str, &str) = (
     "prompts/system.md",
     include_str!("../assets/prompts/system.md"),

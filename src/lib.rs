@@ -10,6 +10,7 @@ pub mod control;
 pub mod eval;
 pub mod llm;
 pub mod memory;
+pub mod onboard;
 pub mod policy;
 pub mod scene;
 pub mod sim;

@@ -115,6 +115,16 @@ enum Command {
     Dataset(DatasetCommand),
     /// Speech to text: a WAV file (or --mic) through whisper.cpp, as push-to-talk does.
     Transcribe(TranscribeArgs),
+    /// Train the project's own models.
+    #[command(subcommand)]
+    Train(TrainCommand),
+}
+
+#[derive(Subcommand)]
+enum TrainCommand {
+    /// The learned reader's head on the sentence encoder, from assets/instructions/train.jsonl
+    /// (deterministic; writes assets/policy/understanding_head.json).
+    Understanding(commands::understanding::TrainArgs),
 }
 
 #[derive(Subcommand)]
@@ -288,6 +298,9 @@ enum EvalCommand {
     /// The paper's human-in-the-loop experiments with simulated passengers: takeover rate by
     /// directness level, memory ablation, ratings with a one-sided Wilcoxon test, SVG plots.
     Study(commands::study::StudyArgs),
+    /// Style hit of the lexicon alone, the learned encoder alone and the two combined, by
+    /// directness level, on instruction sets (default: dev and sealed) and on Talk2Car's commands.
+    Understanding(commands::understanding::EvalArgs),
 }
 
 #[derive(Args)]
@@ -302,6 +315,10 @@ struct AlignmentArgs {
     /// what the model decides, not how often it is late).
     #[arg(long)]
     llm_budget_ms: Option<u64>,
+    /// With `builtin`: `auto` reads requests with the lexicon and the learned reader when the
+    /// encoder file is there (what the car does); `lexicon` with the lexicon alone.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "lexicon"])]
+    reader: String,
     #[arg(long)]
     json: bool,
 }
@@ -332,6 +349,17 @@ struct DriveArgs {
     /// With `--policy llm|llm-full`: the decision budget, ms (default: assets/llm/model.toml).
     #[arg(long, value_name = "MS")]
     llm_budget_ms: Option<u64>,
+    /// With `builtin`: `auto` reads requests with the lexicon and the learned reader when the
+    /// encoder file is there (what the car does); `lexicon` with the lexicon alone.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "lexicon"])]
+    reader: String,
+}
+
+fn reader_choice(flag: &str) -> drivetune::onboard::ReaderChoice {
+    match flag {
+        "lexicon" => drivetune::onboard::ReaderChoice::Lexicon,
+        _ => drivetune::onboard::ReaderChoice::Auto,
+    }
 }
 
 fn data_dir(flag: Option<PathBuf>) -> PathBuf {
@@ -371,6 +399,12 @@ fn main() -> Result<()> {
         Some(Command::Eval(EvalCommand::Study(args))) => {
             let weather = parse_weather(args.weather())?;
             commands::study::run(args, &dir, weather)
+        }
+        Some(Command::Eval(EvalCommand::Understanding(args))) => {
+            commands::understanding::eval_understanding(args)
+        }
+        Some(Command::Train(TrainCommand::Understanding(args))) => {
+            commands::understanding::train_understanding(args)
         }
         Some(Command::Ask(args)) => ask(args, &cli.memory, &dir),
         Some(Command::Memory(cmd)) => commands::memory::run(cmd, &cli.memory, &dir),
@@ -415,7 +449,11 @@ fn parse_cli() -> Cli {
         .any(|a| a == "-h" || a == "--help" || a == "help");
     let mut command = Cli::command();
     if wants_help {
-        let status = commands::speech::status_line();
+        let status = format!(
+            "{}\n{}",
+            commands::speech::status_line(),
+            commands::understanding::help_line()
+        );
         command = command
             .after_help(status.clone())
             .mut_subcommand("transcribe", |c| c.after_help(status));
@@ -460,8 +498,9 @@ fn copilot(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<(
 
 fn demo() -> Result<()> {
     let ctx = DriveContext::shipped()?;
-    let model = BuiltinModel::shipped()?;
+    let model = drivetune::onboard::builtin_model()?;
     outln!("drivetune demo — the built-in model on the simulated RX450h (synthetic camera frames)");
+    outln!("({})", model.reader_status());
     outln!(
         "(standard output is not a terminal, so this is the headless demo; in a terminal `drivetune` opens the co-pilot screen)\n"
     );
@@ -493,6 +532,7 @@ fn demo() -> Result<()> {
             style: *st,
             level: 3,
             weather: Some(*w),
+            group: None,
         })
         .collect();
     let policy = ModelPolicy {
@@ -619,7 +659,7 @@ fn policy_by_name<'a>(
 
 fn eval_drive(args: DriveArgs) -> Result<()> {
     let ctx = DriveContext::shipped()?;
-    let builtin = BuiltinModel::shipped()?;
+    let builtin = drivetune::onboard::builtin_model_with(reader_choice(&args.reader))?;
     let llm = load_llm(&args.policy, &ctx, args.llm_budget_ms)?;
     let policy = policy_by_name(&args.policy, &ctx, &builtin, llm.as_ref())?;
     let weathers = args
@@ -687,7 +727,7 @@ fn ask(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
     use drivetune::memory::{MemoryEntry, Presets, Profile};
     check_scenario(&args.scenario)?;
     let ctx = DriveContext::shipped()?;
-    let model = BuiltinModel::shipped()?;
+    let model = drivetune::onboard::builtin_model()?;
     let profile = Profile::load(&args.user, &data_dir.join("profiles"), &Presets::shipped()?)?;
     let frame = match &args.image {
         Some(p) => Some(load_frame(p)?),
@@ -748,6 +788,7 @@ fn ask(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
         let mut v = serde_json::to_value(&d)?;
         v["retrieved"] = serde_json::to_value(&retrieved)?;
         v["model"] = serde_json::Value::String(backend.name().to_string());
+        v["reader"] = serde_json::Value::String(model.reader_status());
         if let Some(l) = &llm
             && let Ok(t) = l.last_timing.lock()
         {
@@ -764,6 +805,9 @@ fn ask(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
         }
         let m = &d.matrix;
         outln!("{}", d.reasoning);
+        if llm.is_none() {
+            outln!("reader: {}", model.reader_status());
+        }
         outln!("scene: {}", d.scene_description.text);
         outln!("style: {}", d.style);
         outln!("matrix: [[Kp {:.3}  Ki {:.3}  Kd {:.3}]", m.kp, m.ki, m.kd);
@@ -811,7 +855,7 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
     if instructions.is_empty() {
         bail!("{} holds no instructions", args.instructions.display());
     }
-    let builtin = BuiltinModel::shipped()?;
+    let builtin = drivetune::onboard::builtin_model_with(reader_choice(&args.reader))?;
     let llm = load_llm(&args.policy, &ctx, args.llm_budget_ms)?;
     let policy = policy_by_name(&args.policy, &ctx, &builtin, llm.as_ref())?;
     let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {

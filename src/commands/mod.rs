@@ -3,3 +3,4 @@
 pub mod memory;
 pub mod speech;
 pub mod study;
+pub mod understanding;

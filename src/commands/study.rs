@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Result, bail};
 use clap::Args;
 use drivetune::eval::{DriveContext, SimulatedPassenger, StudyOptions, StudySystem, run_study};
-use drivetune::policy::{BuiltinModel, PolicyModel};
+use drivetune::policy::PolicyModel;
 
 #[derive(Args)]
 pub struct StudyArgs {
@@ -49,7 +49,7 @@ impl StudyArgs {
 pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -> Result<()> {
     let passengers = SimulatedPassenger::load_dir(&args.passengers)?;
     let ctx = DriveContext::shipped()?;
-    let builtin = BuiltinModel::shipped()?;
+    let builtin = drivetune::onboard::builtin_model()?;
     let llm = super::super::load_llm(&args.policy, &ctx, None)?;
     let model: Option<&(dyn PolicyModel + Sync)> = match args.policy.as_str() {
         "baseline" => None,

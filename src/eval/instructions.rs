@@ -19,6 +19,10 @@ pub struct Instruction {
     pub level: u8,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weather: Option<Weather>,
+    /// Lines of a training corpus that are variants of one written phrase share
+    /// a group, so cross-validation keeps them in one fold.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub group: Option<u32>,
 }
 
 #[derive(Debug, Error)]

@@ -105,3 +105,18 @@ impl Embedder for MiniLmEmbedder {
         Ok(v)
     }
 }
+
+/// The learned understanding stage reads requests through the same encoder.
+impl crate::policy::SentenceEncoder for MiniLmEmbedder {
+    fn name(&self) -> &str {
+        Embedder::name(self)
+    }
+
+    fn dim(&self) -> usize {
+        self.dim
+    }
+
+    fn encode(&self, text: &str) -> Result<Vec<f32>, String> {
+        self.embed(text).map_err(|e| e.to_string())
+    }
+}

@@ -4,8 +4,9 @@
 //! scenario), moves toward the conservative end in adverse weather or poor
 //! visibility, and lets the passenger's past complaints shift the result.
 
-use super::language::{Complaint, Lexicon};
+use super::language::{Complaint, Lexicon, Reading};
 use super::model::{MAX_INSTRUCTION_CHARS, PolicyError, PolicyInput, PolicyModel, Proposal};
+use super::understanding::{Judgement, Understanding};
 use super::{Placement, Ranges, Style};
 use crate::assets::AssetError;
 use crate::scene::{SceneDescription, analyse};
@@ -15,6 +16,14 @@ pub struct BuiltinModel {
     ranges: Ranges,
     lexicon: Lexicon,
     placement: Placement,
+    reader: Reader,
+}
+
+/// Who reads the request: the lexicon alone (with why, when the learned stage
+/// could not be loaded), or the lexicon and the learned stage together.
+enum Reader {
+    Lexicon { why: Option<String> },
+    Learned(Box<Understanding>),
 }
 
 /// Smallest and largest position used inside a style interval (keeps a margin
@@ -28,6 +37,75 @@ impl BuiltinModel {
             ranges,
             lexicon,
             placement,
+            reader: Reader::Lexicon { why: None },
+        }
+    }
+
+    /// The learned understanding stage reads with the lexicon.
+    pub fn with_understanding(mut self, u: Understanding) -> BuiltinModel {
+        self.reader = Reader::Learned(Box::new(u));
+        self
+    }
+
+    /// The lexicon reads alone, and says why when asked.
+    pub fn lexicon_only(mut self, why: String) -> BuiltinModel {
+        self.reader = Reader::Lexicon { why: Some(why) };
+        self
+    }
+
+    /// One line for the screen, `ask` and logs: who reads the requests.
+    pub fn reader_status(&self) -> String {
+        match &self.reader {
+            Reader::Learned(u) => format!(
+                "requests are read by the lexicon and the learned reader ({})",
+                u.encoder_name()
+            ),
+            Reader::Lexicon { why: None } => "requests are read by the lexicon alone".into(),
+            Reader::Lexicon { why: Some(why) } => {
+                format!("requests are read by the lexicon alone: {why}")
+            }
+        }
+    }
+
+    pub fn understanding(&self) -> Option<&Understanding> {
+        match &self.reader {
+            Reader::Learned(u) => Some(u),
+            Reader::Lexicon { .. } => None,
+        }
+    }
+
+    /// The style and strength the request asks for, and what the reasoning
+    /// says about how that was read.
+    fn interpret(
+        &self,
+        text: &str,
+        scenario: Option<&str>,
+        reading: &Reading,
+    ) -> (Style, f64, String) {
+        let lexicon_note = || {
+            if reading.cues.is_empty() {
+                "I did not recognise a driving request, so I keep the moderate style".to_string()
+            } else {
+                format!(
+                    "I heard {} and read it as {}",
+                    cue_list(reading),
+                    reading.style
+                )
+            }
+        };
+        let Reader::Learned(u) = &self.reader else {
+            return (reading.style, reading.score, lexicon_note());
+        };
+        match u.judge(text, scenario, reading) {
+            Ok(j) => learned_reading(reading, &j),
+            Err(e) => {
+                tracing::warn!("learned reader failed, the lexicon decides: {e}");
+                (
+                    reading.style,
+                    reading.score,
+                    format!("{} (the learned reader failed: {e})", lexicon_note()),
+                )
+            }
         }
     }
 
@@ -83,6 +161,59 @@ fn style_at(i: i32) -> Style {
     }
 }
 
+fn cue_list(reading: &Reading) -> String {
+    let cues: Vec<String> = reading
+        .cues
+        .iter()
+        .take(4)
+        .map(|c| {
+            if c.negated {
+                format!("'{}' (negated)", c.cue)
+            } else {
+                format!("'{}'", c.cue)
+            }
+        })
+        .collect();
+    cues.join(", ")
+}
+
+/// The combined judgement decides the style. Where it agrees with the
+/// lexicon, the lexicon's score sets the strength (it knows "a bit" from
+/// "very"); where the learned reader decided alone, its confidence does.
+fn learned_reading(reading: &Reading, j: &Judgement) -> (Style, f64, String) {
+    let p = j.confidence;
+    if j.style == reading.style && !reading.cues.is_empty() {
+        let note = format!(
+            "I heard {} and read it as {} (the learned reader agrees, {p:.2})",
+            cue_list(reading),
+            j.style
+        );
+        return (j.style, reading.score, note);
+    }
+    let sign = match j.style {
+        Style::Aggressive => 1.0,
+        Style::Conservative => -1.0,
+        Style::Moderate => 0.0,
+    };
+    let score = sign * (0.5 + p);
+    let note = match (j.style, reading.cues.is_empty()) {
+        (Style::Moderate, true) => format!(
+            "I did not recognise a driving request, so I keep the moderate style (the learned reader agrees, {p:.2})"
+        ),
+        (_, true) => format!(
+            "no words I know ask how to drive, but it sounds {} to the learned reader ({p:.2})",
+            j.style
+        ),
+        (_, false) => format!(
+            "I heard {}, which alone reads {}, but taken as a whole it sounds {} to the learned reader ({p:.2})",
+            cue_list(reading),
+            reading.style,
+            j.style
+        ),
+    };
+    (j.style, score, note)
+}
+
 impl PolicyModel for BuiltinModel {
     fn name(&self) -> &str {
         "builtin"
@@ -96,32 +227,9 @@ impl PolicyModel for BuiltinModel {
             .collect();
         let truncated = input.instruction.chars().count() > MAX_INSTRUCTION_CHARS;
         let reading = self.lexicon.read(&text);
-        let mut notes = Vec::new();
-
-        let mut t = position(reading.style, reading.score);
-        if reading.cues.is_empty() {
-            notes.push(
-                "I did not recognise a driving request, so I keep the moderate style".to_string(),
-            );
-        } else {
-            let cues: Vec<String> = reading
-                .cues
-                .iter()
-                .take(4)
-                .map(|c| {
-                    if c.negated {
-                        format!("'{}' (negated)", c.cue)
-                    } else {
-                        format!("'{}'", c.cue)
-                    }
-                })
-                .collect();
-            notes.push(format!(
-                "I heard {} and read it as {}",
-                cues.join(", "),
-                reading.style
-            ));
-        }
+        let (read_style, read_score, read_note) = self.interpret(&text, input.scenario, &reading);
+        let mut notes = vec![read_note];
+        let mut t = position(read_style, read_score);
 
         // Scene: the frame when there is one, else the hint, else assume clear.
         let scene = match (input.frame, &input.scene_hint) {
@@ -163,7 +271,7 @@ impl PolicyModel for BuiltinModel {
                 None => {}
             }
         }
-        let mut idx = style_index(reading.style);
+        let mut idx = style_index(read_style);
         if complaints != 0 {
             t += complaints as f64 * hist.per_complaint;
             notes.push(format!(
@@ -301,6 +409,40 @@ mod tests {
         let kp = frac(&plain, Param::Kp, Style::Aggressive, "none");
         let kd = frac(&plain, Param::Kd, Style::Aggressive, "none");
         assert!((kp - kd).abs() < 1e-9, "{kp} vs {kd}");
+    }
+
+    /// The learned reader decides the style; where it agrees with the lexicon
+    /// the lexicon's score keeps the strength, where it overrules, its
+    /// confidence sets it, and the reasoning says which happened.
+    #[test]
+    fn the_learned_judgement_decides_and_says_so() {
+        let lex = Lexicon::shipped().unwrap();
+        let judgement = |style: Style, p: f64| Judgement {
+            encoder: [0.0; 3],
+            combined: [0.0; 3],
+            style,
+            confidence: p,
+        };
+        let r = lex.read("take it easy");
+        assert_eq!(r.style, Style::Conservative);
+        let (style, score, note) = learned_reading(&r, &judgement(Style::Conservative, 0.9));
+        assert_eq!((style, score), (Style::Conservative, r.score));
+        assert!(
+            note.contains("'take it easy'") && note.contains("agrees"),
+            "{note}"
+        );
+        let (style, score, note) = learned_reading(&r, &judgement(Style::Moderate, 0.7));
+        assert_eq!((style, score), (Style::Moderate, 0.0));
+        assert!(note.contains("sounds moderate"), "{note}");
+        let quiet = lex.read("zorp blarg wibble");
+        assert!(quiet.cues.is_empty());
+        let (style, score, note) = learned_reading(&quiet, &judgement(Style::Conservative, 0.8));
+        assert_eq!(style, Style::Conservative);
+        assert!((score + 1.3).abs() < 1e-12);
+        assert!(
+            note.contains("sounds conservative") && note.contains("0.80"),
+            "{note}"
+        );
     }
 
     #[test]

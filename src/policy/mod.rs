@@ -10,6 +10,7 @@ mod model;
 mod placement;
 mod prompt;
 mod ranges;
+pub mod understanding;
 
 pub use builtin::BuiltinModel;
 pub use envelope::{Clamp, ClampReason, Envelope, EnvelopeOutcome};
@@ -21,3 +22,4 @@ pub use model::{
 pub use placement::Placement;
 pub use prompt::system_message;
 pub use ranges::{Direction, Interval, ParamRange, Ranges, Style};
+pub use understanding::{SentenceEncoder, Understanding, UnderstandingError};

@@ -20,8 +20,8 @@ use crate::can::transport::{CanTransport, LinkSpec, in_process_pair, open};
 use crate::eval::DriveContext;
 use crate::memory::{Embedder, MemoryEntry, MemoryStore, Outcome, Presets, Profile, Retrieved};
 use crate::policy::{
-    ActionMatrix, BuiltinModel, Param, PolicyDecision, PolicyInput, PolicyModel, Ranges, Style,
-    decide, system_message,
+    ActionMatrix, Param, PolicyDecision, PolicyInput, PolicyModel, Ranges, Style, decide,
+    system_message,
 };
 use crate::scene::SceneDescription;
 use crate::sim::{Scenario, Weather};
@@ -321,9 +321,15 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
             None
         }
     };
-    let mut model: Arc<dyn PolicyModel> =
-        Arc::new(BuiltinModel::shipped().map_err(|e| TuiError::Asset(e.to_string()))?);
-    s.model = "builtin".into();
+    let builtin = crate::onboard::builtin_model().map_err(|e| TuiError::Asset(e.to_string()))?;
+    // Says on screen whether the learned reader is on, and why not.
+    s.model = if builtin.understanding().is_some() {
+        "builtin + learned reader".into()
+    } else {
+        "builtin (lexicon alone)".into()
+    };
+    s.status = builtin.reader_status();
+    let mut model: Arc<dyn PolicyModel> = Arc::new(builtin);
 
     let (tx, mut rx) = mpsc::unbounded_channel::<Event2>();
     // Terminal input on its own thread (crossterm's read blocks).

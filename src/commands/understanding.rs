@@ -1,0 +1,408 @@
+//! `drivetune train understanding` (the learned reader's head, from the
+//! training corpus) and `drivetune eval understanding` (the lexicon alone, the
+//! encoder alone and the combination on any instruction sets, the k-fold
+//! figure of the shipped head, and real passengers' commands from Talk2Car).
+
+use std::io::{IsTerminal, Write as _};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use drivetune::eval::{Instruction, read_instructions};
+use drivetune::memory::MiniLmEmbedder;
+use drivetune::policy::language::Lexicon;
+use drivetune::policy::understanding::{
+    Example, HeadFile, TrainConfig, TrainInputs, hit_by_level, read_all, train,
+};
+use drivetune::policy::{Style, Understanding};
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// JSONL corpus files, trained on together (default: those assets/policy/understanding.toml names).
+    #[arg(long, value_name = "FILE", value_delimiter = ',')]
+    corpus: Vec<PathBuf>,
+    /// Where the head goes.
+    #[arg(
+        long,
+        value_name = "FILE",
+        default_value = "assets/policy/understanding_head.json"
+    )]
+    out: PathBuf,
+    /// The sentence encoder (default: $DRIVETUNE_MODELS or models/all-MiniLM-L6-v2.gguf).
+    #[arg(long, value_name = "FILE")]
+    encoder: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Instruction sets (JSONL); repeat or comma-separate.
+    #[arg(long, value_delimiter = ',', default_values = ["assets/instructions/dev.jsonl", "assets/instructions/sealed.jsonl"])]
+    instructions: Vec<PathBuf>,
+    /// Talk2Car's commands file (`{"commands":[{"command":...}]}`): the share read as a style.
+    #[arg(long, value_name = "FILE")]
+    talk2car: Option<PathBuf>,
+    /// The head to evaluate (default: the shipped one).
+    #[arg(long, value_name = "FILE")]
+    head: Option<PathBuf>,
+    #[arg(long, value_name = "FILE")]
+    encoder: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+/// For `--help`: whether the learned reader will be on (its files are looked
+/// at, not loaded).
+pub fn help_line() -> String {
+    let path = MiniLmEmbedder::default_path();
+    match HeadFile::shipped() {
+        Err(e) => format!("Learned reader: off ({e}); requests are read by the lexicon alone."),
+        Ok(_) if !path.is_file() => format!(
+            "Learned reader: off, {} is missing (`python3 scripts/fetch_models.py minilm` fetches it); requests are read by the lexicon alone.",
+            path.display()
+        ),
+        Ok(_) => format!("Learned reader: on ({}, with the lexicon).", path.display()),
+    }
+}
+
+fn sha256_of(path: &Path) -> Result<String> {
+    let mut f = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut h = Sha256::new();
+    std::io::copy(&mut f, &mut h).with_context(|| format!("reading {}", path.display()))?;
+    Ok(format!("{:x}", h.finalize()))
+}
+
+fn examples(set: &[Instruction], source: usize) -> Vec<Example> {
+    set.iter()
+        .map(|i| Example {
+            text: i.text.clone(),
+            scenario: Some(i.scenario.clone()),
+            style: i.style,
+            level: i.level,
+            group: i.group,
+            source,
+        })
+        .collect()
+}
+
+fn open_encoder(path: Option<PathBuf>) -> Result<MiniLmEmbedder> {
+    let path = path.unwrap_or_else(MiniLmEmbedder::default_path);
+    MiniLmEmbedder::open(&path).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+pub fn train_understanding(args: TrainArgs) -> Result<()> {
+    let mut config = TrainConfig::shipped()?;
+    if !args.corpus.is_empty() {
+        config.corpus = args
+            .corpus
+            .iter()
+            .map(|c| c.display().to_string())
+            .collect();
+    }
+    let mut corpus = Vec::new();
+    let mut corpus_sha256 = Vec::new();
+    for (k, file) in config.corpus.iter().enumerate() {
+        let path = PathBuf::from(file);
+        corpus.extend(examples(&read_instructions(&path)?, k));
+        corpus_sha256.push(sha256_of(&path)?);
+    }
+    let encoder_path = args
+        .encoder
+        .clone()
+        .unwrap_or_else(MiniLmEmbedder::default_path);
+    let encoder = open_encoder(Some(encoder_path.clone()))?;
+    let lexicon = Lexicon::shipped()?;
+    let inputs = TrainInputs {
+        encoder: &encoder,
+        encoder_sha256: sha256_of(&encoder_path)?,
+        lexicon: &lexicon,
+        corpus_sha256,
+        config: &config,
+    };
+    let started = Instant::now();
+    let tty = std::io::stderr().is_terminal();
+    let head = train(&inputs, &corpus, |done, all| {
+        if tty && (done % 50 == 0 || done == all) {
+            eprint!("\rembedding the corpus: {done}/{all}");
+            let _ = std::io::stderr().flush();
+        }
+    })?;
+    if tty {
+        eprintln!();
+    }
+    let text = serde_json::to_string_pretty(&head)? + "\n";
+    std::fs::write(&args.out, text).with_context(|| format!("writing {}", args.out.display()))?;
+    let cv = &head.cross_validation;
+    println!(
+        "{}: head trained on {} lines of {} in {:.1} s (encoder sha256 {})",
+        args.out.display(),
+        head.provenance.lines,
+        config.corpus.join(" + "),
+        started.elapsed().as_secs_f64(),
+        &head.provenance.encoder_sha256[..12],
+    );
+    println!(
+        "{}-fold style hit, level 1 / 2 / 3 / all: lexicon {}, encoder {}, combined {}",
+        config.folds,
+        fmt4(&cv.lexicon),
+        fmt4(&cv.encoder),
+        fmt4(&cv.combined)
+    );
+    for f in &head.cross_validation_by_file {
+        println!(
+            "  {} ({} lines): lexicon {}, encoder {}, combined {}",
+            f.file,
+            f.lines,
+            fmt4(&f.figures.lexicon),
+            fmt4(&f.figures.encoder),
+            fmt4(&f.figures.combined)
+        );
+    }
+    Ok(())
+}
+
+fn fmt4(v: &[f64; 4]) -> String {
+    format!("{:.1} / {:.1} / {:.1} / {:.1}", v[0], v[1], v[2], v[3])
+}
+
+#[derive(Serialize)]
+struct SetFigures {
+    set: String,
+    n: usize,
+    /// Style hit in %, level 1, 2, 3, all.
+    lexicon: [f64; 4],
+    encoder: [f64; 4],
+    combined: [f64; 4],
+    /// The combination's misses: text, expected, read.
+    misses: Vec<(String, Style, Style)>,
+}
+
+/// Words that ask how to drive (speed, care, distance, urgency). A Talk2Car
+/// command with none of them is counted as navigation, which must read
+/// moderate. A measuring rule only, written from the meaning of the words
+/// and kept apart from both readers; it counts some navigation with
+/// "quick" or "safe" as a request, so the navigation figure is a lower bound
+/// on what it measures, not an upper one.
+const MANNER_WORDS: [&str; 36] = [
+    "slow",
+    "slowly",
+    "slower",
+    "fast",
+    "faster",
+    "quick",
+    "quickly",
+    "speed",
+    "hurry",
+    "rush",
+    "careful",
+    "carefully",
+    "caution",
+    "cautious",
+    "gentle",
+    "gently",
+    "easy",
+    "accelerate",
+    "brake",
+    "late",
+    "creep",
+    "crawl",
+    "safe",
+    "safely",
+    "distance",
+    "closer",
+    "catch",
+    "asap",
+    "immediately",
+    "gas",
+    "floor",
+    "sick",
+    "hurt",
+    "emergency",
+    "pregnant",
+    "slowdown",
+];
+
+fn asks_how_to_drive(text: &str) -> bool {
+    drivetune::policy::language::tokenize(text)
+        .iter()
+        .any(|w| MANNER_WORDS.contains(&w.as_str()))
+}
+
+#[derive(Serialize)]
+struct Talk2CarFigures {
+    commands: usize,
+    /// Share of commands read as a style other than moderate, %.
+    lexicon: f64,
+    encoder: f64,
+    combined: f64,
+    /// Commands without a word that asks how to drive (navigation).
+    navigation: usize,
+    /// Share of those read as a style, %.
+    navigation_lexicon: f64,
+    navigation_encoder: f64,
+    navigation_combined: f64,
+    /// Commands the combination reads as a style (text, style).
+    read_as_style: Vec<(String, Style)>,
+}
+
+#[derive(Serialize)]
+struct Report {
+    encoder: String,
+    head_corpus_sha256: Vec<String>,
+    cross_validation: drivetune::policy::understanding::FoldFigures,
+    cross_validation_by_file: Vec<drivetune::policy::understanding::FileFigures>,
+    sets: Vec<SetFigures>,
+    talk2car: Option<Talk2CarFigures>,
+}
+
+pub fn eval_understanding(args: EvalArgs) -> Result<()> {
+    let head = match &args.head {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            HeadFile::parse((&p.display().to_string(), &text))?
+        }
+        None => HeadFile::shipped()?,
+    };
+    let encoder = open_encoder(args.encoder.clone())?;
+    let u = Understanding::new(std::sync::Arc::new(encoder), head)?;
+    let lexicon = Lexicon::shipped()?;
+    let mut sets = Vec::new();
+    for path in &args.instructions {
+        let ex = examples(&read_instructions(path)?, 0);
+        let r = read_all(&u, &lexicon, &ex)?;
+        let (lex, enc, comb) = (r.lexicon, r.encoder, r.combined);
+        let misses = ex
+            .iter()
+            .zip(&comb)
+            .filter(|(e, s)| e.style != **s)
+            .map(|(e, s)| (e.text.clone(), e.style, *s))
+            .collect();
+        sets.push(SetFigures {
+            set: path.display().to_string(),
+            n: ex.len(),
+            lexicon: hit_by_level(&ex, &lex),
+            encoder: hit_by_level(&ex, &enc),
+            combined: hit_by_level(&ex, &comb),
+            misses,
+        });
+    }
+    let talk2car = match &args.talk2car {
+        Some(p) => Some(talk2car(&u, &lexicon, p)?),
+        None => None,
+    };
+    let report = Report {
+        encoder: u.encoder_name().to_string(),
+        head_corpus_sha256: u.head_file().provenance.corpus_sha256.clone(),
+        cross_validation: u.head_file().cross_validation.clone(),
+        cross_validation_by_file: u.head_file().cross_validation_by_file.clone(),
+        sets,
+        talk2car,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    let cv = &report.cross_validation;
+    println!(
+        "style hit %, level 1 / 2 / 3 / all   (encoder: {})",
+        report.encoder
+    );
+    println!(
+        "{:<44} {:>5}  {:<26} {:<26} {:<26}",
+        "set", "n", "lexicon", "encoder", "combined"
+    );
+    println!(
+        "{:<44} {:>5}  {:<26} {:<26} {:<26}",
+        format!(
+            "{}-fold cross-validation (corpus)",
+            u.head_file().provenance.config.folds
+        ),
+        u.head_file().provenance.lines,
+        fmt4(&cv.lexicon),
+        fmt4(&cv.encoder),
+        fmt4(&cv.combined)
+    );
+    for f in &report.cross_validation_by_file {
+        println!(
+            "{:<44} {:>5}  {:<26} {:<26} {:<26}",
+            format!("  of which {} (out-of-fold)", f.file),
+            f.lines,
+            fmt4(&f.figures.lexicon),
+            fmt4(&f.figures.encoder),
+            fmt4(&f.figures.combined)
+        );
+    }
+    for s in &report.sets {
+        println!(
+            "{:<44} {:>5}  {:<26} {:<26} {:<26}",
+            s.set,
+            s.n,
+            fmt4(&s.lexicon),
+            fmt4(&s.encoder),
+            fmt4(&s.combined)
+        );
+    }
+    if let Some(t) = &report.talk2car {
+        println!(
+            "Talk2Car commands read as a style: lexicon {:.1} %, encoder {:.1} %, combined {:.1} % (of {})",
+            t.lexicon, t.encoder, t.combined, t.commands
+        );
+        println!(
+            "  navigation only (no word that asks how to drive): lexicon {:.1} %, encoder {:.1} %, combined {:.1} % (of {})",
+            t.navigation_lexicon, t.navigation_encoder, t.navigation_combined, t.navigation
+        );
+    }
+    Ok(())
+}
+
+fn talk2car(u: &Understanding, lexicon: &Lexicon, path: &Path) -> Result<Talk2CarFigures> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let Some(commands) = v.get("commands").and_then(|c| c.as_array()) else {
+        bail!("{}: no \"commands\" array", path.display());
+    };
+    let ex: Vec<Example> = commands
+        .iter()
+        .filter_map(|c| c.get("command").and_then(|t| t.as_str()))
+        .filter(|t| !t.trim().is_empty())
+        .map(|t| Example {
+            text: t.trim().to_string(),
+            scenario: None,
+            style: Style::Moderate,
+            level: 3,
+            group: None,
+            source: 0,
+        })
+        .collect();
+    let r = read_all(u, lexicon, &ex)?;
+    let (lex, enc, comb) = (r.lexicon, r.encoder, r.combined);
+    let share = |v: &[Style]| {
+        100.0 * v.iter().filter(|s| **s != Style::Moderate).count() as f64 / v.len().max(1) as f64
+    };
+    let nav: Vec<usize> = (0..ex.len())
+        .filter(|&i| !asks_how_to_drive(&ex[i].text))
+        .collect();
+    let nav_share = |v: &[Style]| share(&nav.iter().map(|&i| v[i]).collect::<Vec<_>>());
+    Ok(Talk2CarFigures {
+        commands: ex.len(),
+        lexicon: share(&lex),
+        encoder: share(&enc),
+        combined: share(&comb),
+        navigation: nav.len(),
+        navigation_lexicon: nav_share(&lex),
+        navigation_encoder: nav_share(&enc),
+        navigation_combined: nav_share(&comb),
+        read_as_style: ex
+            .iter()
+            .zip(&comb)
+            .filter(|(e, s)| **s != Style::Moderate && !asks_how_to_drive(&e.text))
+            .map(|(e, s)| (e.text.clone(), *s))
+            .collect(),
+    })
+}

@@ -1,0 +1,727 @@
+//! The learned understanding stage: the request through a frozen sentence
+//! encoder (all-MiniLM-L6-v2) and a softmax head trained by the project on
+//! `assets/instructions/train.jsonl`, combined with the lexicon's reading by a
+//! second small softmax regression (the combiner).
+//!
+//! Why two readers: the lexicon knows the sign of explicit manner words,
+//! negation, complaints and two-sided requests; the encoder knows phrasing and
+//! situations nobody listed, but places "corner hard" next to "don't corner so
+//! hard". The combiner learns from out-of-fold head answers (lines the head
+//! was not trained on) when to believe which, so its probabilities are
+//! calibrated on new phrasing, not on the head's memory of its corpus.
+//!
+//! The head ships as `assets/policy/understanding_head.json` with the corpus's
+//! and the encoder's sha256 and a probe embedding; `drivetune train
+//! understanding` rebuilds it deterministically (zero start, full-batch Adam).
+
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::Style;
+use super::language::{Lexicon, Reading};
+use crate::assets::{self, AssetError};
+
+/// The three styles in the order of every probability vector here.
+pub const STYLES: [Style; 3] = Style::ALL;
+
+fn class_of(style: Style) -> usize {
+    match style {
+        Style::Conservative => 0,
+        Style::Moderate => 1,
+        Style::Aggressive => 2,
+    }
+}
+
+const SCENARIOS: [&str; 3] = ["acceleration", "lane_change", "left_turn"];
+
+/// A sentence encoder as this stage needs it (implemented by the MiniLM
+/// embedder in `memory`, and by test encoders).
+pub trait SentenceEncoder: Send + Sync {
+    fn name(&self) -> &str;
+    fn dim(&self) -> usize;
+    /// An L2-normalised embedding of `dim()` values.
+    fn encode(&self, text: &str) -> Result<Vec<f32>, String>;
+}
+
+#[derive(Debug, Error)]
+pub enum UnderstandingError {
+    #[error("sentence encoder: {0}")]
+    Encoder(String),
+    #[error(
+        "the sentence encoder does not match the understanding head ({why}); retrain with `drivetune train understanding` or fetch the encoder the head names"
+    )]
+    Mismatch { why: String },
+    #[error("understanding head {path}: {why}")]
+    Head { path: String, why: String },
+    #[error("training: {0}")]
+    Training(String),
+    #[error(transparent)]
+    Asset(#[from] AssetError),
+}
+
+/// Training settings, `assets/policy/understanding.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The corpus files, trained on together.
+    pub corpus: Vec<String>,
+    pub folds: usize,
+    pub l2: f64,
+    pub epochs: usize,
+    pub learning_rate: f64,
+    pub scenario_features: bool,
+    pub combiner_l2: f64,
+    pub combiner_epochs: usize,
+    pub probe_text: String,
+    pub probe_min_cosine: f64,
+    /// Below this combined probability a style the lexicon heard no word for
+    /// is not taken: the request stays moderate.
+    pub unsure_below: f64,
+}
+
+impl TrainConfig {
+    pub fn shipped() -> Result<TrainConfig, AssetError> {
+        let cfg: TrainConfig = assets::parse_toml(assets::UNDERSTANDING)?;
+        let bad = |m: &str| AssetError::Invalid {
+            path: assets::UNDERSTANDING.0.into(),
+            message: m.into(),
+        };
+        if cfg.folds < 2 {
+            return Err(bad("folds must be at least 2"));
+        }
+        if !(cfg.l2 >= 0.0 && cfg.combiner_l2 >= 0.0 && cfg.learning_rate > 0.0) {
+            return Err(bad("l2 must be >= 0 and learning_rate > 0"));
+        }
+        if !(cfg.probe_min_cosine > 0.0 && cfg.probe_min_cosine <= 1.0) {
+            return Err(bad("probe_min_cosine must be in (0, 1]"));
+        }
+        Ok(cfg)
+    }
+}
+
+/// A softmax regression over three classes: `weights` holds three rows of
+/// `inputs + 1` values (the bias last).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Linear {
+    pub inputs: usize,
+    pub weights: Vec<f64>,
+}
+
+impl Linear {
+    fn zeros(inputs: usize) -> Linear {
+        Linear {
+            inputs,
+            weights: vec![0.0; 3 * (inputs + 1)],
+        }
+    }
+
+    fn valid(&self) -> bool {
+        self.weights.len() == 3 * (self.inputs + 1) && self.weights.iter().all(|w| w.is_finite())
+    }
+
+    pub fn probabilities(&self, x: &[f64]) -> [f64; 3] {
+        let w = self.inputs + 1;
+        let mut z = [0.0; 3];
+        for (k, zk) in z.iter_mut().enumerate() {
+            let row = &self.weights[k * w..(k + 1) * w];
+            *zk = row[self.inputs] + row.iter().zip(x).map(|(a, b)| a * b).sum::<f64>();
+        }
+        softmax(z)
+    }
+}
+
+fn softmax(z: [f64; 3]) -> [f64; 3] {
+    let m = z.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let e = z.map(|v| (v - m).exp());
+    let s: f64 = e.iter().sum();
+    e.map(|v| v / s)
+}
+
+/// Fits a softmax regression by full-batch Adam from zero weights: the same
+/// data in the same order gives the same weights.
+pub fn fit(xs: &[Vec<f64>], ys: &[usize], l2: f64, epochs: usize, lr: f64) -> Linear {
+    let inputs = xs.first().map_or(0, Vec::len);
+    let mut model = Linear::zeros(inputs);
+    if xs.is_empty() {
+        return model;
+    }
+    let w = inputs + 1;
+    let n = xs.len() as f64;
+    let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
+    let mut m = vec![0.0; model.weights.len()];
+    let mut v = vec![0.0; model.weights.len()];
+    let mut grad = vec![0.0; model.weights.len()];
+    for step in 1..=epochs {
+        grad.iter_mut().for_each(|g| *g = 0.0);
+        for (x, &y) in xs.iter().zip(ys) {
+            let p = model.probabilities(x);
+            for k in 0..3 {
+                let d = p[k] - if k == y { 1.0 } else { 0.0 };
+                let row = &mut grad[k * w..(k + 1) * w];
+                for (g, xi) in row.iter_mut().zip(x) {
+                    *g += d * xi;
+                }
+                row[inputs] += d;
+            }
+        }
+        for (i, g) in grad.iter_mut().enumerate() {
+            *g /= n;
+            if i % w != inputs {
+                *g += l2 * model.weights[i];
+            }
+        }
+        let (c1, c2) = (1.0 - b1.powi(step as i32), 1.0 - b2.powi(step as i32));
+        for i in 0..model.weights.len() {
+            m[i] = b1 * m[i] + (1.0 - b1) * grad[i];
+            v[i] = b2 * v[i] + (1.0 - b2) * grad[i] * grad[i];
+            model.weights[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+        }
+    }
+    model
+}
+
+/// The head's input: the embedding scaled to unit variance per value (an
+/// L2-normalised vector has values of about 1/sqrt(dim)), then the scenario
+/// one-hot when the config asks for it.
+fn head_input(embedding: &[f32], scenario: Option<&str>, with_scenario: bool) -> Vec<f64> {
+    let scale = (embedding.len().max(1) as f64).sqrt();
+    let mut x: Vec<f64> = embedding.iter().map(|v| f64::from(*v) * scale).collect();
+    if with_scenario {
+        x.extend(SCENARIOS.map(|s| if scenario == Some(s) { 1.0 } else { 0.0 }));
+    }
+    x
+}
+
+/// What the combiner sees of the lexicon's reading.
+fn lexicon_features(r: &Reading) -> [f64; 9] {
+    let firmer: f64 = r.cues.iter().map(|h| h.weight.max(0.0)).sum();
+    let gentler: f64 = r.cues.iter().map(|h| (-h.weight).max(0.0)).sum();
+    let is = |s: Style| if r.style == s { 1.0 } else { 0.0 };
+    [
+        firmer.tanh(),
+        gentler.tanh(),
+        r.score.tanh(),
+        is(Style::Conservative),
+        is(Style::Moderate),
+        is(Style::Aggressive),
+        if r.ordinary > 0.0 { 1.0 } else { 0.0 },
+        if r.cues.iter().any(|h| h.negated) {
+            1.0
+        } else {
+            0.0
+        },
+        if r.cues.is_empty() { 1.0 } else { 0.0 },
+    ]
+}
+
+fn combiner_input(head: [f64; 3], r: &Reading) -> Vec<f64> {
+    let mut x: Vec<f64> = head.iter().map(|p| p.max(1e-6).ln()).collect();
+    x.extend(lexicon_features(r));
+    x
+}
+
+/// Where the head came from: enough to rebuild it and to refuse an encoder it
+/// was not trained on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    pub corpus: Vec<String>,
+    /// One per corpus file, in order.
+    pub corpus_sha256: Vec<String>,
+    pub lines: usize,
+    pub encoder: String,
+    pub encoder_sha256: String,
+    pub dim: usize,
+    /// The probe sentence's embedding (its first values).
+    pub probe: Vec<f32>,
+    pub config: TrainConfig,
+}
+
+/// The k-fold figures of a training run, style hit in % by directness level
+/// (1, 2, 3) and overall, for each reader.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FoldFigures {
+    pub lexicon: [f64; 4],
+    pub encoder: [f64; 4],
+    pub combined: [f64; 4],
+}
+
+/// The k-fold figures of the lines of one corpus file (each line answered by
+/// a head and a combiner that never saw it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FileFigures {
+    pub file: String,
+    pub lines: usize,
+    pub figures: FoldFigures,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeadFile {
+    pub format: u32,
+    pub provenance: Provenance,
+    pub cross_validation: FoldFigures,
+    pub cross_validation_by_file: Vec<FileFigures>,
+    pub head: Linear,
+    pub combiner: Linear,
+}
+
+const FORMAT: u32 = 1;
+const PROBE_VALUES: usize = 16;
+
+impl HeadFile {
+    pub fn shipped() -> Result<HeadFile, UnderstandingError> {
+        HeadFile::parse(assets::UNDERSTANDING_HEAD)
+    }
+
+    pub fn parse((path, text): (&str, &str)) -> Result<HeadFile, UnderstandingError> {
+        let bad = |why: String| UnderstandingError::Head {
+            path: path.to_string(),
+            why,
+        };
+        let h: HeadFile = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+        if h.format != FORMAT {
+            return Err(bad(format!(
+                "format {} (this build reads {FORMAT})",
+                h.format
+            )));
+        }
+        let head_inputs = h.provenance.dim
+            + if h.provenance.config.scenario_features {
+                3
+            } else {
+                0
+            };
+        if h.head.inputs != head_inputs || !h.head.valid() || !h.combiner.valid() {
+            return Err(bad("weights do not fit the recorded encoder width".into()));
+        }
+        if h.combiner.inputs != 3 + 9 {
+            return Err(bad("the combiner has the wrong number of inputs".into()));
+        }
+        Ok(h)
+    }
+}
+
+/// One labelled line of a corpus.
+#[derive(Debug, Clone)]
+pub struct Example {
+    pub text: String,
+    pub scenario: Option<String>,
+    pub style: Style,
+    pub level: u8,
+    /// Variants of one written phrase share a group (and a fold).
+    pub group: Option<u32>,
+    /// Which corpus file the line came from (its index in the config's list).
+    pub source: usize,
+}
+
+/// What the stage made of one request.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Judgement {
+    /// The head alone, [conservative, moderate, aggressive].
+    pub encoder: [f64; 3],
+    /// Head and lexicon combined.
+    pub combined: [f64; 3],
+    pub style: Style,
+    /// The combined probability of `style`.
+    pub confidence: f64,
+}
+
+pub struct Understanding {
+    encoder: Arc<dyn SentenceEncoder>,
+    file: HeadFile,
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let dot: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| f64::from(*x) * f64::from(*y))
+        .sum();
+    let na: f64 = a.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    let nb: f64 = b.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    if na == 0.0 || nb == 0.0 {
+        0.0
+    } else {
+        dot / (na * nb)
+    }
+}
+
+fn argmax(p: &[f64; 3]) -> usize {
+    let mut best = 0;
+    for k in 1..3 {
+        if p[k] > p[best] {
+            best = k;
+        }
+    }
+    best
+}
+
+impl Understanding {
+    /// Pairs an encoder with a head, refusing an encoder of another name or
+    /// width, or one that does not reproduce the head's probe embedding.
+    pub fn new(
+        encoder: Arc<dyn SentenceEncoder>,
+        file: HeadFile,
+    ) -> Result<Understanding, UnderstandingError> {
+        let p = &file.provenance;
+        if encoder.name() != p.encoder || encoder.dim() != p.dim {
+            return Err(UnderstandingError::Mismatch {
+                why: format!(
+                    "the head was trained on {} ({} values), the encoder is {} ({} values)",
+                    p.encoder,
+                    p.dim,
+                    encoder.name(),
+                    encoder.dim()
+                ),
+            });
+        }
+        let probe = encoder
+            .encode(&p.config.probe_text)
+            .map_err(UnderstandingError::Encoder)?;
+        let n = p.probe.len().min(probe.len());
+        let c = cosine(&probe[..n], &p.probe[..n]);
+        if c < p.config.probe_min_cosine {
+            return Err(UnderstandingError::Mismatch {
+                why: format!(
+                    "its embedding of the probe sentence differs from the recorded one (cosine {c:.4} < {})",
+                    p.config.probe_min_cosine
+                ),
+            });
+        }
+        Ok(Understanding { encoder, file })
+    }
+
+    pub fn encoder_name(&self) -> &str {
+        self.encoder.name()
+    }
+
+    pub fn head_file(&self) -> &HeadFile {
+        &self.file
+    }
+
+    pub fn judge(
+        &self,
+        text: &str,
+        scenario: Option<&str>,
+        reading: &Reading,
+    ) -> Result<Judgement, UnderstandingError> {
+        let e = self
+            .encoder
+            .encode(text)
+            .map_err(UnderstandingError::Encoder)?;
+        if e.len() != self.file.provenance.dim {
+            return Err(UnderstandingError::Encoder(format!(
+                "{} values where the head expects {}",
+                e.len(),
+                self.file.provenance.dim
+            )));
+        }
+        Ok(judge_with(&self.file, &e, scenario, reading))
+    }
+}
+
+/// The combined style, except that a direction no known word asked for and
+/// the combination is unsure of stays moderate (the sensible default).
+fn style_of(combined: &[f64; 3], r: &Reading, unsure_below: f64) -> usize {
+    let k = argmax(combined);
+    if k != 1 && r.cues.is_empty() && combined[k] < unsure_below {
+        1
+    } else {
+        k
+    }
+}
+
+fn judge_with(
+    file: &HeadFile,
+    embedding: &[f32],
+    scenario: Option<&str>,
+    r: &Reading,
+) -> Judgement {
+    let cfg = &file.provenance.config;
+    let x = head_input(embedding, scenario, cfg.scenario_features);
+    let encoder = file.head.probabilities(&x);
+    let combined = file.combiner.probabilities(&combiner_input(encoder, r));
+    let k = style_of(&combined, r, cfg.unsure_below);
+    Judgement {
+        encoder,
+        combined,
+        style: STYLES[k],
+        confidence: combined[k],
+    }
+}
+
+/// Lines by fold: by the line's group (a phrase and its variants together),
+/// else by position (the corpus file is already shuffled by its generator).
+fn fold_of(e: &Example, i: usize, folds: usize) -> usize {
+    e.group.map_or(i, |g| g as usize + e.source) % folds
+}
+
+/// Style hit in % by level 1, 2, 3 and overall.
+pub fn hit_by_level(examples: &[Example], predicted: &[Style]) -> [f64; 4] {
+    let mut n = [0usize; 4];
+    let mut hit = [0usize; 4];
+    for (e, p) in examples.iter().zip(predicted) {
+        let l = usize::from(e.level.clamp(1, 3)) - 1;
+        for i in [l, 3] {
+            n[i] += 1;
+            if *p == e.style {
+                hit[i] += 1;
+            }
+        }
+    }
+    std::array::from_fn(|i| {
+        if n[i] == 0 {
+            0.0
+        } else {
+            100.0 * hit[i] as f64 / n[i] as f64
+        }
+    })
+}
+
+/// Everything a training run needs besides the corpus.
+pub struct TrainInputs<'a> {
+    pub encoder: &'a dyn SentenceEncoder,
+    pub encoder_sha256: String,
+    pub lexicon: &'a Lexicon,
+    /// One per file of `config.corpus`.
+    pub corpus_sha256: Vec<String>,
+    pub config: &'a TrainConfig,
+}
+
+/// Embeds every line (the slow part), then trains the head and the combiner.
+pub fn train(
+    inputs: &TrainInputs<'_>,
+    corpus: &[Example],
+    mut progress: impl FnMut(usize, usize),
+) -> Result<HeadFile, UnderstandingError> {
+    if corpus.len() < 3 * inputs.config.folds {
+        return Err(UnderstandingError::Training(format!(
+            "{} lines are too few for {} folds",
+            corpus.len(),
+            inputs.config.folds
+        )));
+    }
+    let mut embeddings = Vec::with_capacity(corpus.len());
+    for (i, e) in corpus.iter().enumerate() {
+        embeddings.push(
+            inputs
+                .encoder
+                .encode(&e.text)
+                .map_err(UnderstandingError::Encoder)?,
+        );
+        progress(i + 1, corpus.len());
+    }
+    train_on_embeddings(inputs, corpus, &embeddings)
+}
+
+/// The training proper, from embeddings already computed.
+pub fn train_on_embeddings(
+    inputs: &TrainInputs<'_>,
+    corpus: &[Example],
+    embeddings: &[Vec<f32>],
+) -> Result<HeadFile, UnderstandingError> {
+    let cfg = inputs.config;
+    let dim = inputs.encoder.dim();
+    if embeddings.iter().any(|e| e.len() != dim) {
+        return Err(UnderstandingError::Encoder(format!(
+            "an embedding does not have {dim} values"
+        )));
+    }
+    let xs: Vec<Vec<f64>> = corpus
+        .iter()
+        .zip(embeddings)
+        .map(|(c, e)| head_input(e, c.scenario.as_deref(), cfg.scenario_features))
+        .collect();
+    let ys: Vec<usize> = corpus.iter().map(|c| class_of(c.style)).collect();
+    let readings: Vec<Reading> = corpus
+        .iter()
+        .map(|c| inputs.lexicon.read(&c.text))
+        .collect();
+
+    // Out-of-fold head probabilities: each fold answered by a head that never saw it.
+    let mut oof = vec![[0.0; 3]; corpus.len()];
+    for f in 0..cfg.folds {
+        let (tx, ty): (Vec<Vec<f64>>, Vec<usize>) = (0..corpus.len())
+            .filter(|&i| fold_of(&corpus[i], i, cfg.folds) != f)
+            .map(|i| (xs[i].clone(), ys[i]))
+            .unzip();
+        let head = fit(&tx, &ty, cfg.l2, cfg.epochs, cfg.learning_rate);
+        for i in (0..corpus.len()).filter(|&i| fold_of(&corpus[i], i, cfg.folds) == f) {
+            oof[i] = head.probabilities(&xs[i]);
+        }
+    }
+    let cx: Vec<Vec<f64>> = oof
+        .iter()
+        .zip(&readings)
+        .map(|(p, r)| combiner_input(*p, r))
+        .collect();
+
+    // The k-fold figure of the combination: a combiner trained without fold f
+    // answers fold f.
+    let mut combined_pred = vec![Style::Moderate; corpus.len()];
+    for f in 0..cfg.folds {
+        let (tx, ty): (Vec<Vec<f64>>, Vec<usize>) = (0..corpus.len())
+            .filter(|&i| fold_of(&corpus[i], i, cfg.folds) != f)
+            .map(|i| (cx[i].clone(), ys[i]))
+            .unzip();
+        let comb = fit(
+            &tx,
+            &ty,
+            cfg.combiner_l2,
+            cfg.combiner_epochs,
+            cfg.learning_rate,
+        );
+        for i in (0..corpus.len()).filter(|&i| fold_of(&corpus[i], i, cfg.folds) == f) {
+            let p = comb.probabilities(&cx[i]);
+            combined_pred[i] = STYLES[style_of(&p, &readings[i], cfg.unsure_below)];
+        }
+    }
+    let encoder_pred: Vec<Style> = oof.iter().map(|p| STYLES[argmax(p)]).collect();
+    let lexicon_pred: Vec<Style> = readings.iter().map(|r| r.style).collect();
+    let figures = |keep: &dyn Fn(&Example) -> bool| {
+        let idx: Vec<usize> = (0..corpus.len()).filter(|&i| keep(&corpus[i])).collect();
+        let ex: Vec<Example> = idx.iter().map(|&i| corpus[i].clone()).collect();
+        let pick = |v: &[Style]| idx.iter().map(|&i| v[i]).collect::<Vec<_>>();
+        FoldFigures {
+            lexicon: hit_by_level(&ex, &pick(&lexicon_pred)),
+            encoder: hit_by_level(&ex, &pick(&encoder_pred)),
+            combined: hit_by_level(&ex, &pick(&combined_pred)),
+        }
+    };
+    let cross_validation = figures(&|_| true);
+    let cross_validation_by_file = cfg
+        .corpus
+        .iter()
+        .enumerate()
+        .map(|(k, file)| FileFigures {
+            file: file.clone(),
+            lines: corpus.iter().filter(|e| e.source == k).count(),
+            figures: figures(&|e| e.source == k),
+        })
+        .collect();
+
+    let head = fit(&xs, &ys, cfg.l2, cfg.epochs, cfg.learning_rate);
+    let combiner = fit(
+        &cx,
+        &ys,
+        cfg.combiner_l2,
+        cfg.combiner_epochs,
+        cfg.learning_rate,
+    );
+    let probe = inputs
+        .encoder
+        .encode(&cfg.probe_text)
+        .map_err(UnderstandingError::Encoder)?;
+    Ok(HeadFile {
+        format: FORMAT,
+        provenance: Provenance {
+            corpus: cfg.corpus.clone(),
+            corpus_sha256: inputs.corpus_sha256.clone(),
+            lines: corpus.len(),
+            encoder: inputs.encoder.name().to_string(),
+            encoder_sha256: inputs.encoder_sha256.clone(),
+            dim,
+            probe: probe.into_iter().take(PROBE_VALUES).collect(),
+            config: cfg.clone(),
+        },
+        cross_validation,
+        cross_validation_by_file,
+        head,
+        combiner,
+    })
+}
+
+/// What each reader made of every line of a set, for the evaluation table.
+#[derive(Debug, Clone, Default)]
+pub struct Readings {
+    pub lexicon: Vec<Style>,
+    /// The encoder's head alone.
+    pub encoder: Vec<Style>,
+    pub combined: Vec<Style>,
+}
+
+pub fn read_all(
+    u: &Understanding,
+    lexicon: &Lexicon,
+    examples: &[Example],
+) -> Result<Readings, UnderstandingError> {
+    let mut out = Readings::default();
+    for e in examples {
+        let r = lexicon.read(&e.text);
+        let j = u.judge(&e.text, e.scenario.as_deref(), &r)?;
+        out.lexicon.push(r.style);
+        out.encoder.push(STYLES[argmax(&j.encoder)]);
+        out.combined.push(j.style);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three clusters, one per class: the fit separates them, from zero weights,
+    /// the same way twice.
+    #[test]
+    fn fit_separates_clusters_deterministically() {
+        let mut xs = Vec::new();
+        let mut ys = Vec::new();
+        for i in 0..60 {
+            let k = i % 3;
+            let jitter = (i as f64 * 0.37).sin() * 0.2;
+            let mut x = vec![0.0; 4];
+            x[k] = 1.0 + jitter;
+            x[3] = jitter;
+            xs.push(x);
+            ys.push(k);
+        }
+        let a = fit(&xs, &ys, 1e-3, 200, 0.05);
+        let b = fit(&xs, &ys, 1e-3, 200, 0.05);
+        assert_eq!(a, b);
+        for (x, y) in xs.iter().zip(&ys) {
+            assert_eq!(argmax(&a.probabilities(x)), *y);
+        }
+        let p = a.probabilities(&xs[0]);
+        assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn hit_by_level_counts_each_level_and_all() {
+        let ex = |style, level| Example {
+            text: String::new(),
+            scenario: None,
+            style,
+            level,
+            group: None,
+            source: 0,
+        };
+        let set = [
+            ex(Style::Aggressive, 1),
+            ex(Style::Moderate, 2),
+            ex(Style::Conservative, 3),
+            ex(Style::Conservative, 3),
+        ];
+        let got = hit_by_level(
+            &set,
+            &[
+                Style::Aggressive,
+                Style::Aggressive,
+                Style::Conservative,
+                Style::Moderate,
+            ],
+        );
+        assert_eq!(got, [100.0, 0.0, 50.0, 50.0]);
+    }
+
+    #[test]
+    fn a_damaged_head_file_is_refused_with_its_path() {
+        let err = HeadFile::parse(("x/head.json", "{\"format\": 1}")).unwrap_err();
+        assert!(err.to_string().contains("x/head.json"), "{err}");
+        let mut h = HeadFile::shipped().unwrap();
+        h.head.weights.pop();
+        let text = serde_json::to_string(&h).unwrap();
+        let err = HeadFile::parse(("y.json", &text)).unwrap_err();
+        assert!(err.to_string().contains("do not fit"), "{err}");
+    }
+}
