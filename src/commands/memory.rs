@@ -14,7 +14,7 @@ pub enum EmbedderChoice {
     /// Hashed word and character n-grams: no files needed.
     #[default]
     Builtin,
-    /// all-MiniLM-L6-v2 (GGUF, through llama.cpp); `drivetune models fetch` gets it.
+    /// all-MiniLM-L6-v2 (GGUF, through llama.cpp); `python3 scripts/fetch_models.py minilm` gets it.
     Minilm,
 }
 

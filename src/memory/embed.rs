@@ -9,7 +9,7 @@ use crate::assets::{self, AssetError};
 #[derive(Debug, Error)]
 pub enum EmbedError {
     #[error(
-        "embedding model file {path} is missing (run `drivetune models fetch` to download and convert it)"
+        "embedding model file {path} is missing; `python3 scripts/fetch_models.py minilm` (or scripts/setup.sh) downloads and converts it"
     )]
     MissingModel { path: String },
     #[error("embedding model {path}: {why}")]
