@@ -13,7 +13,14 @@ use crate::policy::{BuiltinModel, Understanding, UnderstandingError};
 
 /// The learned understanding stage: the shipped head on the encoder at `path`.
 pub fn open_understanding(path: &Path) -> Result<Understanding, UnderstandingError> {
-    let head = HeadFile::shipped()?;
+    open_understanding_with(path, HeadFile::shipped()?)
+}
+
+/// `head` on the MiniLM encoder at `path` (refused when they do not match).
+pub fn open_understanding_with(
+    path: &Path,
+    head: HeadFile,
+) -> Result<Understanding, UnderstandingError> {
     let encoder =
         MiniLmEmbedder::open(path).map_err(|e| UnderstandingError::Encoder(e.to_string()))?;
     Understanding::new(Arc::new(encoder), head)

@@ -46,15 +46,8 @@ fn learned_model() -> Option<BuiltinModel> {
 fn examples_from(file: &str, source: usize) -> Vec<Example> {
     read_instructions(&manifest(file))
         .unwrap()
-        .into_iter()
-        .map(|i| Example {
-            text: i.text,
-            scenario: Some(i.scenario),
-            style: i.style,
-            level: i.level,
-            group: i.group,
-            source,
-        })
+        .iter()
+        .map(|i| i.example(source))
         .collect()
 }
 

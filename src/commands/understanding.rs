@@ -16,7 +16,7 @@ use drivetune::eval::{Instruction, read_instructions};
 use drivetune::memory::MiniLmEmbedder;
 use drivetune::policy::language::Lexicon;
 use drivetune::policy::understanding::{
-    Example, HeadFile, TrainConfig, TrainInputs, hit_by_level, read_all, train,
+    Example, FileFigures, FoldFigures, HeadFile, TrainConfig, TrainInputs, read_all, train,
 };
 use drivetune::policy::{Style, Understanding};
 
@@ -76,21 +76,7 @@ fn sha256_of(path: &Path) -> Result<String> {
 }
 
 fn examples(set: &[Instruction], source: usize) -> Vec<Example> {
-    set.iter()
-        .map(|i| Example {
-            text: i.text.clone(),
-            scenario: Some(i.scenario.clone()),
-            style: i.style,
-            level: i.level,
-            group: i.group,
-            source,
-        })
-        .collect()
-}
-
-fn open_encoder(path: Option<PathBuf>) -> Result<MiniLmEmbedder> {
-    let path = path.unwrap_or_else(MiniLmEmbedder::default_path);
-    MiniLmEmbedder::open(&path).map_err(|e| anyhow::anyhow!("{e}"))
+    set.iter().map(|i| i.example(source)).collect()
 }
 
 pub fn train_understanding(args: TrainArgs) -> Result<()> {
@@ -113,7 +99,7 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
         .encoder
         .clone()
         .unwrap_or_else(MiniLmEmbedder::default_path);
-    let encoder = open_encoder(Some(encoder_path.clone()))?;
+    let encoder = MiniLmEmbedder::open(&encoder_path).map_err(|e| anyhow::anyhow!("{e}"))?;
     let lexicon = Lexicon::shipped()?;
     let inputs = TrainInputs {
         encoder: &encoder,
@@ -172,10 +158,8 @@ fn fmt4(v: &[f64; 4]) -> String {
 struct SetFigures {
     set: String,
     n: usize,
-    /// Style hit in %, level 1, 2, 3, all.
-    lexicon: [f64; 4],
-    encoder: [f64; 4],
-    combined: [f64; 4],
+    /// Style hit in %, level 1, 2, 3, all, per reader.
+    figures: FoldFigures,
     /// The combination's misses: text, expected, read.
     misses: Vec<(String, Style, Style)>,
 }
@@ -252,8 +236,8 @@ struct Talk2CarFigures {
 struct Report {
     encoder: String,
     head_corpus_sha256: Vec<String>,
-    cross_validation: drivetune::policy::understanding::FoldFigures,
-    cross_validation_by_file: Vec<drivetune::policy::understanding::FileFigures>,
+    cross_validation: FoldFigures,
+    cross_validation_by_file: Vec<FileFigures>,
     sets: Vec<SetFigures>,
     talk2car: Option<Talk2CarFigures>,
 }
@@ -267,26 +251,26 @@ pub fn eval_understanding(args: EvalArgs) -> Result<()> {
         }
         None => HeadFile::shipped()?,
     };
-    let encoder = open_encoder(args.encoder.clone())?;
-    let u = Understanding::new(std::sync::Arc::new(encoder), head)?;
+    let encoder_path = args
+        .encoder
+        .clone()
+        .unwrap_or_else(MiniLmEmbedder::default_path);
+    let u = drivetune::onboard::open_understanding_with(&encoder_path, head)?;
     let lexicon = Lexicon::shipped()?;
     let mut sets = Vec::new();
     for path in &args.instructions {
         let ex = examples(&read_instructions(path)?, 0);
         let r = read_all(&u, &lexicon, &ex)?;
-        let (lex, enc, comb) = (r.lexicon, r.encoder, r.combined);
         let misses = ex
             .iter()
-            .zip(&comb)
+            .zip(&r.combined)
             .filter(|(e, s)| e.style != **s)
             .map(|(e, s)| (e.text.clone(), e.style, *s))
             .collect();
         sets.push(SetFigures {
             set: path.display().to_string(),
             n: ex.len(),
-            lexicon: hit_by_level(&ex, &lex),
-            encoder: hit_by_level(&ex, &enc),
-            combined: hit_by_level(&ex, &comb),
+            figures: FoldFigures::of(&ex, &r),
             misses,
         });
     }
@@ -306,45 +290,37 @@ pub fn eval_understanding(args: EvalArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());
     }
-    let cv = &report.cross_validation;
     println!(
         "style hit %, level 1 / 2 / 3 / all   (encoder: {})",
         report.encoder
     );
+    let row = |set: &str, n: usize, f: &FoldFigures| {
+        println!(
+            "{set:<44} {n:>5}  {:<26} {:<26} {:<26}",
+            fmt4(&f.lexicon),
+            fmt4(&f.encoder),
+            fmt4(&f.combined)
+        );
+    };
     println!(
         "{:<44} {:>5}  {:<26} {:<26} {:<26}",
         "set", "n", "lexicon", "encoder", "combined"
     );
-    println!(
-        "{:<44} {:>5}  {:<26} {:<26} {:<26}",
-        format!(
-            "{}-fold cross-validation (corpus)",
-            u.head_file().provenance.config.folds
-        ),
+    let folds = u.head_file().provenance.config.folds;
+    row(
+        &format!("{folds}-fold cross-validation (corpus)"),
         u.head_file().provenance.lines,
-        fmt4(&cv.lexicon),
-        fmt4(&cv.encoder),
-        fmt4(&cv.combined)
+        &report.cross_validation,
     );
     for f in &report.cross_validation_by_file {
-        println!(
-            "{:<44} {:>5}  {:<26} {:<26} {:<26}",
-            format!("  of which {} (out-of-fold)", f.file),
+        row(
+            &format!("  of which {} (out-of-fold)", f.file),
             f.lines,
-            fmt4(&f.figures.lexicon),
-            fmt4(&f.figures.encoder),
-            fmt4(&f.figures.combined)
+            &f.figures,
         );
     }
     for s in &report.sets {
-        println!(
-            "{:<44} {:>5}  {:<26} {:<26} {:<26}",
-            s.set,
-            s.n,
-            fmt4(&s.lexicon),
-            fmt4(&s.encoder),
-            fmt4(&s.combined)
-        );
+        row(&s.set, s.n, &s.figures);
     }
     if let Some(t) = &report.talk2car {
         println!(

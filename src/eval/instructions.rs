@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::policy::Style;
+use crate::policy::understanding::Example;
 use crate::sim::{Scenario, Weather};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,6 +24,21 @@ pub struct Instruction {
     /// a group, so cross-validation keeps them in one fold.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub group: Option<u32>,
+}
+
+impl Instruction {
+    /// The line as the learned reader's training and evaluation see it;
+    /// `source` is the index of the corpus file it came from.
+    pub fn example(&self, source: usize) -> Example {
+        Example {
+            text: self.text.clone(),
+            scenario: Some(self.scenario.clone()),
+            style: self.style,
+            level: self.level,
+            group: self.group,
+            source,
+        }
+    }
 }
 
 #[derive(Debug, Error)]

@@ -145,14 +145,6 @@ fn position(style: Style, score: f64) -> f64 {
     }
 }
 
-fn style_index(s: Style) -> i32 {
-    match s {
-        Style::Conservative => 0,
-        Style::Moderate => 1,
-        Style::Aggressive => 2,
-    }
-}
-
 fn style_at(i: i32) -> Style {
     match i.clamp(0, 2) {
         0 => Style::Conservative,
@@ -271,7 +263,7 @@ impl PolicyModel for BuiltinModel {
                 None => {}
             }
         }
-        let mut idx = style_index(read_style);
+        let mut idx = read_style.index() as i32;
         if complaints != 0 {
             t += complaints as f64 * hist.per_complaint;
             notes.push(format!(

@@ -158,6 +158,20 @@ pub struct Reading {
     pub recognised: usize,
 }
 
+/// How much the cues push firmer and how much gentler (both >= 0).
+fn sides(hits: &[CueHit]) -> (f64, f64) {
+    let firmer = hits.iter().map(|h| h.weight.max(0.0)).sum();
+    let gentler = hits.iter().map(|h| (-h.weight).max(0.0)).sum();
+    (firmer, gentler)
+}
+
+impl Reading {
+    /// The weight of the cues pushing firmer and of those pushing gentler.
+    pub fn sides(&self) -> (f64, f64) {
+        sides(&self.cues)
+    }
+}
+
 /// Direction a post-trip comment asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Complaint {
@@ -343,8 +357,7 @@ impl Lexicon {
         let threshold_boost = 1.0 + 0.5 * ordinary;
         // A request that asks clearly for both ("no rush, but no dawdling")
         // is a request for the middle.
-        let firmer: f64 = hits.iter().map(|h| h.weight.max(0.0)).sum();
-        let gentler: f64 = hits.iter().map(|h| (-h.weight).max(0.0)).sum();
+        let (firmer, gentler) = sides(&hits);
         let two_sided = firmer >= self.file.aggressive_threshold
             && -gentler <= self.file.conservative_threshold
             && firmer.min(gentler) >= self.file.two_sided_ratio * firmer.max(gentler);

@@ -19,6 +19,15 @@ pub enum Style {
 impl Style {
     pub const ALL: [Style; 3] = [Style::Conservative, Style::Moderate, Style::Aggressive];
 
+    /// The style's place in `ALL`: 0 conservative, 1 moderate, 2 aggressive.
+    pub fn index(self) -> usize {
+        match self {
+            Style::Conservative => 0,
+            Style::Moderate => 1,
+            Style::Aggressive => 2,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Style::Conservative => "conservative",

@@ -22,19 +22,10 @@ use thiserror::Error;
 use super::Style;
 use super::language::{Lexicon, Reading};
 use crate::assets::{self, AssetError};
+use crate::sim::Scenario;
 
-/// The three styles in the order of every probability vector here.
-pub const STYLES: [Style; 3] = Style::ALL;
-
-fn class_of(style: Style) -> usize {
-    match style {
-        Style::Conservative => 0,
-        Style::Moderate => 1,
-        Style::Aggressive => 2,
-    }
-}
-
-const SCENARIOS: [&str; 3] = ["acceleration", "lane_change", "left_turn"];
+// Every probability vector here is over `Style::ALL`, in its order
+// (`Style::index`).
 
 /// A sentence encoder as this stage needs it (implemented by the MiniLM
 /// embedder in `memory`, and by test encoders).
@@ -189,15 +180,14 @@ fn head_input(embedding: &[f32], scenario: Option<&str>, with_scenario: bool) ->
     let scale = (embedding.len().max(1) as f64).sqrt();
     let mut x: Vec<f64> = embedding.iter().map(|v| f64::from(*v) * scale).collect();
     if with_scenario {
-        x.extend(SCENARIOS.map(|s| if scenario == Some(s) { 1.0 } else { 0.0 }));
+        x.extend(Scenario::NAMES.map(|s| if scenario == Some(s) { 1.0 } else { 0.0 }));
     }
     x
 }
 
 /// What the combiner sees of the lexicon's reading.
 fn lexicon_features(r: &Reading) -> [f64; 9] {
-    let firmer: f64 = r.cues.iter().map(|h| h.weight.max(0.0)).sum();
-    let gentler: f64 = r.cues.iter().map(|h| (-h.weight).max(0.0)).sum();
+    let (firmer, gentler) = r.sides();
     let is = |s: Style| if r.style == s { 1.0 } else { 0.0 };
     [
         firmer.tanh(),
@@ -245,6 +235,17 @@ pub struct FoldFigures {
     pub lexicon: [f64; 4],
     pub encoder: [f64; 4],
     pub combined: [f64; 4],
+}
+
+impl FoldFigures {
+    /// Each reader's style hit by level on `examples`, read as `r` says.
+    pub fn of(examples: &[Example], r: &Readings) -> FoldFigures {
+        FoldFigures {
+            lexicon: hit_by_level(examples, &r.lexicon),
+            encoder: hit_by_level(examples, &r.encoder),
+            combined: hit_by_level(examples, &r.combined),
+        }
+    }
 }
 
 /// The k-fold figures of the lines of one corpus file (each line answered by
@@ -446,7 +447,7 @@ fn judge_with(
     Judgement {
         encoder,
         combined,
-        style: STYLES[k],
+        style: Style::ALL[k],
         confidence: combined[k],
     }
 }
@@ -533,7 +534,7 @@ pub fn train_on_embeddings(
         .zip(embeddings)
         .map(|(c, e)| head_input(e, c.scenario.as_deref(), cfg.scenario_features))
         .collect();
-    let ys: Vec<usize> = corpus.iter().map(|c| class_of(c.style)).collect();
+    let ys: Vec<usize> = corpus.iter().map(|c| c.style.index()).collect();
     let readings: Vec<Reading> = corpus
         .iter()
         .map(|c| inputs.lexicon.read(&c.text))
@@ -574,20 +575,18 @@ pub fn train_on_embeddings(
         );
         for i in (0..corpus.len()).filter(|&i| fold_of(&corpus[i], i, cfg.folds) == f) {
             let p = comb.probabilities(&cx[i]);
-            combined_pred[i] = STYLES[style_of(&p, &readings[i], cfg.unsure_below)];
+            combined_pred[i] = Style::ALL[style_of(&p, &readings[i], cfg.unsure_below)];
         }
     }
-    let encoder_pred: Vec<Style> = oof.iter().map(|p| STYLES[argmax(p)]).collect();
-    let lexicon_pred: Vec<Style> = readings.iter().map(|r| r.style).collect();
+    let out_of_fold = Readings {
+        lexicon: readings.iter().map(|r| r.style).collect(),
+        encoder: oof.iter().map(|p| Style::ALL[argmax(p)]).collect(),
+        combined: combined_pred,
+    };
     let figures = |keep: &dyn Fn(&Example) -> bool| {
         let idx: Vec<usize> = (0..corpus.len()).filter(|&i| keep(&corpus[i])).collect();
         let ex: Vec<Example> = idx.iter().map(|&i| corpus[i].clone()).collect();
-        let pick = |v: &[Style]| idx.iter().map(|&i| v[i]).collect::<Vec<_>>();
-        FoldFigures {
-            lexicon: hit_by_level(&ex, &pick(&lexicon_pred)),
-            encoder: hit_by_level(&ex, &pick(&encoder_pred)),
-            combined: hit_by_level(&ex, &pick(&combined_pred)),
-        }
+        FoldFigures::of(&ex, &out_of_fold.pick(&idx))
     };
     let cross_validation = figures(&|_| true);
     let cross_validation_by_file = cfg
@@ -641,6 +640,18 @@ pub struct Readings {
     pub combined: Vec<Style>,
 }
 
+impl Readings {
+    /// The readings of the lines at `idx`, in that order.
+    pub fn pick(&self, idx: &[usize]) -> Readings {
+        let take = |v: &[Style]| idx.iter().map(|&i| v[i]).collect();
+        Readings {
+            lexicon: take(&self.lexicon),
+            encoder: take(&self.encoder),
+            combined: take(&self.combined),
+        }
+    }
+}
+
 pub fn read_all(
     u: &Understanding,
     lexicon: &Lexicon,
@@ -651,7 +662,7 @@ pub fn read_all(
         let r = lexicon.read(&e.text);
         let j = u.judge(&e.text, e.scenario.as_deref(), &r)?;
         out.lexicon.push(r.style);
-        out.encoder.push(STYLES[argmax(&j.encoder)]);
+        out.encoder.push(Style::ALL[argmax(&j.encoder)]);
         out.combined.push(j.style);
     }
     Ok(out)
