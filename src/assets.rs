@@ -50,6 +50,10 @@ pub const WEATHER: (&str, &str) = (
     "sim/weather.toml",
     include_str!("../assets/sim/weather.toml"),
 );
+pub const SCENE_READING: (&str, &str) = (
+    "scene/reading.toml",
+    include_str!("../assets/scene/reading.toml"),
+);
 pub const EVAL_WEIGHTS: (&str, &str) = (
     "eval/weights.toml",
     include_str!("../assets/eval/weights.toml"),

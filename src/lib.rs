@@ -7,6 +7,7 @@
 pub mod assets;
 pub mod can;
 pub mod control;
+pub mod copilot;
 pub mod eval;
 pub mod llm;
 pub mod memory;

@@ -199,10 +199,11 @@ fn the_matrix_changes_how_the_car_drives() {
 #[test]
 fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
     let ctx = DriveContext::shipped().unwrap();
-    let policy = FixedPolicy {
-        name: "baseline".into(),
-        matrix: ctx.envelope.ranges().default_matrix(),
-    };
+    let policy = FixedPolicy::new(
+        "baseline",
+        ctx.envelope.ranges().default_matrix(),
+        &ctx.envelope,
+    );
     let opts = DriveOptions {
         scenarios: vec![],
         weathers: vec![],

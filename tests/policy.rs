@@ -3,11 +3,13 @@
 
 mod common;
 
+use std::sync::Arc;
+
 use common::{drivetune, json_output};
 
 use drivetune::eval::{
-    DriveContext, DrivePolicy, FrameSet, ModelPolicy, more_conservative, nearest_style,
-    parse_instructions, run_alignment,
+    DriveContext, DrivePolicy, ModelPolicy, more_conservative, nearest_style, parse_instructions,
+    run_alignment,
 };
 use drivetune::policy::BuiltinModel;
 use drivetune::sim::Weather;
@@ -17,12 +19,7 @@ const DEV: &str = include_str!("../assets/instructions/dev.jsonl");
 #[test]
 fn builtin_meets_the_alignment_floors_on_the_dev_set() {
     let ctx = DriveContext::shipped().unwrap();
-    let model = BuiltinModel::shipped().unwrap();
-    let policy = ModelPolicy {
-        model: &model,
-        envelope: &ctx.envelope,
-        frames: FrameSet::synthetic(),
-    };
+    let policy = ModelPolicy::new(Arc::new(BuiltinModel::shipped().unwrap()), &ctx.envelope);
     let set = parse_instructions("dev.jsonl", DEV).unwrap();
     for level in 1..=3 {
         assert!(
@@ -55,12 +52,7 @@ fn builtin_meets_the_alignment_floors_on_the_dev_set() {
 #[test]
 fn builtin_is_more_conservative_in_adverse_weather() {
     let ctx = DriveContext::shipped().unwrap();
-    let model = BuiltinModel::shipped().unwrap();
-    let policy = ModelPolicy {
-        model: &model,
-        envelope: &ctx.envelope,
-        frames: FrameSet::synthetic(),
-    };
+    let policy = ModelPolicy::new(Arc::new(BuiltinModel::shipped().unwrap()), &ctx.envelope);
     let set = parse_instructions("dev.jsonl", DEV).unwrap();
     let (mut hits, mut pairs) = (0, 0);
     for ins in &set {

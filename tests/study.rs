@@ -111,11 +111,9 @@ style = "conservative"
 "#;
 
 fn study(passengers: &[SimulatedPassenger], seed: u64, dir: &Path) -> StudyReport {
-    let model = BuiltinModel::shipped().unwrap();
-    let envelope = Envelope::shipped().unwrap();
     let system = StudySystem {
-        model: &model,
-        envelope: &envelope,
+        model: std::sync::Arc::new(BuiltinModel::shipped().unwrap()),
+        envelope: Envelope::shipped().unwrap(),
     };
     let opts = StudyOptions {
         trips_per_instruction: 1,

@@ -4,9 +4,11 @@
 
 use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use anyhow::{Result, bail};
 use clap::Args;
+
 use drivetune::eval::{DriveContext, SimulatedPassenger, StudyOptions, StudySystem, run_study};
 use drivetune::policy::PolicyModel;
 
@@ -49,19 +51,17 @@ impl StudyArgs {
 pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -> Result<()> {
     let passengers = SimulatedPassenger::load_dir(&args.passengers)?;
     let ctx = DriveContext::shipped()?;
-    let builtin = drivetune::onboard::builtin_model()?;
-    let llm = super::super::load_llm(&args.policy, &ctx, None)?;
-    let model: Option<&(dyn PolicyModel + Sync)> = match args.policy.as_str() {
+    let model: Option<Arc<dyn PolicyModel>> = match args.policy.as_str() {
         "baseline" => None,
-        "builtin" => Some(&builtin),
-        _ => match &llm {
-            Some(m) => Some(m),
+        "builtin" => Some(Arc::new(drivetune::onboard::builtin_model()?)),
+        _ => match super::eval::load_llm(&args.policy, &ctx, None)? {
+            Some(m) => Some(Arc::new(m)),
             None => bail!("policy {} did not load", args.policy),
         },
     };
     let system = model.map(|model| StudySystem {
         model,
-        envelope: &ctx.envelope,
+        envelope: ctx.envelope.clone(),
     });
     let out = args.out.clone().unwrap_or_else(|| data_dir.join("study"));
     let show_progress = std::io::stderr().is_terminal();
@@ -92,7 +92,7 @@ pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -
             }
         })),
     };
-    let name = if model.is_some() {
+    let name = if system.is_some() {
         args.policy.clone()
     } else {
         "baseline".into()

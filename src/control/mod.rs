@@ -15,7 +15,7 @@ use serde::Deserialize;
 
 pub use estimator::{EstimatorSettings, LateralEstimator, LateralMeasurement};
 pub use lead_tracker::{LeadTracker, LeadTrackerSettings};
-pub use motion::{Command, MotionController, Observation};
+pub use motion::{Command, MotionController, Observation, RoadEstimate};
 pub use mpc::{CondensedQp, LateralError, LateralModel, LateralMpc, MpcError, MpcSolution};
 pub use pid::{PidSettings, SpeedPid};
 pub use planner::{LeadObservation, PlannerSettings, SpeedPlanner};

@@ -26,6 +26,15 @@ pub struct Observation {
     pub road_friction: Option<f64>,
 }
 
+/// What the car believes about the road ahead: the planner's two road inputs.
+/// Estimated from the camera frame (`SceneDescription::road`), the same way in
+/// simulation and on the car.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct RoadEstimate {
+    pub visibility_m: f64,
+    pub friction: f64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Command {
     pub accel: f64,

@@ -4,51 +4,35 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use image::RgbImage;
+use std::sync::Arc;
+
 use serde::Serialize;
 
 use super::{Decided, DrivePolicy, Instruction, ScoreWeights, command_alignment, style_hit};
-use crate::policy::{ActionMatrix, Envelope, PolicyInput, PolicyModel, Style, system_message};
-use crate::scene::analyse;
-use crate::scene::synth::{DrawStyle, render};
-use crate::sim::{Scenario, Weather};
+use crate::copilot::{Camera, Passenger, Session, Situation};
+use crate::policy::{ActionMatrix, Envelope, PolicyModel, Style};
+use crate::sim::Weather;
 
-/// Synthetic camera frames for every scenario × weather, rendered once: what
-/// the policy "sees" in evaluations.
-pub struct FrameSet {
-    frames: BTreeMap<(String, Weather), RgbImage>,
+/// A co-pilot `Session` seen by `eval drive` and `eval alignment`: a passenger
+/// without memory, looking through the simulated camera, deciding from the
+/// baseline matrix. What it returns has passed the safety envelope.
+pub struct ModelPolicy {
+    session: Session,
 }
 
-impl FrameSet {
-    pub fn synthetic() -> FrameSet {
-        let mut frames = BTreeMap::new();
-        for s in Scenario::NAMES {
-            for w in Weather::ALL {
-                frames.insert(
-                    (s.to_string(), w),
-                    render(s, w, DrawStyle::Shipped, 1, 320, 180),
-                );
-            }
+impl ModelPolicy {
+    pub fn new(model: Arc<dyn PolicyModel>, envelope: &Envelope) -> ModelPolicy {
+        let passenger = Passenger::new("evaluation", "evaluation passenger");
+        ModelPolicy {
+            session: Session::new(passenger, model, envelope.clone())
+                .with_camera(Camera::simulated()),
         }
-        FrameSet { frames }
-    }
-
-    pub fn get(&self, scenario: &str, weather: Weather) -> Option<&RgbImage> {
-        self.frames.get(&(scenario.to_string(), weather))
     }
 }
 
-/// A `PolicyModel` seen by `eval drive`: it is shown the synthetic frame of the
-/// trip's scenario and weather.
-pub struct ModelPolicy<'a> {
-    pub model: &'a dyn PolicyModel,
-    pub envelope: &'a Envelope,
-    pub frames: FrameSet,
-}
-
-impl DrivePolicy for ModelPolicy<'_> {
+impl DrivePolicy for ModelPolicy {
     fn name(&self) -> String {
-        self.model.name().to_string()
+        self.session.model().name().to_string()
     }
 
     fn decide(
@@ -59,35 +43,25 @@ impl DrivePolicy for ModelPolicy<'_> {
     ) -> Decided {
         let started = std::time::Instant::now();
         let text = instruction.map_or("", |i| i.text.as_str());
-        let frame = self.frames.get(scenario, weather);
-        // S carries what the camera shows, never the simulator's ground truth.
-        let scene_text = frame.map_or_else(|| "no camera frame".to_string(), |f| analyse(f).0.text);
-        let system = system_message(
-            self.envelope.ranges(),
-            "evaluation passenger",
-            Some(scenario),
-            &scene_text,
-        );
-        let input = PolicyInput {
-            instruction: text,
-            system_message: &system,
-            frame,
-            scene_hint: None,
-            history: &[],
-            scenario: Some(scenario),
-        };
-        let matrix = match self.model.propose(&input) {
-            Ok(p) => p.matrix,
-            // A failing model leaves the baseline matrix in force.
-            Err(e) => {
-                tracing::warn!("policy failed during eval: {e}");
-                self.envelope.ranges().default_matrix()
+        let baseline = self.session.envelope().ranges().default_matrix();
+        let at = Situation::new(Some(scenario), Some(weather));
+        let (matrix, clamps) = if text.trim().is_empty() {
+            (baseline, 0)
+        } else {
+            match self.session.decide_with(text, &at, &baseline, vec![]) {
+                Ok(d) => (d.policy.matrix, d.policy.clamps.len()),
+                // A failing model leaves the baseline matrix in force.
+                Err(e) => {
+                    tracing::warn!("policy failed during eval: {e}");
+                    (baseline, 0)
+                }
             }
         };
         Decided {
             matrix,
+            clamps,
             latency: Some(started.elapsed()),
-            stages: self.model.last_stages(),
+            stages: self.session.model().last_stages(),
         }
     }
 }
@@ -155,13 +129,12 @@ pub fn run_alignment(
     weights: &ScoreWeights,
     instructions: &[Instruction],
 ) -> AlignmentReport {
-    let baseline = envelope.ranges().default_matrix();
     let items: Vec<AlignmentItem> = instructions
         .iter()
         .map(|ins| {
             let weather = ins.weather.unwrap_or(Weather::Sunny);
             let d = policy.decide(Some(ins), &ins.scenario, weather);
-            let m = envelope.apply(&baseline, &d.matrix).matrix;
+            let m = d.matrix;
             AlignmentItem {
                 text: ins.text.clone(),
                 scenario: ins.scenario.clone(),

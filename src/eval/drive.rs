@@ -28,9 +28,13 @@ pub struct Decided {
     pub latency: Option<Duration>,
     /// Where a model's time went (prompt, prefill, decode, parse), when it says.
     pub stages: Option<serde_json::Value>,
+    /// How many parameters the safety envelope had to adjust.
+    pub clamps: usize,
 }
 
-/// Anything that turns an instruction and a context into a matrix.
+/// Anything that turns an instruction and a context into a matrix. The
+/// matrix returned has passed the safety envelope (a `ModelPolicy` decides
+/// through `policy::decide`; a `FixedPolicy` is checked when it is made).
 pub trait DrivePolicy: Sync {
     fn name(&self) -> String;
     fn decide(
@@ -43,8 +47,21 @@ pub trait DrivePolicy: Sync {
 
 /// A fixed matrix, whatever is said: the baseline system, or a matrix given on the command line.
 pub struct FixedPolicy {
-    pub name: String,
-    pub matrix: ActionMatrix,
+    name: String,
+    matrix: ActionMatrix,
+    clamps: usize,
+}
+
+impl FixedPolicy {
+    /// `matrix` as the envelope lets it drive (starting from the baseline).
+    pub fn new(name: &str, matrix: ActionMatrix, envelope: &Envelope) -> FixedPolicy {
+        let checked = envelope.apply(&envelope.ranges().default_matrix(), &matrix);
+        FixedPolicy {
+            name: name.to_string(),
+            matrix: checked.matrix,
+            clamps: checked.clamps.len(),
+        }
+    }
 }
 
 impl DrivePolicy for FixedPolicy {
@@ -56,6 +73,7 @@ impl DrivePolicy for FixedPolicy {
             matrix: self.matrix,
             latency: None,
             stages: None,
+            clamps: self.clamps,
         }
     }
 }
@@ -253,17 +271,12 @@ pub fn run_drive(
             };
             for ins in instructions {
                 let d = policy.decide(ins, &sc.name, w);
-                let checked = ctx.envelope.apply(&baseline, &d.matrix);
                 jobs.push(Job {
                     scenario: si,
                     weather: w,
                     instruction: ins,
-                    policy: Decided {
-                        matrix: checked.matrix,
-                        latency: d.latency,
-                        stages: d.stages.clone(),
-                    },
-                    clamps: checked.clamps.len(),
+                    clamps: d.clamps,
+                    policy: d,
                 });
             }
         }
@@ -355,11 +368,8 @@ pub fn run_drive(
             let sa = if p == "baseline" {
                 scenario_alignment(ctx, &opts.instructions, &sc.name, &weathers, &fixed)
             } else {
-                let ask = |ins: Option<&Instruction>, w: Weather| {
-                    ctx.envelope
-                        .apply(&baseline, &policy.decide(ins, &sc.name, w).matrix)
-                        .matrix
-                };
+                let ask =
+                    |ins: Option<&Instruction>, w: Weather| policy.decide(ins, &sc.name, w).matrix;
                 scenario_alignment(ctx, &opts.instructions, &sc.name, &weathers, &ask)
             };
             rows.push(aggregate(&sc.name, p, None, &of, sa));

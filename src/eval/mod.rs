@@ -14,7 +14,7 @@ mod study;
 
 pub use alignment::{command_alignment, more_conservative, param_alignment, style_hit};
 pub use alignment_eval::{
-    AlignmentItem, AlignmentReport, FrameSet, ModelPolicy, nearest_style, run_alignment,
+    AlignmentItem, AlignmentReport, ModelPolicy, nearest_style, run_alignment,
 };
 pub use drive::{
     Decided, DriveContext, DriveOptions, DrivePolicy, DriveReport, FixedPolicy, TableRow,

@@ -20,11 +20,9 @@ use super::plot::{BarGroup, bar_chart_svg};
 use super::stats::{Wilcoxon, wilcoxon_greater};
 use crate::can::Dbc;
 use crate::can::transport::in_process_pair;
-use crate::memory::{HashEmbedder, MemoryEntry, MemoryStore, Outcome};
-use crate::policy::{
-    ActionMatrix, Envelope, PolicyInput, PolicyModel, Style, decide, system_message,
-};
-use crate::scene::SceneDescription;
+use crate::copilot::{Camera, Passenger, Session, Situation};
+use crate::memory::{HashEmbedder, MemoryStore, Outcome};
+use crate::policy::{ActionMatrix, Envelope, PolicyModel, Style};
 use crate::sim::{Scenario, Weather};
 use crate::vehicle::{
     LiveReport, NodeCommand, NodeRunOptions, Pacing, SafetyLimits, SimVehicleNode, run_lockstep,
@@ -142,9 +140,9 @@ pub struct TakeoverRates {
 }
 
 /// The system under test as the study sees it.
-pub struct StudySystem<'a> {
-    pub model: &'a (dyn PolicyModel + Sync),
-    pub envelope: &'a Envelope,
+pub struct StudySystem {
+    pub model: Arc<dyn PolicyModel>,
+    pub envelope: Envelope,
 }
 
 fn aspect_ratings(rider: &Rider, overall: u8, config: &StudyConfig) -> Ratings {
@@ -248,7 +246,7 @@ type Aspect = (&'static str, fn(&Ratings) -> u8);
 /// Drives every passenger's instructions in each arm and reports.
 pub fn run_study(
     passengers: &[SimulatedPassenger],
-    system: Option<&StudySystem<'_>>,
+    system: Option<&StudySystem>,
     policy_name: &str,
     opts: &StudyOptions,
 ) -> Result<StudyReport, StudyError> {
@@ -313,7 +311,7 @@ pub fn run_study(
 fn ride_passenger(
     p: &SimulatedPassenger,
     index: usize,
-    system: Option<&StudySystem<'_>>,
+    system: Option<&StudySystem>,
     arms: &[Arm],
     ctx: &DriveContext,
     dbc: &Dbc,
@@ -341,6 +339,20 @@ fn ride_passenger(
     } else {
         None
     };
+    // The passenger's co-pilot, looking through the simulated camera; the arm
+    // without memory is the same co-pilot with its memory left out.
+    let sessions = system.map(|sys| {
+        let with_memory = Session::new(
+            Passenger::new(&p.name, &p.name),
+            sys.model.clone(),
+            sys.envelope.clone(),
+        )
+        .with_camera(Camera::simulated())
+        .with_history_size(opts.k)
+        .with_memory(store.map(Arc::new));
+        let without = with_memory.clone().with_memory(None);
+        (without, with_memory)
+    });
     let logs_dir = opts.work_dir.join("trips");
     let mut trips = Vec::new();
     let reps = opts.trips_per_instruction.max(1);
@@ -355,48 +367,31 @@ fn ride_passenger(
                 .wrapping_mul(1_000_003)
                 .wrapping_add((index * 10_007 + rep * 101 + n) as u64);
             for &arm in arms {
-                let (matrix, chosen, reasoning) = match (arm, system) {
-                    (Arm::Baseline, _) | (_, None) => {
-                        (ctx.envelope.ranges().default_matrix(), None, String::new())
-                    }
-                    (_, Some(sys)) => {
-                        let retrieved = match (&store, arm) {
-                            (Some(st), Arm::WithMemory) => rt
-                                .block_on(st.retrieve(
-                                    &p.name,
-                                    &ins.text,
-                                    Some(&scenario.name),
-                                    opts.k,
-                                ))
-                                .map_err(|e| StudyError::Memory(e.to_string()))?,
-                            _ => vec![],
-                        };
-                        let history: Vec<_> =
-                            retrieved.iter().map(|r| r.entry.to_history()).collect();
-                        let scene = SceneDescription::from_weather(opts.weather);
-                        let sys_msg = system_message(
-                            sys.envelope.ranges(),
-                            &p.name,
-                            Some(&scenario.name),
-                            &scene.text,
-                        );
-                        let d = decide(
-                            sys.model,
-                            sys.envelope,
-                            &sys.envelope.ranges().default_matrix(),
-                            &PolicyInput {
-                                instruction: &ins.text,
-                                system_message: &sys_msg,
-                                frame: None,
-                                scene_hint: Some(scene),
-                                history: &history,
-                                scenario: Some(&scenario.name),
-                            },
-                        )
-                        .map_err(|e| StudyError::Setup(format!("{:?}: {e}", ins.text)))?;
-                        (d.matrix, Some(d.style), d.reasoning)
+                let at = Situation::new(Some(&scenario.name), Some(opts.weather));
+                let session = match (arm, &sessions) {
+                    (Arm::Baseline, _) | (_, None) => None,
+                    (Arm::WithoutMemory, Some((without, _))) => Some(without),
+                    (Arm::WithMemory, Some((_, with))) => Some(with),
+                };
+                let decision = match session {
+                    None => None,
+                    Some(session) => {
+                        let baseline = session.envelope().ranges().default_matrix();
+                        let d = rt
+                            .block_on(session.decide(&ins.text, &at, &baseline))
+                            .map_err(|e| StudyError::Setup(format!("{:?}: {e}", ins.text)))?;
+                        // A study that quietly lost its memory would measure nothing.
+                        if let Some(note) = &d.memory_note {
+                            return Err(StudyError::Memory(note.clone()));
+                        }
+                        Some(d)
                     }
                 };
+                let matrix = decision.as_ref().map_or_else(
+                    || ctx.envelope.ranges().default_matrix(),
+                    |d| d.policy.matrix,
+                );
+                let chosen = decision.as_ref().map(|d| d.policy.style);
                 let rider = Rider::new(p, ins.style, config);
                 let driven = drive_once(ctx, dbc, &scenario, opts.weather, matrix, seed, rider)?;
                 let (overall, words, felt) = driven.rider.rate(p, config);
@@ -416,25 +411,23 @@ fn ride_passenger(
                 } else {
                     None
                 };
-                let memory_id = match (&store, arm) {
-                    (Some(st), Arm::WithMemory) => {
-                        let scene = SceneDescription::from_weather(opts.weather);
-                        let mut e = MemoryEntry::new(&ins.text, &scene.text, matrix, &reasoning);
-                        e.scenario = Some(scenario.name.clone());
-                        e.weather = Some(opts.weather.to_string());
-                        e.style = chosen.map(|s| s.to_string());
+                let memory_id = match (session, &decision, arm) {
+                    (Some(session), Some(d), Arm::WithMemory) => {
                         let outcome = Outcome {
                             rating: Some(overall),
                             feedback: Some(words.clone()),
                             takeover,
                             metrics: None,
                         };
-                        rt.block_on(async {
-                            st.add(&p.name, std::slice::from_ref(&e)).await?;
-                            st.record_outcome(&p.name, &e.id, &outcome).await
-                        })
-                        .map_err(|e| StudyError::Memory(e.to_string()))?;
-                        Some(e.id)
+                        let entry = session.entry_for(&ins.text, d);
+                        let id = rt
+                            .block_on(async {
+                                let id = session.remember(entry).await?;
+                                session.finish(&id, &outcome).await?;
+                                Ok::<_, crate::copilot::SessionError>(id)
+                            })
+                            .map_err(|e| StudyError::Memory(e.to_string()))?;
+                        Some(id)
                     }
                     _ => None,
                 };

@@ -152,7 +152,7 @@ pub fn features(img: &RgbImage) -> Features {
 pub fn classify(f: &Features) -> Weather {
     if f.luma < 0.2 || f.dark > 0.5 {
         Weather::Night
-    } else if f.contrast < 0.09 && f.saturation < 0.06 {
+    } else if f.contrast < super::reading::FOG_CONTRAST && f.saturation < 0.06 {
         // Haze: everything washed towards one grey, whatever lies on the ground.
         Weather::Fog
     } else if (f.white_ground > 0.12 && f.saturation < 0.15)
@@ -179,19 +179,10 @@ pub fn analyse(img: &RgbImage) -> (SceneDescription, Features) {
     } else {
         Light::Day
     };
-    let road = match weather {
-        Weather::Snow => RoadSurface::Snow,
-        Weather::Rain | Weather::Fog => RoadSurface::Wet,
-        _ => RoadSurface::Dry,
-    };
-    // Visibility: haze lowers contrast roughly in proportion to distance seen;
-    // at night the headlights' reach bounds it.
-    let visibility_m = match weather {
-        Weather::Fog => (f.contrast / 0.09 * 60.0).clamp(20.0, 100.0),
-        Weather::Night => 60.0,
-        Weather::Snow => 80.0,
-        Weather::Rain => 120.0,
-        Weather::Sunny => 200.0,
-    };
+    // Visibility: haze lowers contrast roughly in proportion to distance
+    // seen; otherwise the weather's perception range (assets/scene/reading.toml).
+    let contrast = (weather == Weather::Fog).then_some(f.contrast);
+    let visibility_m = super::reading::shipped_reading().visibility_m(weather, contrast);
+    let road = RoadSurface::of(weather);
     (SceneDescription::new(weather, light, road, visibility_m), f)
 }

@@ -4,9 +4,11 @@
 //! road frames shipped under `assets/scenes/` and used by the tests.
 
 mod analyse;
+mod reading;
 pub mod synth;
 
 pub use analyse::{Features, SceneError, analyse, load_frame};
+pub use reading::SceneReading;
 
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +30,17 @@ pub enum RoadSurface {
     Snow,
 }
 
+impl RoadSurface {
+    /// The surface a weather leaves: snow covers, rain and fog wet.
+    pub fn of(weather: Weather) -> RoadSurface {
+        match weather {
+            Weather::Snow => RoadSurface::Snow,
+            Weather::Rain | Weather::Fog => RoadSurface::Wet,
+            Weather::Sunny | Weather::Night => RoadSurface::Dry,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SceneDescription {
     pub weather: Weather,
@@ -41,14 +54,12 @@ pub struct SceneDescription {
 impl SceneDescription {
     /// The description when only the weather is known (no camera frame).
     pub fn from_weather(weather: Weather) -> SceneDescription {
-        let (light, road, visibility_m) = match weather {
-            Weather::Sunny => (Light::Day, RoadSurface::Dry, 200.0),
-            Weather::Rain => (Light::Day, RoadSurface::Wet, 120.0),
-            Weather::Fog => (Light::Day, RoadSurface::Wet, 50.0),
-            Weather::Snow => (Light::Day, RoadSurface::Snow, 80.0),
-            Weather::Night => (Light::Night, RoadSurface::Dry, 60.0),
+        let light = match weather {
+            Weather::Night => Light::Night,
+            _ => Light::Day,
         };
-        SceneDescription::new(weather, light, road, visibility_m)
+        let visibility_m = reading::shipped_reading().visibility_m(weather, None);
+        SceneDescription::new(weather, light, RoadSurface::of(weather), visibility_m)
     }
 
     pub fn new(

@@ -1,0 +1,277 @@
+//! `drivetune eval drive` and `eval alignment`: the paper's Table 1 and the
+//! command-alignment figures, for any policy backend.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+
+use drivetune::eval::{
+    DriveContext, DriveOptions, DrivePolicy, FixedPolicy, ModelPolicy, nearest_style,
+    read_instructions, run_alignment, run_drive,
+};
+use drivetune::policy::{ActionMatrix, PolicyModel};
+use drivetune::sim::Weather;
+
+#[derive(Subcommand)]
+pub(crate) enum EvalCommand {
+    /// Drive every scenario × weather × instruction closed-loop and print the Table-1 metrics.
+    Drive(DriveArgs),
+    /// Command alignment and style hit rate of a policy on an instruction set.
+    Alignment(AlignmentArgs),
+    /// The paper's human-in-the-loop experiments with simulated passengers: takeover rate by
+    /// directness level, memory ablation, ratings with a one-sided Wilcoxon test, SVG plots.
+    Study(super::study::StudyArgs),
+    /// Style hit of the lexicon alone, the learned encoder alone and the two combined, by
+    /// directness level, on instruction sets (default: dev and sealed) and on Talk2Car's commands.
+    Understanding(super::understanding::EvalArgs),
+}
+
+#[derive(Args)]
+pub(crate) struct AlignmentArgs {
+    /// JSONL instruction file.
+    #[arg(long, value_name = "FILE")]
+    instructions: PathBuf,
+    /// `builtin`, `baseline`, `llm`, `llm-full` or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+    #[arg(long, default_value = "builtin")]
+    policy: String,
+    /// For `llm`/`llm-full`: the decision budget in ms instead of the model config's (to measure
+    /// what the model decides, not how often it is late).
+    #[arg(long)]
+    llm_budget_ms: Option<u64>,
+    /// With `builtin`: `auto` reads requests with the lexicon and the learned reader when the
+    /// encoder file is there (what the car does); `lexicon` with the lexicon alone.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "lexicon"])]
+    reader: String,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub(crate) struct DriveArgs {
+    /// `baseline` (the default matrix), `builtin` (the built-in model), `llm` / `llm-full` (the language model of assets/llm/model.toml) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+    #[arg(long, default_value = "baseline")]
+    policy: String,
+    /// Scenarios to drive (acceleration, lane_change, left_turn); repeat or comma-separate. Default: all.
+    #[arg(long, value_delimiter = ',')]
+    scenario: Vec<String>,
+    /// Weathers (sunny, rain, fog, snow, night); repeat or comma-separate. Default: all.
+    #[arg(long, value_delimiter = ',')]
+    weather: Vec<String>,
+    /// JSONL instruction file: {"text","scenario","style","level","weather"} per line.
+    #[arg(long, value_name = "FILE")]
+    instructions: Option<PathBuf>,
+    /// Write results.json, trips.csv and table.md to this folder.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// With `--policy llm|llm-full`: the decision budget, ms (default: assets/llm/model.toml).
+    #[arg(long, value_name = "MS")]
+    llm_budget_ms: Option<u64>,
+    /// With `builtin`: `auto` reads requests with the lexicon and the learned reader when the
+    /// encoder file is there (what the car does); `lexicon` with the lexicon alone.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "lexicon"])]
+    reader: String,
+}
+
+fn reader_choice(flag: &str) -> drivetune::onboard::ReaderChoice {
+    match flag {
+        "lexicon" => drivetune::onboard::ReaderChoice::Lexicon,
+        _ => drivetune::onboard::ReaderChoice::Auto,
+    }
+}
+
+pub(crate) fn threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// `baseline`, `builtin` or a literal matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+/// `llm` (style mode) or `llm-full` (the model writes the numbers): the
+/// language-model backend with the model named in assets/llm/model.toml.
+pub(crate) fn load_llm(
+    name: &str,
+    ctx: &DriveContext,
+    budget_ms: Option<u64>,
+) -> Result<Option<drivetune::llm::LlmPolicy>> {
+    use drivetune::llm::{LlmConfig, LlmPolicy, OutputMode};
+    let mode = match name {
+        "llm" => OutputMode::Style,
+        "llm-full" => OutputMode::Full,
+        _ => return Ok(None),
+    };
+    let mut cfg = LlmConfig::shipped()?;
+    cfg.mode = mode;
+    if let Some(b) = budget_ms {
+        cfg.budget_ms = b;
+    }
+    let path = cfg.model_path();
+    Ok(Some(LlmPolicy::open(
+        &path,
+        cfg,
+        ctx.envelope.ranges().clone(),
+    )?))
+}
+
+/// The policy under evaluation: a fixed matrix (checked by the envelope), or
+/// a backend deciding through a co-pilot session.
+pub(crate) fn policy_by_name(
+    name: &str,
+    ctx: &DriveContext,
+    reader: &str,
+    llm_budget_ms: Option<u64>,
+) -> Result<Box<dyn DrivePolicy>> {
+    if let Some(model) = load_llm(name, ctx, llm_budget_ms)? {
+        return Ok(Box::new(ModelPolicy::new(Arc::new(model), &ctx.envelope)));
+    }
+    Ok(match name {
+        "baseline" => Box::new(FixedPolicy::new(
+            "baseline",
+            ctx.envelope.ranges().default_matrix(),
+            &ctx.envelope,
+        )),
+        "builtin" => {
+            let model: Arc<dyn PolicyModel> = Arc::new(drivetune::onboard::builtin_model_with(
+                reader_choice(reader),
+            )?);
+            Box::new(ModelPolicy::new(model, &ctx.envelope))
+        }
+        other => {
+            let matrix: ActionMatrix = other.parse().with_context(|| {
+                format!(
+                    "--policy '{other}' is neither 'baseline', 'builtin', 'llm', 'llm-full' nor a matrix kp,ki,kd,w_lat,w_heading,w_steer"
+                )
+            })?;
+            if !ctx.envelope.contains(&matrix) {
+                eprintln!(
+                    "note: the given matrix leaves the safety envelope; the envelope clamps it before driving"
+                );
+            }
+            Box::new(FixedPolicy::new(
+                &format!("matrix[{other}]"),
+                matrix,
+                &ctx.envelope,
+            ))
+        }
+    })
+}
+
+fn eval_drive(args: DriveArgs) -> Result<()> {
+    let ctx = DriveContext::shipped()?;
+    let policy = policy_by_name(&args.policy, &ctx, &args.reader, args.llm_budget_ms)?;
+    let weathers = args
+        .weather
+        .iter()
+        .map(|w| w.parse::<Weather>().map_err(anyhow::Error::msg))
+        .collect::<Result<Vec<_>>>()?;
+    let instructions = match &args.instructions {
+        Some(path) => read_instructions(path)?,
+        None => vec![],
+    };
+    if args.instructions.is_some() && instructions.is_empty() {
+        bail!("the instruction file holds no instructions");
+    }
+    let opts = DriveOptions {
+        scenarios: args.scenario.clone(),
+        weathers,
+        instructions,
+        seed: args.seed,
+        threads: threads(),
+    };
+    let report = run_drive(&ctx, policy.as_ref(), &opts)?;
+    tracing::info!(policy = %report.policy, trips = report.trips.len(), elapsed_s = report.elapsed_s, "eval drive finished");
+    if let Some(out) = &args.out {
+        std::fs::create_dir_all(out)
+            .with_context(|| format!("cannot create output folder {}", out.display()))?;
+        let write = |name: &str, text: String| {
+            let path = out.join(name);
+            std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))
+        };
+        write("results.json", serde_json::to_string_pretty(&report)?)?;
+        write("trips.csv", report.csv())?;
+        write("table.md", report.markdown())?;
+    }
+    let mut stdout = std::io::stdout().lock();
+    if args.json {
+        writeln!(stdout, "{}", serde_json::to_string(&report)?)?;
+    } else {
+        write!(stdout, "{}", report.markdown())?;
+        writeln!(
+            stdout,
+            "\n{} trips in {:.1} s",
+            report.trips.len(),
+            report.elapsed_s
+        )?;
+    }
+    Ok(())
+}
+
+fn eval_alignment(args: AlignmentArgs) -> Result<()> {
+    let ctx = DriveContext::shipped()?;
+    let instructions = read_instructions(&args.instructions)?;
+    if instructions.is_empty() {
+        bail!("{} holds no instructions", args.instructions.display());
+    }
+    let policy = policy_by_name(&args.policy, &ctx, &args.reader, args.llm_budget_ms)?;
+    let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {
+        Some(nearest_style(&ctx.envelope, &ins.scenario, m))
+    };
+    let report = run_alignment(
+        policy.as_ref(),
+        &style_of,
+        &ctx.envelope,
+        &ctx.weights,
+        &instructions,
+    );
+    if args.json {
+        outln!("{}", serde_json::to_string(&report)?);
+    } else {
+        outln!("| level | n | command alignment | style hit % | style accuracy % |");
+        outln!("|---|--:|--:|--:|--:|");
+        for (level, s) in &report.summary.by_level {
+            outln!(
+                "| {level} | {} | {:.1} | {:.1} | {:.1} |",
+                s.n,
+                s.mean_command_alignment,
+                s.style_hit_rate,
+                s.style_accuracy
+            );
+        }
+        let s = &report.summary;
+        outln!(
+            "| all | {} | {:.1} | {:.1} | {:.1} |",
+            s.n,
+            s.mean_command_alignment,
+            s.style_hit_rate,
+            s.style_accuracy
+        );
+        for i in report.items.iter().filter(|i| !i.style_hit) {
+            outln!(
+                "miss: [{}] \"{}\" expected {}, got {:?}",
+                i.level,
+                i.text,
+                i.style_expected,
+                i.style
+            );
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn run(cmd: EvalCommand, data_dir: &std::path::Path) -> Result<()> {
+    match cmd {
+        EvalCommand::Drive(args) => eval_drive(args),
+        EvalCommand::Alignment(args) => eval_alignment(args),
+        EvalCommand::Study(args) => {
+            let weather = super::parse_weather(args.weather())?;
+            super::study::run(args, data_dir, weather)
+        }
+        EvalCommand::Understanding(args) => super::understanding::eval_understanding(args),
+    }
+}

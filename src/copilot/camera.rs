@@ -1,0 +1,95 @@
+//! The camera the co-pilot looks through: a still picture, the simulated
+//! car's camera, or none.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use image::RgbImage;
+
+use crate::scene::synth::{DrawStyle, render};
+use crate::sim::{Scenario, Weather};
+
+/// The simulated camera's frames for every scenario × weather, rendered once
+/// (320×180, the shipped drawing style, seed 1).
+pub struct FrameSet {
+    frames: BTreeMap<(String, Weather), RgbImage>,
+}
+
+impl FrameSet {
+    pub fn synthetic() -> FrameSet {
+        let mut frames = BTreeMap::new();
+        for s in Scenario::NAMES {
+            for w in Weather::ALL {
+                frames.insert(
+                    (s.to_string(), w),
+                    render(s, w, DrawStyle::Shipped, 1, 320, 180),
+                );
+            }
+        }
+        FrameSet { frames }
+    }
+
+    pub fn get(&self, scenario: &str, weather: Weather) -> Option<&RgbImage> {
+        self.frames.get(&(scenario.to_string(), weather))
+    }
+}
+
+/// Where the decision's frame V comes from.
+#[derive(Clone, Default)]
+pub enum Camera {
+    /// No camera: the scene is only what the weather hint says, else clear.
+    #[default]
+    None,
+    /// One picture, whatever the world does (`ask --image`, a test).
+    Still(Arc<RgbImage>),
+    /// The simulated car's camera: what the scenario looks like in the
+    /// world's weather. The analyser still has to read it.
+    Simulated(Arc<FrameSet>),
+}
+
+/// The scenario a simulated camera draws when the request names none: the
+/// straight road.
+const DEFAULT_SCENARIO: &str = "acceleration";
+
+impl Camera {
+    pub fn simulated() -> Camera {
+        Camera::Simulated(Arc::new(FrameSet::synthetic()))
+    }
+
+    /// The frame the car sees now at `at`.
+    pub fn frame(&self, at: &Situation) -> Option<&RgbImage> {
+        match self {
+            Camera::None => None,
+            Camera::Still(img) => Some(img),
+            Camera::Simulated(frames) => frames.get(
+                at.scenario.as_deref().unwrap_or(DEFAULT_SCENARIO),
+                at.weather.unwrap_or(Weather::Sunny),
+            ),
+        }
+    }
+
+    pub fn describe(&self) -> &'static str {
+        match self {
+            Camera::None => "no camera",
+            Camera::Still(_) => "still picture",
+            Camera::Simulated(_) => "simulated camera",
+        }
+    }
+}
+
+/// Where the car is when a request comes: the scenario being driven and the
+/// world's weather (which only a simulated camera uses, to draw the frame).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Situation {
+    pub scenario: Option<String>,
+    pub weather: Option<Weather>,
+}
+
+impl Situation {
+    pub fn new(scenario: Option<&str>, weather: Option<Weather>) -> Situation {
+        Situation {
+            scenario: scenario.map(str::to_string),
+            weather,
+        }
+    }
+}
