@@ -135,6 +135,7 @@ fn scenario_run(c: &mut Criterion) {
         group.bench_function(name, |b| {
             b.iter(|| {
                 let setup = TripSetup {
+                    road: drivetune::scene::SceneDescription::from_weather(Weather::Sunny).road(),
                     scenario: &sc,
                     weather: Weather::Sunny,
                     effects: weather.get(Weather::Sunny),

@@ -19,7 +19,9 @@ fn main() -> anyhow::Result<()> {
         .ok_or_else(|| anyhow::anyhow!("no scenario {scenario}"))?;
     let weather: Weather = weather.parse().map_err(|e: String| anyhow::anyhow!(e))?;
     let matrix: ActionMatrix = matrix.parse()?;
+    let at = drivetune::copilot::Situation::new(Some(&sc.name), Some(weather));
     let log = run_trip(&TripSetup {
+        road: drivetune::copilot::Camera::simulated().road(&at),
         scenario: sc,
         weather,
         effects: ctx.weather.get(weather),

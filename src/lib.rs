@@ -8,6 +8,7 @@ pub mod assets;
 pub mod can;
 pub mod control;
 pub mod copilot;
+pub mod domain;
 pub mod eval;
 pub mod llm;
 pub mod memory;

@@ -14,6 +14,7 @@ fn drive(name: &str, weather: Weather, m: ActionMatrix) -> (Scenario, TripLog) {
     let vp = VehicleParams::shipped().unwrap();
     let table = WeatherTable::shipped().unwrap();
     let log = run_trip(&TripSetup {
+        road: drivetune::scene::SceneDescription::from_weather(weather).road(),
         scenario: &sc,
         weather,
         effects: table.get(weather),

@@ -35,6 +35,7 @@ fn in_process(scenario: &str) -> drivetune::eval::TripMetrics {
     let vp = VehicleParams::shipped().unwrap();
     let cfg = ControllerConfig::shipped().unwrap();
     let log = run_trip(&TripSetup {
+        road: drivetune::scene::SceneDescription::from_weather(Weather::Sunny).road(),
         scenario: &sc,
         weather: Weather::Sunny,
         effects: WeatherTable::shipped().unwrap().get(Weather::Sunny),

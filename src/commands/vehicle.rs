@@ -132,8 +132,8 @@ fn sim_vehicle(link: &str, scenario: &str, weather: &str, flags: SimNodeFlags) -
 }
 
 pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
-    use drivetune::can::transport::{LinkSpec, in_process_pair, open};
-    use drivetune::vehicle::{Pacing, SafetyLimits, SimVehicleNode, run_lockstep};
+    use drivetune::can::transport::LinkSpec;
+    use drivetune::copilot::{Camera, SimulatedCar, Situation, TripResult, TripRunner, Vehicle};
     let ctx = DriveContext::shipped()?;
     let scenario = Scenario::by_name(&args.scenario)?;
     let w = parse_weather(&args.weather)?;
@@ -148,47 +148,22 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
         }
         None => ctx.envelope.ranges().default_matrix(),
     };
-    let dbc = drivetune::can::Dbc::shipped()?;
     let (_tx, rx) = tokio::sync::watch::channel(matrix);
-    let mut node_thread = None;
-    let link: Box<dyn drivetune::can::transport::CanTransport> = match (&args.can, args.sim) {
-        (Some(spec), false) => open(&spec.parse::<LinkSpec>()?)?,
+    let (vehicle, road) = match (&args.can, args.sim) {
+        (Some(spec), false) => (Vehicle::Link(spec.parse::<LinkSpec>()?), None),
         (Some(_), true) => bail!("give either --sim or --can, not both"),
-        (None, _) => {
-            let (car, mut vehicle) = in_process_pair();
-            let node = SimVehicleNode::new(
-                dbc.clone(),
-                scenario.clone(),
-                ctx.weather.get(w),
-                ctx.vehicle.clone(),
-                1,
-            );
-            node_thread = Some(std::thread::spawn(move || {
-                run_lockstep(node, &mut vehicle, Default::default())
-            }));
-            Box::new(car)
-        }
+        // The simulated car has a camera: the planner reads the road from it.
+        (None, _) => (
+            Vehicle::Simulated(SimulatedCar::new(w, 1)),
+            Some(Camera::simulated().road(&Situation::new(Some(&scenario.name), Some(w)))),
+        ),
     };
-    let pacing = if args.lockstep || node_thread.is_some() {
-        Pacing::Lockstep {
-            timeout: std::time::Duration::from_millis(500),
-        }
-    } else {
-        Pacing::RealTime
-    };
-    let mut live = ctx
-        .live_loop(link, dbc, SafetyLimits::shipped()?, &scenario, rx)
-        .with_pacing(pacing);
-    let report = live.run(ctx.max_ticks(&scenario));
-    drop(live);
-    let metrics = match node_thread.map(|h| h.join()) {
-        Some(Ok(node)) => Some(drivetune::eval::trip_metrics(
-            &node.trip_log(matrix, w),
-            None,
-        )),
-        Some(Err(_)) => bail!("the simulated vehicle thread failed"),
-        None => None,
-    };
+    let mut runner = TripRunner::new(&ctx, &scenario, vehicle, rx)?.with_road(road);
+    if args.lockstep {
+        runner = runner.lockstep();
+    }
+    let TripResult { report, node } = runner.run()?;
+    let metrics = node.map(|n| drivetune::eval::trip_metrics(&n.trip_log(matrix, w), None));
     let log_path = match &args.log {
         Some(p) => p.clone(),
         None => {

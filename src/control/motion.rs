@@ -8,7 +8,7 @@ use super::{
     Chassis, ControllerConfig, LateralError, LateralEstimator, LateralMeasurement, LateralMpc,
     LeadObservation, LeadTracker, SpeedPid, SpeedPlanner,
 };
-use crate::policy::ActionMatrix;
+use crate::domain::ActionMatrix;
 
 /// What the controllers are told each period (measured, so possibly noisy).
 #[derive(Debug, Clone)]

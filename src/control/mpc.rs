@@ -20,7 +20,7 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use thiserror::Error;
 
 use super::{Chassis, MpcSettings};
-use crate::policy::ActionMatrix;
+use crate::domain::ActionMatrix;
 
 #[derive(Debug, Error)]
 pub enum MpcError {

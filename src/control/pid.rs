@@ -5,7 +5,7 @@
 
 use serde::Deserialize;
 
-use crate::policy::ActionMatrix;
+use crate::domain::ActionMatrix;
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct PidSettings {

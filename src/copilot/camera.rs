@@ -6,7 +6,9 @@ use std::sync::Arc;
 
 use image::RgbImage;
 
+use crate::control::RoadEstimate;
 use crate::scene::synth::{DrawStyle, render};
+use crate::scene::{SceneDescription, analyse};
 use crate::sim::{Scenario, Weather};
 
 /// The simulated camera's frames for every scenario × weather, rendered once
@@ -66,6 +68,23 @@ impl Camera {
                 at.weather.unwrap_or(Weather::Sunny),
             ),
         }
+    }
+
+    /// The scene as the car understands it at `at`: the frame read by the
+    /// analyser when there is one (true), else what the weather implies.
+    pub fn read(&self, at: &Situation) -> (SceneDescription, bool) {
+        match self.frame(at) {
+            Some(frame) => (analyse(frame).0, true),
+            None => (
+                SceneDescription::from_weather(at.weather.unwrap_or(Weather::Sunny)),
+                false,
+            ),
+        }
+    }
+
+    /// The planner's road inputs as this camera's reading at `at` implies.
+    pub fn road(&self, at: &Situation) -> RoadEstimate {
+        self.read(at).0.road()
     }
 
     pub fn describe(&self) -> &'static str {

@@ -12,7 +12,7 @@ use crate::memory::{MemoryEntry, MemoryError, MemoryStore, Outcome, Retrieved};
 use crate::policy::{
     ActionMatrix, Envelope, PolicyDecision, PolicyError, PolicyInput, PolicyModel, system_message,
 };
-use crate::scene::{SceneDescription, analyse};
+use crate::scene::SceneDescription;
 
 #[derive(Debug, Error)]
 pub enum SessionError {
@@ -130,13 +130,7 @@ impl Session {
     /// The scene as the car understands it at `at`: the camera frame read by
     /// the analyser when there is one, else what the weather implies.
     pub fn look(&self, at: &Situation) -> (SceneDescription, bool) {
-        match self.camera.frame(at) {
-            Some(frame) => (analyse(frame).0, true),
-            None => (
-                SceneDescription::from_weather(at.weather.unwrap_or(crate::sim::Weather::Sunny)),
-                false,
-            ),
-        }
+        self.camera.read(at)
     }
 
     /// H: this passenger's most similar past trips. A failing memory gives

@@ -14,12 +14,9 @@ use super::{
     Instruction, Metric, ScoreWeights, TripMetrics, command_alignment, driving_score,
     more_conservative, style_hit, trip_metrics,
 };
-use crate::assets::AssetError;
-use crate::control::ControllerConfig;
+use crate::copilot::{AppContext, Camera, Situation};
 use crate::policy::{ActionMatrix, Envelope, Style};
-use crate::sim::{
-    Scenario, ScenarioError, TripEnd, TripSetup, VehicleParams, Weather, WeatherTable, run_trip,
-};
+use crate::sim::{ScenarioError, TripEnd, TripSetup, Weather, run_trip};
 
 /// What a policy proposes for one (instruction, scenario, weather).
 #[derive(Debug, Clone)]
@@ -78,67 +75,27 @@ impl DrivePolicy for FixedPolicy {
     }
 }
 
-/// Everything `eval drive` reads from `assets/`, loaded once.
+/// The application's context plus the scoring weights: everything `eval
+/// drive` reads from `assets/`, loaded once. Derefs to the `AppContext`, so
+/// `ctx.envelope` and `ctx.scenarios` read as before.
 pub struct DriveContext {
-    pub envelope: Envelope,
+    pub app: AppContext,
     pub weights: ScoreWeights,
-    pub controller: ControllerConfig,
-    pub vehicle: VehicleParams,
-    pub weather: WeatherTable,
-    pub scenarios: Vec<Scenario>,
 }
 
 impl DriveContext {
     pub fn shipped() -> Result<DriveContext, ScenarioError> {
-        let load = || -> Result<_, AssetError> {
-            Ok((
-                Envelope::shipped()?,
-                ScoreWeights::shipped()?,
-                ControllerConfig::shipped()?,
-                VehicleParams::shipped()?,
-                WeatherTable::shipped()?,
-            ))
-        };
-        let (envelope, weights, controller, vehicle, weather) = load()?;
         Ok(DriveContext {
-            envelope,
-            weights,
-            controller,
-            vehicle,
-            weather,
-            scenarios: Scenario::all()?,
+            app: AppContext::shipped()?,
+            weights: ScoreWeights::shipped()?,
         })
     }
+}
 
-    /// The live loop for one trip of `scenario` over `link`, wired with this
-    /// context's controller, envelope and vehicle — the same for the screen,
-    /// `drivetune drive` and the study. Pacing, telemetry and commands are the
-    /// caller's to add.
-    pub fn live_loop(
-        &self,
-        link: Box<dyn crate::can::transport::CanTransport>,
-        dbc: crate::can::Dbc,
-        limits: crate::vehicle::SafetyLimits,
-        scenario: &Scenario,
-        matrix: tokio::sync::watch::Receiver<ActionMatrix>,
-    ) -> crate::vehicle::LiveLoop {
-        crate::vehicle::LiveLoop::new(
-            link,
-            dbc.clone(),
-            crate::vehicle::SafetyLayer::new(dbc, limits),
-            &self.controller,
-            self.envelope.clone(),
-            scenario.clone(),
-            self.vehicle.clone(),
-            matrix,
-            1.0,
-        )
-    }
-
-    /// Control ticks after which a live trip of `scenario` is given up: the
-    /// scenario's time limit plus 10 s (500 ticks) for engaging and stopping.
-    pub fn max_ticks(&self, scenario: &Scenario) -> u64 {
-        (scenario.max_time_s / self.controller.control_period_s) as u64 + 500
+impl std::ops::Deref for DriveContext {
+    type Target = AppContext;
+    fn deref(&self) -> &AppContext {
+        &self.app
     }
 }
 
@@ -397,6 +354,8 @@ fn drive_all(
     let next = AtomicUsize::new(0);
     let out = Mutex::new(HashMap::new());
     let threads = opts.threads.max(1).min(keys.len().max(1));
+    // Every car, baseline or policy, plans with what its camera shows.
+    let camera = Camera::simulated();
     std::thread::scope(|scope| {
         for _ in 0..threads {
             scope.spawn(|| {
@@ -407,6 +366,7 @@ fn drive_all(
                     let sc = &ctx.scenarios[si];
                     let m = bits.map(f64::from_bits);
                     let setup = TripSetup {
+                        road: camera.road(&Situation::new(Some(&sc.name), Some(w))),
                         scenario: sc,
                         weather: w,
                         effects: ctx.weather.get(w),

@@ -18,15 +18,12 @@ use super::drive::DriveContext;
 use super::passenger::{Discomfort, PassengerError, Rider, SimulatedPassenger, StudyConfig};
 use super::plot::{BarGroup, bar_chart_svg};
 use super::stats::{Wilcoxon, wilcoxon_greater};
-use crate::can::Dbc;
-use crate::can::transport::in_process_pair;
-use crate::copilot::{Camera, Passenger, Session, Situation};
+use crate::control::RoadEstimate;
+use crate::copilot::{Camera, Passenger, Session, SimulatedCar, Situation, TripRunner, Vehicle};
 use crate::memory::{HashEmbedder, MemoryStore, Outcome};
 use crate::policy::{ActionMatrix, Envelope, PolicyModel, Style};
 use crate::sim::{Scenario, Weather};
-use crate::vehicle::{
-    LiveReport, NodeCommand, NodeRunOptions, Pacing, SafetyLimits, SimVehicleNode, run_lockstep,
-};
+use crate::vehicle::{LiveReport, NodeCommand};
 
 #[derive(Debug, Error)]
 pub enum StudyError {
@@ -182,23 +179,16 @@ struct Driven {
 }
 
 /// One trip through the live loop with the passenger in the car.
+#[allow(clippy::too_many_arguments)]
 fn drive_once(
     ctx: &DriveContext,
-    dbc: &Dbc,
     scenario: &Scenario,
     weather: Weather,
+    road: RoadEstimate,
     matrix: ActionMatrix,
     seed: u64,
     rider: Rider,
 ) -> Result<Driven, StudyError> {
-    let (car, mut vehicle) = in_process_pair();
-    let node = SimVehicleNode::new(
-        dbc.clone(),
-        scenario.clone(),
-        ctx.weather.get(weather),
-        ctx.vehicle.clone(),
-        seed,
-    );
     let rider = Arc::new(Mutex::new(rider));
     let watching = Arc::clone(&rider);
     let observer = Box::new(move |s: &crate::sim::Sample| {
@@ -208,33 +198,24 @@ fn drive_once(
             .and_then(|mut r| r.feel(s))
             .map(NodeCommand::Override)
     });
-    let node_thread = std::thread::spawn(move || {
-        run_lockstep(
-            node,
-            &mut vehicle,
-            NodeRunOptions {
-                observer: Some(observer),
-                ..Default::default()
-            },
-        )
-    });
-    let limits = SafetyLimits::shipped().map_err(|e| StudyError::Setup(e.to_string()))?;
+    let car = SimulatedCar {
+        observer: Some(observer),
+        ..SimulatedCar::new(weather, seed)
+    };
     let (_matrix_tx, matrix_rx) = tokio::sync::watch::channel(matrix);
-    let mut live = ctx
-        .live_loop(Box::new(car), dbc.clone(), limits, scenario, matrix_rx)
-        .with_pacing(Pacing::Lockstep {
-            timeout: std::time::Duration::from_millis(500),
-        });
-    let report = live.run(ctx.max_ticks(scenario));
-    drop(live); // closes the link: the node returns at once
-    node_thread
-        .join()
-        .map_err(|_| StudyError::Setup("the simulated vehicle thread failed".into()))?;
+    let trip = TripRunner::new(ctx, scenario, Vehicle::Simulated(car), matrix_rx)
+        .map_err(|e| StudyError::Setup(e.to_string()))?
+        .with_road(Some(road))
+        .run()
+        .map_err(|e| StudyError::Setup(e.to_string()))?;
     let rider = Arc::try_unwrap(rider)
         .ok()
         .and_then(|m| m.into_inner().ok())
         .ok_or_else(|| StudyError::Setup("the passenger is still in the car".into()))?;
-    Ok(Driven { report, rider })
+    Ok(Driven {
+        report: trip.report,
+        rider,
+    })
 }
 
 /// One passenger's trips, by the passenger's index.
@@ -253,7 +234,6 @@ pub fn run_study(
     let started = std::time::Instant::now();
     let ctx = DriveContext::shipped().map_err(|e| StudyError::Setup(e.to_string()))?;
     let config = StudyConfig::shipped().map_err(|e| StudyError::Setup(e.to_string()))?;
-    let dbc = Dbc::shipped().map_err(|e| StudyError::Setup(e.to_string()))?;
     for p in passengers {
         for i in &p.instructions {
             Scenario::by_name(&i.scenario)
@@ -280,9 +260,7 @@ pub fn run_study(
                 loop {
                     let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     let Some(p) = passengers.get(i) else { break };
-                    let r = ride_passenger(
-                        p, i, system, &arms, &ctx, &dbc, &config, opts, &done, total,
-                    );
+                    let r = ride_passenger(p, i, system, &arms, &ctx, &config, opts, &done, total);
                     if let Ok(mut all) = results.lock() {
                         all.push((i, r));
                     }
@@ -314,7 +292,6 @@ fn ride_passenger(
     system: Option<&StudySystem>,
     arms: &[Arm],
     ctx: &DriveContext,
-    dbc: &Dbc,
     config: &StudyConfig,
     opts: &StudyOptions,
     done: &std::sync::atomic::AtomicUsize,
@@ -341,13 +318,14 @@ fn ride_passenger(
     };
     // The passenger's co-pilot, looking through the simulated camera; the arm
     // without memory is the same co-pilot with its memory left out.
+    let camera = Camera::simulated();
     let sessions = system.map(|sys| {
         let with_memory = Session::new(
             Passenger::new(&p.name, &p.name),
             sys.model.clone(),
             sys.envelope.clone(),
         )
-        .with_camera(Camera::simulated())
+        .with_camera(camera.clone())
         .with_history_size(opts.k)
         .with_memory(store.map(Arc::new));
         let without = with_memory.clone().with_memory(None);
@@ -393,7 +371,8 @@ fn ride_passenger(
                 );
                 let chosen = decision.as_ref().map(|d| d.policy.style);
                 let rider = Rider::new(p, ins.style, config);
-                let driven = drive_once(ctx, dbc, &scenario, opts.weather, matrix, seed, rider)?;
+                let road = camera.road(&at);
+                let driven = drive_once(ctx, &scenario, opts.weather, road, matrix, seed, rider)?;
                 let (overall, words, felt) = driven.rider.rate(p, config);
                 let ratings = aspect_ratings(&driven.rider, overall, config);
                 let takeover = !driven.report.takeovers.is_empty();

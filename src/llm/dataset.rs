@@ -6,10 +6,10 @@
 use serde_json::{Value, json};
 
 use super::answer::OutputMode;
+use crate::domain::Weather;
 use crate::eval::Instruction;
 use crate::policy::{Envelope, PolicyInput, PolicyModel, decide, system_message};
 use crate::scene::SceneDescription;
-use crate::sim::Weather;
 
 /// One shipped frame: its path (as the training tool will see it) and what it shows.
 pub struct Frame {

@@ -23,9 +23,9 @@ use thiserror::Error;
 
 use super::answer::{OutputMode, answer_format, grammar, parse_answer};
 use crate::assets::{self, AssetError};
+use crate::domain::Weather;
 use crate::policy::{BuiltinModel, PolicyError, PolicyInput, PolicyModel, Proposal, Ranges};
 use crate::scene::{SceneDescription, analyse};
-use crate::sim::Weather;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -9,8 +9,8 @@ use super::model::{MAX_INSTRUCTION_CHARS, PolicyError, PolicyInput, PolicyModel,
 use super::understanding::{Judgement, Understanding};
 use super::{Placement, Ranges, Style};
 use crate::assets::AssetError;
+use crate::domain::Weather;
 use crate::scene::{SceneDescription, analyse};
-use crate::sim::Weather;
 
 pub struct BuiltinModel {
     ranges: Ranges,

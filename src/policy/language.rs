@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Style;
 use crate::assets::{self, AssetError};
-use crate::sim::Weather;
+use crate::domain::Weather;
 
 /// One word of a pattern: exact, or a family ("hurr*").
 #[derive(Debug, Clone)]

@@ -5,21 +5,20 @@
 mod builtin;
 mod envelope;
 pub mod language;
-mod matrix;
 mod model;
 mod placement;
 mod prompt;
 mod ranges;
 pub mod understanding;
 
+pub use crate::domain::{ActionMatrix, Param, ParseMatrixError, Style};
 pub use builtin::BuiltinModel;
 pub use envelope::{Clamp, ClampReason, Envelope, EnvelopeOutcome};
-pub use matrix::{ActionMatrix, Param, ParseMatrixError};
 pub use model::{
     HistoryEntry, MAX_INSTRUCTION_CHARS, PolicyDecision, PolicyError, PolicyInput, PolicyModel,
     Proposal, decide,
 };
 pub use placement::Placement;
 pub use prompt::system_message;
-pub use ranges::{Direction, Interval, ParamRange, Ranges, Style};
+pub use ranges::{Direction, Interval, ParamRange, Ranges};
 pub use understanding::{SentenceEncoder, Understanding, UnderstandingError};

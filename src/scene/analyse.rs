@@ -9,7 +9,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::{Light, RoadSurface, SceneDescription};
-use crate::sim::Weather;
+use crate::domain::Weather;
 
 #[derive(Debug, Error)]
 pub enum SceneError {

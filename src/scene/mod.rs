@@ -12,7 +12,7 @@ pub use reading::SceneReading;
 
 use serde::{Deserialize, Serialize};
 
-use crate::sim::Weather;
+use crate::domain::Weather;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

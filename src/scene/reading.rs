@@ -8,7 +8,7 @@ use serde::Deserialize;
 use super::{RoadSurface, SceneDescription};
 use crate::assets::{self, AssetError};
 use crate::control::RoadEstimate;
-use crate::sim::Weather;
+use crate::domain::Weather;
 
 #[derive(Debug, Clone, Deserialize)]
 struct Visibility {

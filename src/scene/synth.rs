@@ -9,7 +9,8 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::sim::{Rng, Weather};
+use crate::domain::Weather;
+use crate::sim::Rng;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DrawStyle {

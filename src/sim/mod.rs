@@ -9,9 +9,10 @@ mod trip;
 mod vehicle;
 mod weather;
 
+pub use crate::domain::Weather;
 pub use path::{Path, PathPoint, Projection, wrap_angle as wrap};
 pub use rng::Rng;
 pub use scenario::{LaneChange, LeadSpec, LeadVehicle, Scenario, ScenarioError, Segment};
 pub use trip::{Sample, TripEnd, TripLog, TripSetup, run_trip};
 pub use vehicle::{Actuators, VehicleParams, VehicleSim, VehicleState};
-pub use weather::{Weather, WeatherEffects, WeatherTable};
+pub use weather::{WeatherEffects, WeatherTable};

@@ -11,8 +11,10 @@ use super::vehicle::Actuators;
 use super::{
     LeadVehicle, Rng, Scenario, VehicleParams, VehicleSim, VehicleState, Weather, WeatherEffects,
 };
-use crate::control::{ControllerConfig, LeadObservation, MotionController, Observation};
-use crate::policy::ActionMatrix;
+use crate::control::{
+    ControllerConfig, LeadObservation, MotionController, Observation, RoadEstimate,
+};
+use crate::domain::ActionMatrix;
 
 #[derive(Debug, Clone)]
 pub struct TripSetup<'a> {
@@ -23,6 +25,9 @@ pub struct TripSetup<'a> {
     pub vehicle: &'a VehicleParams,
     pub controller: &'a ControllerConfig,
     pub seed: u64,
+    /// What the car believes of the road (from its camera's scene reading),
+    /// the planner's input; the weather's true friction drives the tyres.
+    pub road: RoadEstimate,
 }
 
 /// Ground truth at the end of one control period.
@@ -166,10 +171,8 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
             steer: st.steer,
             curvature_ahead,
             lead: perceived,
-            visibility_m: fx.visibility_m,
-            // A road-condition estimator that knows the weather's grip (our
-            // simplification: the simulator hands over the true friction).
-            road_friction: Some(fx.friction),
+            visibility_m: setup.road.visibility_m,
+            road_friction: Some(setup.road.friction),
         };
         let cmd = ctrl.step(&obs, &setup.matrix);
         solve_max = solve_max.max(cmd.mpc_solve_time);

@@ -15,20 +15,16 @@ use tokio::sync::{mpsc, watch};
 use super::keys::{Action, handle_key};
 use super::state::{AppState, MatrixShown, ParamShown, RatingDialog, TripPhase, View};
 use super::view::draw;
-use crate::can::Dbc;
-use crate::can::transport::{CanTransport, LinkSpec, in_process_pair, open};
-use crate::eval::DriveContext;
-use crate::memory::{Embedder, MemoryEntry, MemoryStore, Outcome, Presets, Profile, Retrieved};
-use crate::policy::{
-    ActionMatrix, Param, PolicyDecision, PolicyInput, PolicyModel, Ranges, Style, decide,
-    system_message,
+use crate::can::transport::LinkSpec;
+use crate::control::RoadEstimate;
+use crate::copilot::{
+    AppContext, Camera, Decision, Passenger, Session, SimulatedCar, Situation, TripResult,
+    TripRunner, Vehicle,
 };
-use crate::scene::SceneDescription;
+use crate::memory::{Embedder, MemoryEntry, MemoryStore, Outcome, Presets, Profile};
+use crate::policy::{ActionMatrix, Param, PolicyModel, Ranges, Style};
 use crate::sim::{Scenario, Weather};
-use crate::vehicle::{
-    LiveReport, LoopCommand, LoopEnd, NodeRunOptions, Pacing, SafetyLimits, SimVehicleNode,
-    Telemetry, run_lockstep,
-};
+use crate::vehicle::{LiveReport, LoopCommand, LoopEnd, Telemetry};
 
 #[derive(Debug, Error)]
 pub enum TuiError {
@@ -99,10 +95,12 @@ enum Event2 {
     Act(Action),
     SpeechReady(Box<SpeechParts>),
     SpeechStatus(String),
-    Decided(Result<(PolicyDecision, Vec<Retrieved>, String), String>),
+    Decided(Result<(Box<Decision>, String), String>),
     TripOver(Box<(LiveReport, Option<String>)>),
     ModelLoaded(Result<Arc<dyn PolicyModel>, String>),
     Memory(Result<Vec<MemoryEntry>, String>),
+    /// A memory write finished: what to say on the status line, or the error.
+    Written(Result<String, String>),
 }
 
 type SpeechParts = (
@@ -186,12 +184,100 @@ impl Speech {
     }
 }
 
+/// What the memory writer is asked to do. Writes run in order on one task,
+/// off the screen's loop: a slow LanceDB write never stalls a frame, and a
+/// rating always lands after the decision it rates.
+enum MemoryJob {
+    /// A decision made during trip `trip`.
+    Remember { trip: u32, entry: Box<MemoryEntry> },
+    /// Trip `trip` ended; its metrics and takeover go to its latest decision.
+    TripEnded { trip: u32, outcome: Outcome },
+    /// The passenger rated trip `trip`; `unasked` is remembered first when
+    /// nothing was requested during it.
+    Rated {
+        trip: u32,
+        unasked: Box<MemoryEntry>,
+        outcome: Outcome,
+    },
+}
+
+/// The single writer of this passenger's memory.
+fn spawn_memory_writer(
+    session: Session,
+    events: mpsc::UnboundedSender<Event2>,
+) -> mpsc::UnboundedSender<MemoryJob> {
+    let (tx, mut rx) = mpsc::unbounded_channel::<MemoryJob>();
+    tokio::spawn(async move {
+        let mut latest: std::collections::HashMap<u32, String> = Default::default();
+        while let Some(job) = rx.recv().await {
+            let done = match job {
+                MemoryJob::Remember { trip, entry } => session.remember(*entry).await.map(|id| {
+                    latest.insert(trip, id);
+                    None
+                }),
+                MemoryJob::TripEnded { trip, outcome } => match latest.get(&trip) {
+                    Some(id) => session.finish(id, &outcome).await.map(|()| None),
+                    None => Ok(None),
+                },
+                MemoryJob::Rated {
+                    trip,
+                    unasked,
+                    outcome,
+                } => {
+                    let id = match latest.get(&trip) {
+                        Some(id) => Ok(id.clone()),
+                        None => session.remember(*unasked).await,
+                    };
+                    match id {
+                        Ok(id) => session.finish(&id, &outcome).await.map(|()| {
+                            Some(match outcome.rating {
+                                Some(r) => {
+                                    format!("rating {r} saved to your memory; n = next trip")
+                                }
+                                None => {
+                                    "skipped: remembered without a rating; n = next trip".into()
+                                }
+                            })
+                        }),
+                        Err(e) => Err(e),
+                    }
+                }
+            };
+            let report = match done {
+                Ok(None) => continue_refresh(&session, &events).await,
+                Ok(Some(status)) => {
+                    let _ = events.send(Event2::Written(Ok(status)));
+                    continue_refresh(&session, &events).await
+                }
+                Err(e) => events.send(Event2::Written(Err(format!("memory write failed: {e}")))),
+            };
+            if report.is_err() {
+                break; // the screen is gone
+            }
+        }
+    });
+    tx
+}
+
+/// After a write: the memory view's entries, read again.
+async fn continue_refresh(
+    session: &Session,
+    events: &mpsc::UnboundedSender<Event2>,
+) -> Result<(), mpsc::error::SendError<Event2>> {
+    let Some(store) = session.memory() else {
+        return Ok(());
+    };
+    let r = store
+        .entries(&session.passenger().name)
+        .await
+        .map_err(|e| e.to_string());
+    events.send(Event2::Memory(r))
+}
+
 struct Trip {
     matrix_tx: watch::Sender<ActionMatrix>,
     telemetry: watch::Receiver<Telemetry>,
     commands: std_mpsc::Sender<LoopCommand>,
-    /// The memory entry of this trip's latest decision.
-    entry_id: Option<String>,
     last_instruction: Option<String>,
 }
 
@@ -209,162 +295,198 @@ fn end_reason(r: &LiveReport) -> String {
     }
 }
 
+/// Starts a trip on its own thread (the simulated car paced by the wall
+/// clock, or the link); the screen hears of its end by `events`.
 fn start_trip(
     cfg: &AppConfig,
-    ctx: &DriveContext,
+    ctx: &AppContext,
     scenario: &Scenario,
+    road: RoadEstimate,
     matrix: ActionMatrix,
     events: mpsc::UnboundedSender<Event2>,
 ) -> Result<Trip, TuiError> {
-    let dbc = Dbc::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
     let (matrix_tx, matrix_rx) = watch::channel(matrix);
     let (tel_tx, telemetry) = watch::channel(Telemetry::default());
     let (cmd_tx, cmd_rx) = std_mpsc::channel();
-    let mut node_thread = None;
-    let link: Box<dyn CanTransport> = match &cfg.link {
-        Some(spec) => open(spec)?,
-        None => {
-            let (car, mut vehicle) = in_process_pair();
-            let node = SimVehicleNode::new(
-                dbc.clone(),
-                scenario.clone(),
-                ctx.weather.get(cfg.weather),
-                ctx.vehicle.clone(),
-                1,
-            );
-            node_thread = Some(std::thread::spawn(move || {
-                run_lockstep(
-                    node,
-                    &mut vehicle,
-                    NodeRunOptions {
-                        real_time: true,
-                        ..NodeRunOptions::default()
-                    },
-                )
-            }));
-            Box::new(car)
-        }
+    let vehicle = match &cfg.link {
+        Some(spec) => Vehicle::Link(spec.clone()),
+        None => Vehicle::Simulated(SimulatedCar {
+            real_time: true,
+            ..SimulatedCar::new(cfg.weather, 1)
+        }),
     };
-    let pacing = if node_thread.is_some() {
-        Pacing::Lockstep {
-            timeout: Duration::from_millis(500),
-        }
-    } else {
-        Pacing::RealTime
-    };
-    let limits = SafetyLimits::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
-    let mut live = ctx
-        .live_loop(link, dbc, limits, scenario, matrix_rx)
-        .with_pacing(pacing)
-        .with_telemetry(tel_tx)
-        .with_commands(cmd_rx);
-    let max_ticks = ctx.max_ticks(scenario);
     let weather = cfg.weather;
     let final_matrix = matrix_tx.subscribe();
-    std::thread::spawn(move || {
-        let report = live.run(max_ticks);
-        drop(live);
-        let metrics = node_thread.and_then(|h| h.join().ok()).map(|node| {
-            let m =
-                crate::eval::trip_metrics(&node.trip_log(*final_matrix.borrow(), weather), None);
-            serde_json::json!({
-                "trip_time_s": m.trip_time, "max_lateral_error_m": m.max_lateral_error,
-                "mean_abs_ax": m.mean_abs_ax, "mean_abs_ay": m.mean_abs_ay, "min_ttc_s": m.min_ttc,
-            })
-            .to_string()
+    TripRunner::new(ctx, scenario, vehicle, matrix_rx)
+        .map_err(|e| TuiError::Other(e.to_string()))?
+        .with_road(Some(road))
+        .with_telemetry(tel_tx)
+        .with_commands(cmd_rx)
+        .spawn(move |r| {
+            let (report, metrics) = match r {
+                Ok(TripResult { report, node }) => {
+                    let metrics = node.map(|node| {
+                        let log = node.trip_log(*final_matrix.borrow(), weather);
+                        let m = crate::eval::trip_metrics(&log, None);
+                        serde_json::json!({
+                            "trip_time_s": m.trip_time, "max_lateral_error_m": m.max_lateral_error,
+                            "mean_abs_ax": m.mean_abs_ax, "mean_abs_ay": m.mean_abs_ay, "min_ttc_s": m.min_ttc,
+                        })
+                        .to_string()
+                    });
+                    (report, metrics)
+                }
+                Err(e) => {
+                    tracing::warn!("trip failed: {e}");
+                    return;
+                }
+            };
+            let _ = events.send(Event2::TripOver(Box::new((report, metrics))));
         });
-        let _ = events.send(Event2::TripOver(Box::new((report, metrics))));
-    });
     Ok(Trip {
         matrix_tx,
         telemetry,
         commands: cmd_tx,
-        entry_id: None,
         last_instruction: None,
     })
 }
 
-/// Runs the co-pilot until the passenger quits. Errors that happen before the
-/// screen is up (a missing profile) are returned; later ones are shown.
-pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
-    let ctx = DriveContext::shipped().map_err(|e| TuiError::Other(e.to_string()))?;
-    let presets = Presets::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
-    let profile = Profile::load(&cfg.user, &cfg.data_dir.join("profiles"), &presets)?;
-    let scenario = Scenario::by_name(&cfg.scenario).map_err(|e| TuiError::Other(e.to_string()))?;
-    let ranges = ctx.envelope.ranges().clone();
-    let start = profile.start_matrix(&ranges, Some(&scenario.name));
-    let mut s = AppState::new(
-        &profile.name,
-        &profile.display_name,
-        &scenario.name,
-        matrix_shown(
+/// The running co-pilot: the passenger's session, the trip, the screen's
+/// state and the channels the background tasks answer on.
+struct App {
+    cfg: AppConfig,
+    ctx: AppContext,
+    session: Session,
+    scenario: Scenario,
+    at: Situation,
+    road: RoadEstimate,
+    s: AppState,
+    trip: Option<Trip>,
+    trip_takeover: bool,
+    trip_metrics: Option<String>,
+    speech: Speech,
+    events: mpsc::UnboundedSender<Event2>,
+    memory: Option<mpsc::UnboundedSender<MemoryJob>>,
+}
+
+impl App {
+    /// Loads what the co-pilot needs; what fails here (a missing profile)
+    /// is returned before the screen is up.
+    async fn new(cfg: AppConfig, events: mpsc::UnboundedSender<Event2>) -> Result<App, TuiError> {
+        let ctx = AppContext::shipped().map_err(|e| TuiError::Other(e.to_string()))?;
+        let presets = Presets::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
+        let profile = Profile::load(&cfg.user, &cfg.data_dir.join("profiles"), &presets)?;
+        let scenario =
+            Scenario::by_name(&cfg.scenario).map_err(|e| TuiError::Other(e.to_string()))?;
+        let ranges = ctx.envelope.ranges().clone();
+        let start = profile.start_matrix(&ranges, Some(&scenario.name));
+        let shown = matrix_shown(
             &ranges,
             Some(&scenario.name),
             start,
             None,
             Some(profile.preset.style),
-        ),
-    );
-    s.color = cfg.color;
-    s.weather = cfg.weather.to_string();
-    s.link = cfg
-        .link
-        .as_ref()
-        .map_or("sim (in-process CAN)".to_string(), |l| format!("{l:?}"));
-    s.scene = SceneDescription::from_weather(cfg.weather).text;
-    // A memory that cannot be opened (locked, damaged) is shown, not fatal:
-    // the ride goes on and nothing already stored is touched.
-    let store = match MemoryStore::open(&cfg.memory_uri, cfg.embedder.clone()).await {
-        Ok(st) => Some(Arc::new(st)),
-        Err(e) => {
-            s.error(format!("memory unavailable: {e}"));
-            None
-        }
-    };
-    let builtin = crate::onboard::builtin_model().map_err(|e| TuiError::Asset(e.to_string()))?;
-    // Says on screen whether the learned reader is on, and why not.
-    s.model = if builtin.understanding().is_some() {
-        "builtin + learned reader".into()
-    } else {
-        "builtin (lexicon alone)".into()
-    };
-    s.status = builtin.reader_status();
-    let mut model: Arc<dyn PolicyModel> = Arc::new(builtin);
+        );
+        let mut s = AppState::new(&profile.name, &profile.display_name, &scenario.name, shown);
+        s.color = cfg.color;
+        s.weather = cfg.weather.to_string();
+        s.link = cfg
+            .link
+            .as_ref()
+            .map_or("sim (in-process CAN)".to_string(), |l| format!("{l:?}"));
+        // A memory that cannot be opened (locked, damaged) is shown, not fatal:
+        // the ride goes on and nothing already stored is touched.
+        let store = match MemoryStore::open(&cfg.memory_uri, cfg.embedder.clone()).await {
+            Ok(st) => Some(Arc::new(st)),
+            Err(e) => {
+                s.error(format!("memory unavailable: {e}"));
+                None
+            }
+        };
+        let builtin =
+            crate::onboard::builtin_model().map_err(|e| TuiError::Asset(e.to_string()))?;
+        // Says on screen whether the learned reader is on, and why not.
+        s.model = if builtin.understanding().is_some() {
+            "builtin + learned reader".into()
+        } else {
+            "builtin (lexicon alone)".into()
+        };
+        s.status = builtin.reader_status();
+        let session = Session::new(
+            Passenger::new(&profile.name, &profile.display_name),
+            Arc::new(builtin),
+            ctx.envelope.clone(),
+        )
+        .with_camera(Camera::simulated())
+        .with_memory(store)
+        .with_history_size(cfg.k);
+        // The scene as the camera shows it, read before the first request;
+        // the planner drives with the same reading.
+        let at = Situation::new(Some(&scenario.name), Some(cfg.weather));
+        let (scene, _) = session.look(&at);
+        s.scene = scene.text.clone();
+        let road = scene.road();
+        let memory = session
+            .memory()
+            .is_some()
+            .then(|| spawn_memory_writer(session.clone(), events.clone()));
+        Ok(App {
+            cfg,
+            ctx,
+            session,
+            scenario,
+            at,
+            road,
+            s,
+            trip: None,
+            trip_takeover: false,
+            trip_metrics: None,
+            speech: Speech::default(),
+            events,
+            memory,
+        })
+    }
 
-    let (tx, mut rx) = mpsc::unbounded_channel::<Event2>();
-    // Terminal input on its own thread (crossterm's read blocks).
-    {
-        let tx = tx.clone();
-        std::thread::spawn(move || {
-            while let Ok(ev) = crossterm::event::read() {
-                if tx.send(Event2::Term(ev)).is_err() {
-                    break;
+    fn write_memory(&mut self, job: MemoryJob) {
+        match &self.memory {
+            Some(tx) => {
+                if tx.send(job).is_err() {
+                    self.s
+                        .error("memory writer stopped: nothing more is stored");
                 }
             }
-        });
+            None => {
+                if matches!(job, MemoryJob::Rated { .. }) {
+                    self.s
+                        .error("memory unavailable: the rating was not stored");
+                }
+            }
+        }
     }
-    let refresh_memory = |store: &Option<Arc<MemoryStore>>, user: String| {
-        if let Some(st) = store.clone() {
-            let tx = tx.clone();
+
+    fn refresh_memory(&self) {
+        if let Some(st) = self.session.memory().cloned() {
+            let (tx, user) = (self.events.clone(), self.session.passenger().name.clone());
             tokio::spawn(async move {
                 let r = st.entries(&user).await.map_err(|e| e.to_string());
                 let _ = tx.send(Event2::Memory(r));
             });
         }
-    };
-    refresh_memory(&store, profile.name.clone());
-    // A language model loads once, in the background; the built-in model
-    // decides until it is ready (and if it cannot load).
-    if let Some(mode) = match cfg.model.as_str() {
-        "llm" => Some(crate::llm::OutputMode::Style),
-        "llm-full" => Some(crate::llm::OutputMode::Full),
-        _ => None,
-    } {
-        s.status = format!(
+    }
+
+    /// A language model loads once, in the background; the built-in model
+    /// decides until it is ready (and if it cannot load).
+    fn load_language_model(&mut self) {
+        let mode = match self.cfg.model.as_str() {
+            "llm" => crate::llm::OutputMode::Style,
+            "llm-full" => crate::llm::OutputMode::Full,
+            _ => return,
+        };
+        self.s.status = format!(
             "loading the language model ({}); the built-in model decides meanwhile",
-            cfg.model
+            self.cfg.model
         );
-        let (tx, ranges) = (tx.clone(), ranges.clone());
+        let (tx, ranges) = (self.events.clone(), self.ctx.envelope.ranges().clone());
         tokio::task::spawn_blocking(move || {
             let r = crate::llm::LlmConfig::shipped()
                 .map_err(|e| e.to_string())
@@ -378,15 +500,18 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
         });
     }
 
-    // Push-to-talk: the microphone and the speech process start in the
-    // background; typing works meanwhile and whatever is missing is shown.
-    let mut speech = Speech::default();
-    if cfg.speech {
-        s.speech = "speech starting ...".into();
-        let (tx, data_dir) = (tx.clone(), cfg.data_dir.clone());
+    /// Push-to-talk: the microphone and the speech process start in the
+    /// background; typing works meanwhile and whatever is missing is shown.
+    fn start_speech(&mut self) {
+        if !self.cfg.speech {
+            self.s.speech = "speech off (--no-speech): type your request".into();
+            return;
+        }
+        self.s.speech = "speech starting ...".into();
+        let (tx, data_dir) = (self.events.clone(), self.cfg.data_dir.clone());
         match SpeechConfig::shipped() {
             Ok(config) => {
-                speech.config = Some(config.clone());
+                self.speech.config = Some(config.clone());
                 tokio::task::spawn_blocking(move || {
                     let mic = Microphone::open(None, &config);
                     let _ = std::fs::create_dir_all(data_dir.join("logs"));
@@ -395,289 +520,318 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
                     let _ = tx.send(Event2::SpeechReady(Box::new((mic, whisper))));
                 });
             }
-            Err(e) => s.speech = e.to_string(),
+            Err(e) => self.s.speech = e.to_string(),
         }
-    } else {
-        s.speech = "speech off (--no-speech): type your request".into();
     }
 
+    fn start_trip(&mut self) {
+        match start_trip(
+            &self.cfg,
+            &self.ctx,
+            &self.scenario,
+            self.road,
+            self.s.matrix.matrix,
+            self.events.clone(),
+        ) {
+            Ok(t) => self.trip = Some(t),
+            Err(e) => self.s.error(format!("cannot start the trip: {e}")),
+        }
+    }
+
+    /// One frame: the latest telemetry into the snapshot.
+    fn absorb_telemetry(&mut self) {
+        if let Some(t) = &self.trip {
+            let tel = t.telemetry.borrow().clone();
+            if tel.engaged && self.s.trip == TripPhase::Starting {
+                self.s.trip = TripPhase::Driving;
+                self.s.status = "engaged: driving".into();
+            }
+            self.s.absorb(tel);
+        }
+        self.speech.tick(&mut self.s, &self.events);
+    }
+
+    /// A request: the session decides on another task; the screen goes on.
+    fn submit(&mut self, text: String) {
+        self.s.heard = Some(text.clone());
+        self.s.thinking = true;
+        self.s.reasoning.clear();
+        self.s.status = "thinking".into();
+        if let Some(t) = self.trip.as_mut() {
+            t.last_instruction = Some(text.clone());
+        }
+        let (session, at, current, tx) = (
+            self.session.clone(),
+            self.at.clone(),
+            self.s.matrix.matrix,
+            self.events.clone(),
+        );
+        tokio::spawn(async move {
+            let r = session
+                .decide(&text, &at, &current)
+                .await
+                .map(|d| (Box::new(d), text))
+                .map_err(|e| e.to_string());
+            let _ = tx.send(Event2::Decided(r));
+        });
+    }
+
+    fn decided(&mut self, d: Decision, text: &str) {
+        let s = &mut self.s;
+        s.thinking = false;
+        let p = &d.policy;
+        let previous = s.matrix.matrix;
+        s.matrix = matrix_shown(
+            self.ctx.envelope.ranges(),
+            Some(&self.scenario.name),
+            p.matrix,
+            Some(previous),
+            Some(p.style),
+        );
+        s.reasoning = p.reasoning.clone();
+        s.scene = p.scene_description.text.clone();
+        s.clamps = p.clamps.clone();
+        s.retrieved = d.retrieved.clone();
+        s.status = format!(
+            "new matrix in force ({}), {:.1} ms",
+            p.style,
+            p.latency.as_secs_f64() * 1e3
+        );
+        if let Some(note) = &d.memory_note {
+            s.error(note.clone());
+        }
+        if let Some(t) = self.trip.as_mut()
+            && s.trip != TripPhase::Done
+        {
+            t.matrix_tx.send_replace(p.matrix);
+        }
+        let entry = Box::new(self.session.entry_for(text, &d));
+        let trip = self.s.trip_number;
+        self.write_memory(MemoryJob::Remember { trip, entry });
+    }
+
+    fn trip_over(&mut self, report: LiveReport, metrics: Option<String>) {
+        let s = &mut self.s;
+        s.takeovers.extend(report.takeovers.iter().cloned());
+        let why = end_reason(&report);
+        self.trip_takeover = report.end == LoopEnd::Takeover;
+        self.trip_metrics = metrics.clone();
+        s.status = format!("trip over: {why}; rate it");
+        s.trip = TripPhase::Ended { why };
+        s.telemetry.engaged = false;
+        s.rating = Some(RatingDialog::default());
+        if metrics.is_some() {
+            let outcome = Outcome {
+                metrics,
+                takeover: self.trip_takeover,
+                ..Outcome::default()
+            };
+            let trip = self.s.trip_number;
+            self.write_memory(MemoryJob::TripEnded { trip, outcome });
+        }
+    }
+
+    fn save_rating(&mut self, rating: Option<u8>, words: Option<String>) {
+        self.s.rating = None;
+        self.s.trip = TripPhase::Done;
+        let outcome = Outcome {
+            rating,
+            feedback: words,
+            takeover: self.trip_takeover,
+            metrics: self.trip_metrics.clone(),
+        };
+        // A trip without a request is still a trip the passenger rated.
+        let mut unasked = MemoryEntry::new(
+            self.trip
+                .as_ref()
+                .and_then(|t| t.last_instruction.as_deref())
+                .unwrap_or("(no request)"),
+            &self.s.scene,
+            self.s.matrix.matrix,
+            "the matrix in force, no request during the trip",
+        );
+        unasked.scenario = Some(self.scenario.name.clone());
+        unasked.weather = Some(self.s.weather.clone());
+        unasked.style = self.s.matrix.style.map(|x| x.to_string());
+        let trip = self.s.trip_number;
+        self.s.status = "saving the rating ...".into();
+        self.write_memory(MemoryJob::Rated {
+            trip,
+            unasked: Box::new(unasked),
+            outcome,
+        });
+    }
+
+    fn next_trip(&mut self) {
+        let s = &mut self.s;
+        s.takeovers.clear();
+        s.charts = Default::default();
+        s.trip_number += 1;
+        s.trip = TripPhase::Starting;
+        s.status = "engaging".into();
+        self.start_trip();
+    }
+
+    /// What a key (or a transcript) asks for; false: quit.
+    fn act(&mut self, action: Action) -> bool {
+        match action {
+            Action::Quit => return false,
+            Action::EmergencyStop => {
+                if let Some(t) = &self.trip {
+                    let _ = t.commands.send(LoopCommand::EmergencyStop);
+                    self.s.status = "EMERGENCY STOP".into();
+                }
+            }
+            Action::ToggleEngage => {
+                if let Some(t) = &self.trip
+                    && self.s.telemetry.engaged
+                {
+                    let _ = t.commands.send(LoopCommand::Disengage);
+                    self.s.status = "disengaging: the driver has the car".into();
+                } else {
+                    self.s.status =
+                        "rate the trip first, then Ctrl-E or n engages a new one".into();
+                }
+            }
+            Action::PushToTalk => self.speech.push_to_talk(&mut self.s, &self.events),
+            Action::Submit(text) => self.submit(text),
+            Action::SaveRating { rating, words } => self.save_rating(rating, words),
+            Action::NextTrip => self.next_trip(),
+        }
+        true
+    }
+
+    /// Everything the background tasks and the terminal report; false: quit.
+    fn on_event(&mut self, ev: Event2) -> bool {
+        match ev {
+            Event2::Term(Event::Key(k)) => {
+                if let Some(a) = handle_key(&mut self.s, k) {
+                    return self.act(a);
+                }
+            }
+            Event2::Act(a) => return self.act(a),
+            Event2::Term(Event::Mouse(m)) => {
+                // A click on the title row picks the view under it.
+                if m.kind == MouseEventKind::Down(MouseButton::Left) && m.row == 0 {
+                    self.s.view = match m.column {
+                        0..=10 => View::Passenger,
+                        11..=19 => View::Monitor,
+                        20..=27 => View::Memory,
+                        _ => self.s.view,
+                    };
+                }
+            }
+            Event2::Term(_) => {} // resize: the next frame draws at the new size
+            Event2::Decided(Ok((d, text))) => self.decided(*d, &text),
+            Event2::Decided(Err(e)) => {
+                self.s.thinking = false;
+                self.s
+                    .error(format!("no new matrix (the one in force stays): {e}"));
+            }
+            Event2::SpeechReady(parts) => {
+                let (mic, whisper) = *parts;
+                self.s.speech = match (&mic, &whisper) {
+                    (Ok(m), Ok(_)) => format!("Ctrl-T to talk ({})", m.device_name()),
+                    (Err(e), _) | (_, Err(e)) => e.to_string(),
+                };
+                self.speech.mic = mic.ok();
+                self.speech.whisper = whisper.ok().map(|w| Arc::new(std::sync::Mutex::new(w)));
+            }
+            Event2::SpeechStatus(text) => {
+                self.speech.transcribing = false;
+                self.s.speech = text;
+            }
+            Event2::TripOver(b) => {
+                let (report, metrics) = *b;
+                self.trip_over(report, metrics);
+            }
+            Event2::ModelLoaded(Ok(m)) => {
+                self.s.model = m.name().to_string();
+                self.s.status = format!("language model ready: {}", self.s.model);
+                self.session.set_model(m);
+            }
+            Event2::ModelLoaded(Err(e)) => self.s.error(format!(
+                "the language model did not load, the built-in model decides: {e}"
+            )),
+            Event2::Memory(Ok(entries)) => {
+                let n = entries.len();
+                self.s.memory_recent = entries.into_iter().skip(n.saturating_sub(50)).collect();
+            }
+            Event2::Memory(Err(e)) => self.s.error(format!("memory: {e}")),
+            Event2::Written(Ok(status)) => self.s.status = status,
+            Event2::Written(Err(e)) => self.s.error(e),
+        }
+        true
+    }
+}
+
+/// Counts the frames drawn each second, for the status line.
+struct FrameCounter {
+    frames: u32,
+    since: std::time::Instant,
+}
+
+impl FrameCounter {
+    fn drawn(&mut self, s: &mut AppState) {
+        self.frames += 1;
+        if self.since.elapsed() >= Duration::from_secs(1) {
+            s.fps = self.frames as f64 / self.since.elapsed().as_secs_f64();
+            self.frames = 0;
+            self.since = std::time::Instant::now();
+        }
+    }
+}
+
+/// Runs the co-pilot until the passenger quits. Errors that happen before the
+/// screen is up (a missing profile) are returned; later ones are shown.
+pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
+    let (tx, mut rx) = mpsc::unbounded_channel::<Event2>();
+    let frame_rate = cfg.frame_rate_hz.max(1.0);
+    let mut app = App::new(cfg, tx.clone()).await?;
+    // Terminal input on its own thread (crossterm's read blocks).
+    std::thread::spawn(move || {
+        while let Ok(ev) = crossterm::event::read() {
+            if tx.send(Event2::Term(ev)).is_err() {
+                break;
+            }
+        }
+    });
+    app.refresh_memory();
+    app.load_language_model();
+    app.start_speech();
     let mut terminal = ratatui::init();
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::EnableMouseCapture);
-    let mut trip = match start_trip(&cfg, &ctx, &scenario, start, tx.clone()) {
-        Ok(t) => Some(t),
-        Err(e) => {
-            s.error(format!("cannot start the trip: {e}"));
-            None
-        }
-    };
-    if !s.status.starts_with("loading") {
-        s.status = "engaging".into();
+    app.start_trip();
+    if !app.s.status.starts_with("loading") {
+        app.s.status = "engaging".into();
     }
-    let mut trip_takeover = false;
-    let mut frames_this_second = 0u32;
-    let mut second_began = std::time::Instant::now();
-    let mut trip_metrics: Option<String> = None;
-    let mut frame =
-        tokio::time::interval(Duration::from_secs_f64(1.0 / cfg.frame_rate_hz.max(1.0)));
+    let mut counter = FrameCounter {
+        frames: 0,
+        since: std::time::Instant::now(),
+    };
+    let mut frame = tokio::time::interval(Duration::from_secs_f64(1.0 / frame_rate));
     frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let result = loop {
         tokio::select! {
             _ = frame.tick() => {
-                if let Some(t) = &trip {
-                    let tel = t.telemetry.borrow().clone();
-                    if tel.engaged && s.trip == TripPhase::Starting {
-                        s.trip = TripPhase::Driving;
-                        s.status = "engaged: driving".into();
-                    }
-                    s.absorb(tel);
-                }
-                speech.tick(&mut s, &tx);
-                if let Err(e) = terminal.draw(|f| draw(f, &s)) {
+                app.absorb_telemetry();
+                if let Err(e) = terminal.draw(|f| draw(f, &app.s)) {
                     break Err(TuiError::Terminal(e));
                 }
-                frames_this_second += 1;
-                if second_began.elapsed() >= Duration::from_secs(1) {
-                    s.fps = frames_this_second as f64 / second_began.elapsed().as_secs_f64();
-                    frames_this_second = 0;
-                    second_began = std::time::Instant::now();
-                }
+                counter.drawn(&mut app.s);
             }
-            Some(ev) = rx.recv() => match ev {
-                ev @ (Event2::Term(Event::Key(_)) | Event2::Act(_)) => {
-                    let action = match ev {
-                        Event2::Term(Event::Key(k)) => handle_key(&mut s, k),
-                        Event2::Act(a) => Some(a),
-                        _ => None,
-                    };
-                    let Some(action) = action else { continue };
-                    match action {
-                        Action::Quit => break Ok(()),
-                        Action::EmergencyStop => {
-                            if let Some(t) = &trip {
-                                let _ = t.commands.send(LoopCommand::EmergencyStop);
-                                s.status = "EMERGENCY STOP".into();
-                            }
-                        }
-                        Action::ToggleEngage => {
-                            if let Some(t) = &trip && s.telemetry.engaged {
-                                let _ = t.commands.send(LoopCommand::Disengage);
-                                s.status = "disengaging: the driver has the car".into();
-                            } else {
-                                s.status = "rate the trip first, then Ctrl-E or n engages a new one".into();
-                            }
-                        }
-                        Action::PushToTalk => speech.push_to_talk(&mut s, &tx),
-                        Action::Submit(text) => {
-                            s.heard = Some(text.clone());
-                            s.thinking = true;
-                            s.reasoning.clear();
-                            s.status = "thinking".into();
-                            if let Some(t) = trip.as_mut() {
-                                t.last_instruction = Some(text.clone());
-                            }
-                            let (store, model, ranges, env) =
-                                (store.clone(), model.clone(), ranges.clone(), ctx.envelope.clone());
-                            let (user, display, sc, weather, current, k) = (
-                                profile.name.clone(), profile.display_name.clone(), scenario.name.clone(),
-                                cfg.weather, s.matrix.matrix, cfg.k,
-                            );
-                            let tx = tx.clone();
-                            tokio::spawn(async move {
-                                let retrieved = match &store {
-                                    Some(st) => st.retrieve(&user, &text, Some(&sc), k).await.unwrap_or_else(|e| {
-                                        tracing::warn!("retrieval failed: {e}");
-                                        vec![]
-                                    }),
-                                    None => vec![],
-                                };
-                                let history: Vec<_> = retrieved.iter().map(|r| r.entry.to_history()).collect();
-                                let r = tokio::task::spawn_blocking(move || {
-                                    let scene = SceneDescription::from_weather(weather);
-                                    let sys = system_message(&ranges, &display, Some(&sc), &scene.text);
-                                    decide(model.as_ref(), &env, &current, &PolicyInput {
-                                        instruction: &text,
-                                        system_message: &sys,
-                                        frame: None,
-                                        scene_hint: Some(scene),
-                                        history: &history,
-                                        scenario: Some(&sc),
-                                    })
-                                    .map(|d| (d, retrieved, text))
-                                    .map_err(|e| e.to_string())
-                                })
-                                .await
-                                .unwrap_or_else(|e| Err(format!("the model task failed: {e}")));
-                                let _ = tx.send(Event2::Decided(r));
-                            });
-                        }
-                        Action::SaveRating { rating, words } => {
-                            s.rating = None;
-                            s.trip = TripPhase::Done;
-                            let outcome = Outcome {
-                                rating,
-                                feedback: words,
-                                takeover: trip_takeover,
-                                metrics: trip_metrics.clone(),
-                            };
-                            save_rating(&store, &profile.name, &scenario.name, &mut s, trip.as_ref(), outcome).await;
-                            refresh_memory(&store, profile.name.clone());
-                        }
-                        Action::NextTrip => {
-                            s.takeovers.clear();
-                            s.charts = Default::default();
-                            s.trip_number += 1;
-                            s.trip = TripPhase::Starting;
-                            s.status = "engaging".into();
-                            match start_trip(&cfg, &ctx, &scenario, s.matrix.matrix, tx.clone()) {
-                                Ok(t) => trip = Some(t),
-                                Err(e) => s.error(format!("cannot start the trip: {e}")),
-                            }
-                        }
-                    }
+            Some(ev) = rx.recv() => {
+                if !app.on_event(ev) {
+                    break Ok(());
                 }
-                Event2::Term(Event::Mouse(m)) => {
-                    // A click on the title row picks the view under it.
-                    if m.kind == MouseEventKind::Down(MouseButton::Left) && m.row == 0 {
-                        s.view = match m.column {
-                            0..=10 => View::Passenger,
-                            11..=19 => View::Monitor,
-                            20..=27 => View::Memory,
-                            _ => s.view,
-                        };
-                    }
-                }
-                Event2::Term(_) => {} // resize: the next frame draws at the new size
-                Event2::Decided(Ok((d, retrieved, text))) => {
-                    s.thinking = false;
-                    let previous = s.matrix.matrix;
-                    s.matrix = matrix_shown(&ranges, Some(&scenario.name), d.matrix, Some(previous), Some(d.style));
-                    s.reasoning = d.reasoning.clone();
-                    s.scene = d.scene_description.text.clone();
-                    s.clamps = d.clamps.clone();
-                    s.retrieved = retrieved;
-                    s.status = format!("new matrix in force ({}), {:.1} ms", d.style, d.latency.as_secs_f64() * 1e3);
-                    if let Some(t) = trip.as_mut() {
-                        if s.trip != TripPhase::Done {
-                            t.matrix_tx.send_replace(d.matrix);
-                        }
-                        if let Some(st) = &store {
-                            let mut e = MemoryEntry::new(&text, &d.scene_description.text, d.matrix, &d.reasoning);
-                            e.scenario = Some(scenario.name.clone());
-                            e.weather = Some(cfg.weather.to_string());
-                            e.style = Some(d.style.to_string());
-                            match st.add(&profile.name, std::slice::from_ref(&e)).await {
-                                Ok(()) => t.entry_id = Some(e.id),
-                                Err(err) => s.error(format!("memory write failed: {err}")),
-                            }
-                        }
-                    }
-                    refresh_memory(&store, profile.name.clone());
-                }
-                Event2::SpeechReady(parts) => {
-                    let (mic, whisper) = *parts;
-                    s.speech = match (&mic, &whisper) {
-                        (Ok(m), Ok(_)) => format!("Ctrl-T to talk ({})", m.device_name()),
-                        (Err(e), _) | (_, Err(e)) => e.to_string(),
-                    };
-                    speech.mic = mic.ok();
-                    speech.whisper = whisper.ok().map(|w| Arc::new(std::sync::Mutex::new(w)));
-                }
-                Event2::SpeechStatus(text) => {
-                    speech.transcribing = false;
-                    s.speech = text;
-                }
-                Event2::Decided(Err(e)) => {
-                    s.thinking = false;
-                    s.error(format!("no new matrix (the one in force stays): {e}"));
-                }
-                Event2::TripOver(b) => {
-                    let (report, metrics) = *b;
-                    s.takeovers.extend(report.takeovers.iter().cloned());
-                    let why = end_reason(&report);
-                    trip_takeover = report.end == LoopEnd::Takeover;
-                    trip_metrics = metrics.clone();
-                    s.status = format!("trip over: {why}; rate it");
-                    s.trip = TripPhase::Ended { why };
-                    s.telemetry.engaged = false;
-                    s.rating = Some(RatingDialog::default());
-                    if let (Some(t), Some(st), Some(m)) = (&trip, &store, metrics)
-                        && let Some(id) = &t.entry_id
-                    {
-                        let outcome = Outcome {
-                            metrics: Some(m),
-                            takeover: trip_takeover,
-                            ..Outcome::default()
-                        };
-                        if let Err(e) = st.record_outcome(&profile.name, id, &outcome).await {
-                            s.error(format!("trip metrics not stored: {e}"));
-                        }
-                    }
-                }
-                Event2::ModelLoaded(Ok(m)) => {
-                    s.model = m.name().to_string();
-                    s.status = format!("language model ready: {}", s.model);
-                    model = m;
-                }
-                Event2::ModelLoaded(Err(e)) => {
-                    s.error(format!("the language model did not load, the built-in model decides: {e}"));
-                }
-                Event2::Memory(Ok(entries)) => {
-                    let n = entries.len();
-                    s.memory_recent = entries.into_iter().skip(n.saturating_sub(50)).collect();
-                }
-                Event2::Memory(Err(e)) => s.error(format!("memory: {e}")),
             }
         }
     };
     // Leaving mid-trip hands the car back to the driver.
-    if let Some(t) = &trip {
+    if let Some(t) = &app.trip {
         let _ = t.commands.send(LoopCommand::Disengage);
     }
     let _ = crossterm::execute!(std::io::stdout(), crossterm::event::DisableMouseCapture);
     ratatui::restore();
     result
-}
-
-async fn save_rating(
-    store: &Option<Arc<MemoryStore>>,
-    user: &str,
-    scenario: &str,
-    s: &mut AppState,
-    trip: Option<&Trip>,
-    outcome: Outcome,
-) {
-    let Some(st) = store else {
-        s.error("memory unavailable: the rating was not stored");
-        return;
-    };
-    let id = match trip.and_then(|t| t.entry_id.clone()) {
-        Some(id) => id,
-        None => {
-            // A trip without a request is still a trip the passenger rated.
-            let mut e = MemoryEntry::new(
-                trip.and_then(|t| t.last_instruction.as_deref())
-                    .unwrap_or("(no request)"),
-                &s.scene,
-                s.matrix.matrix,
-                "the matrix in force, no request during the trip",
-            );
-            e.scenario = Some(scenario.to_string());
-            e.weather = Some(s.weather.clone());
-            e.style = s.matrix.style.map(|x| x.to_string());
-            if let Err(err) = st.add(user, std::slice::from_ref(&e)).await {
-                s.error(format!("memory write failed: {err}"));
-                return;
-            }
-            e.id
-        }
-    };
-    match st.record_outcome(user, &id, &outcome).await {
-        Ok(()) => {
-            s.status = match outcome.rating {
-                Some(r) => format!("rating {r} saved to your memory; n = next trip"),
-                None => "skipped: remembered without a rating; n = next trip".into(),
-            }
-        }
-        Err(e) => s.error(format!("rating not stored: {e}")),
-    }
 }

@@ -13,8 +13,11 @@ use tokio::sync::watch;
 use super::{FrameCheck, RxChecker, SafetyLayer};
 use crate::can::transport::CanTransport;
 use crate::can::{CanFrame, Dbc, format_line};
-use crate::control::{ControllerConfig, LeadObservation, MotionController, Observation};
-use crate::policy::{ActionMatrix, Envelope};
+use crate::control::{
+    ControllerConfig, LeadObservation, MotionController, Observation, RoadEstimate,
+};
+use crate::domain::ActionMatrix;
+use crate::policy::Envelope;
 use crate::sim::{Scenario, VehicleParams, wrap};
 
 /// Feedback periods without a valid frame before the controlled stop.
@@ -138,7 +141,14 @@ pub struct LiveLoop {
     status_id: u32,
     telemetry: Option<watch::Sender<Telemetry>>,
     commands: Option<std::sync::mpsc::Receiver<LoopCommand>>,
+    /// What the car believes of the road (from the camera's scene reading);
+    /// None: nothing read yet, the planner assumes its configured friction.
+    road: Option<RoadEstimate>,
 }
+
+/// Visibility assumed before any scene is read: the clear-day perception
+/// range of assets/scene/reading.toml.
+const VISIBILITY_UNREAD_M: f64 = 200.0;
 
 fn p99(mut xs: Vec<f64>) -> f64 {
     if xs.is_empty() {
@@ -168,6 +178,7 @@ impl LiveLoop {
             status_id,
             telemetry: None,
             commands: None,
+            road: None,
             rx: RxChecker::new(dbc.clone()),
             dbc,
             safety,
@@ -180,6 +191,12 @@ impl LiveLoop {
             link,
             interface,
         }
+    }
+
+    /// The planner's road inputs, from the scene the co-pilot read.
+    pub fn with_road(mut self, road: RoadEstimate) -> LiveLoop {
+        self.road = Some(road);
+        self
     }
 
     pub fn with_pacing(mut self, pacing: Pacing) -> LiveLoop {
@@ -474,8 +491,8 @@ impl LiveLoop {
                 steer: fb.steer,
                 curvature_ahead,
                 lead,
-                visibility_m: 200.0,
-                road_friction: None,
+                visibility_m: self.road.map_or(VISIBILITY_UNREAD_M, |r| r.visibility_m),
+                road_friction: self.road.map(|r| r.friction),
             };
             let cmd = self.ctrl.step(&obs, &matrix);
             let envelope_ok = self.envelope.contains(&matrix);

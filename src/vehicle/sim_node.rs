@@ -155,7 +155,7 @@ impl SimVehicleNode {
     /// The trip so far as a log the evaluation's metric functions read.
     pub fn trip_log(
         &self,
-        matrix: crate::policy::ActionMatrix,
+        matrix: crate::domain::ActionMatrix,
         weather: crate::sim::Weather,
     ) -> TripLog {
         let end = if self.s >= self.scenario.road.length() - 0.5 {
