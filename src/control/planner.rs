@@ -23,6 +23,18 @@ pub struct PlannerSettings {
     /// How far ahead the lead's tracked acceleration is played forward before
     /// its speed enters the gap rule, s.
     pub lead_accel_lookahead_s: f64,
+    /// How far ahead the plan is checked for sharing a lead's lane, m.
+    pub lead_meet_horizon_m: f64,
+    /// A lead closer than this time to collision is followed whatever the plan, s.
+    pub lead_close_ttc_s: f64,
+}
+
+impl PlannerSettings {
+    /// A lead we close in on fast enough that it counts whatever the plan
+    /// (the same rule in simulation and on the car).
+    pub fn lead_is_close(&self, gap_m: f64, closing_mps: f64) -> bool {
+        closing_mps > 0.1 && gap_m / closing_mps < self.lead_close_ttc_s
+    }
 }
 
 const GRAVITY_MPS2: f64 = 9.81;

@@ -92,6 +92,7 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
         .as_ref()
         .map(|spec| LeadVehicle::new(spec, vp.cg_to_rear_m(), vp.length_m));
     let dt = ctrl.period_s();
+    let planner = &setup.controller.planner;
     let steps = (sc.max_time_s / dt).ceil() as usize;
     let road_end = sc.road.length();
     let (edge_lo, edge_hi) = sc.road_edges();
@@ -131,7 +132,7 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
                 return false;
             };
             let closing = st.vx - speed;
-            if closing > 0.1 && gap / closing < 3.0 {
+            if planner.lead_is_close(gap, closing) {
                 return true;
             }
             let meet_s = if closing > 0.1 {
@@ -140,7 +141,8 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
                 l.s
             };
             let lat = l.spec.lane as f64 * sc.lane_width_m;
-            (sc.reference_offset(meet_s.min(l.s + 300.0)) - lat).abs() < overlap
+            (sc.reference_offset(meet_s.min(l.s + planner.lead_meet_horizon_m)) - lat).abs()
+                < overlap
         });
         let perceived = lead_truth
             .filter(|_| plan_relevant)

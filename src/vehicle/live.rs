@@ -14,7 +14,7 @@ use super::{FrameCheck, RxChecker, SafetyLayer};
 use crate::can::transport::CanTransport;
 use crate::can::{CanFrame, Dbc, format_line};
 use crate::control::{
-    ControllerConfig, LeadObservation, MotionController, Observation, RoadEstimate,
+    ControllerConfig, LeadObservation, MotionController, Observation, PlannerSettings, RoadEstimate,
 };
 use crate::domain::ActionMatrix;
 use crate::policy::Envelope;
@@ -144,6 +144,8 @@ pub struct LiveLoop {
     /// What the car believes of the road (from the camera's scene reading);
     /// None: nothing read yet, the planner assumes its configured friction.
     road: Option<RoadEstimate>,
+    /// Which lead the planner follows (the rule `sim::run_trip` uses too).
+    lead_rule: PlannerSettings,
 }
 
 /// Visibility assumed before any scene is read: the clear-day perception
@@ -179,6 +181,7 @@ impl LiveLoop {
             telemetry: None,
             commands: None,
             road: None,
+            lead_rule: controller.planner.clone(),
             rx: RxChecker::new(dbc.clone()),
             dbc,
             safety,
@@ -236,7 +239,7 @@ impl LiveLoop {
             "VEHICLE_SPEED" => fb.speed = get("VEHICLE_SPEED"),
             "STEER_FEEDBACK" => {
                 fb.steer = get("STEER_ANGLE");
-                if get("DRIVER_TORQUE").abs() > 3.0 {
+                if get("DRIVER_TORQUE").abs() > self.safety.limits().driver_torque_override_nm {
                     fb.override_reason = Some("driver steering torque".into());
                 }
             }
@@ -313,7 +316,9 @@ impl LiveLoop {
         }
     }
 
-    /// Drives until the route is done, a takeover, a watchdog stop or `max_ticks`.
+    /// Drives until the route is done, a takeover, a watchdog stop or
+    /// `max_ticks`. Each tick: receive, then (not engaged) engage, or
+    /// (engaged) check what ends the trip and run one control step.
     pub fn run(&mut self, max_ticks: u64) -> LiveReport {
         let mut report = LiveReport {
             end: LoopEnd::MaxTicks,
@@ -329,205 +334,262 @@ impl LiveLoop {
             compute_p99_ms: 0.0,
             candump: vec![],
         };
-        let dt = self.ctrl.period_s();
-        let mut fb = Feedback::default();
-        let mut last_valid: Option<u64> = None;
-        let mut hint = 0usize;
-        let (mut jitter, mut compute) = (vec![], vec![]);
-        let start = Instant::now();
-        let mut last_tick_at: Option<Instant> = None;
-        let road_end = self.scenario.road.length();
-        let lr = self.vehicle.cg_to_rear_m();
+        let mut tick = Ticking {
+            fb: Feedback::default(),
+            last_valid: None,
+            hint: 0,
+            jitter: vec![],
+            compute: vec![],
+            start: Instant::now(),
+            last_tick_at: None,
+            last_period_ms: 0.0,
+        };
+        let ready_ticks = (self.safety.limits().ready_wait_s / self.ctrl.period_s()).ceil() as u64;
         for k in 0..max_ticks {
             report.ticks = k + 1;
-            let tick_begin = Instant::now();
-            let deadline = match self.pacing {
-                Pacing::RealTime => start + self.wall_period.mul_f64(k as f64),
-                Pacing::Lockstep { timeout } => tick_begin + timeout,
+            self.receive(k, &mut tick, &mut report);
+            let t = k as f64 * self.ctrl.period_s();
+            let end = if !self.safety.engaged() {
+                self.engage(k, t, ready_ticks, &tick.fb, &mut report)
+            } else {
+                self.trip_ends(k, t, &mut tick, &mut report)
+                    .or_else(|| self.control(k, t, &mut tick, &mut report))
             };
-            // Collect frames until this tick's deadline (real time) or the
-            // node's end-of-step frame (lock-step).
-            loop {
-                let now = Instant::now();
-                let wait = deadline.saturating_duration_since(now);
-                match self.link.recv(wait.max(Duration::from_micros(50))) {
-                    Ok(Some(f)) => {
-                        report.frames_received += 1;
-                        report
-                            .candump
-                            .push(format_line(k as f64 * dt, &self.interface, &f));
-                        if self.absorb(&f, &mut fb) {
-                            last_valid = Some(k);
-                            if matches!(self.pacing, Pacing::Lockstep { .. })
-                                && f.id == self.status_id
-                            {
-                                break;
-                            }
-                        }
-                    }
-                    Ok(None) => {}
-                    Err(e) => {
-                        tracing::warn!("receive failed: {e}");
-                        std::thread::sleep(wait);
-                    }
-                }
-                if Instant::now() >= deadline {
-                    break;
-                }
-            }
-            let now = Instant::now();
-            // Period jitter means something only against the wall clock.
-            if let (Some(prev), Pacing::RealTime) = (last_tick_at, self.pacing) {
-                jitter.push(
-                    ((now - prev).as_secs_f64() - self.wall_period.as_secs_f64()).abs() * 1e3,
-                );
-            }
-            let last_period_ms = last_tick_at.map_or(0.0, |p| (now - p).as_secs_f64() * 1e3);
-            last_tick_at = Some(now);
-            let t = k as f64 * dt;
-            let matrix = *self.matrix.borrow();
-
-            if !self.safety.engaged() {
-                if let Ok(f) = self.safety.heartbeat() {
-                    self.send(&[f], t, &mut report);
-                }
-                self.safety.on_status(fb.ready, fb.steer);
-                if fb.ready && fb.have_pose {
-                    match self.safety.engage() {
-                        Ok(f) => {
-                            self.ctrl.reset(0.0, fb.steer);
-                            self.send(&[f], t, &mut report);
-                        }
-                        Err(e) => tracing::warn!("engage refused: {e}"),
-                    }
-                } else if k > 250 {
-                    report.end = LoopEnd::NeverReady;
-                    break;
-                }
-                continue;
-            }
-            // Driver override: disengage within this tick and record the takeover.
-            if let Some(reason) = fb.override_reason.take() {
-                if let Ok(f) = self.safety.disengage() {
-                    self.send(&[f], t, &mut report);
-                }
-                report.takeovers.push(Takeover {
-                    time_s: t,
-                    reason,
-                    matrix,
-                });
-                report.end = LoopEnd::Takeover;
+            if let Some(end) = end {
+                report.end = end;
                 break;
             }
-            match self.commands.as_ref().and_then(|c| c.try_recv().ok()) {
-                Some(LoopCommand::Disengage) => {
-                    if let Ok(f) = self.safety.disengage() {
-                        self.send(&[f], t, &mut report);
+        }
+        self.finish(tick, &mut report);
+        report
+    }
+
+    /// Collects frames until this tick's deadline (real time) or the node's
+    /// end-of-step frame (lock-step); times the period.
+    fn receive(&mut self, k: u64, tick: &mut Ticking, report: &mut LiveReport) {
+        let dt = self.ctrl.period_s();
+        let tick_begin = Instant::now();
+        let deadline = match self.pacing {
+            Pacing::RealTime => tick.start + self.wall_period.mul_f64(k as f64),
+            Pacing::Lockstep { timeout } => tick_begin + timeout,
+        };
+        loop {
+            let wait = deadline.saturating_duration_since(Instant::now());
+            match self.link.recv(wait.max(Duration::from_micros(50))) {
+                Ok(Some(f)) => {
+                    report.frames_received += 1;
+                    report
+                        .candump
+                        .push(format_line(k as f64 * dt, &self.interface, &f));
+                    if self.absorb(&f, &mut tick.fb) {
+                        tick.last_valid = Some(k);
+                        if matches!(self.pacing, Pacing::Lockstep { .. }) && f.id == self.status_id
+                        {
+                            break;
+                        }
                     }
-                    report.takeovers.push(Takeover {
-                        time_s: t,
-                        reason: "safety driver disengaged".into(),
-                        matrix,
-                    });
-                    report.end = LoopEnd::Takeover;
-                    break;
                 }
+                Ok(None) => {}
+                Err(e) => {
+                    tracing::warn!("receive failed: {e}");
+                    std::thread::sleep(wait);
+                }
+            }
+            if Instant::now() >= deadline {
+                break;
+            }
+        }
+        let now = Instant::now();
+        // Period jitter means something only against the wall clock.
+        if let (Some(prev), Pacing::RealTime) = (tick.last_tick_at, self.pacing) {
+            tick.jitter
+                .push(((now - prev).as_secs_f64() - self.wall_period.as_secs_f64()).abs() * 1e3);
+        }
+        tick.last_period_ms = tick
+            .last_tick_at
+            .map_or(0.0, |p| (now - p).as_secs_f64() * 1e3);
+        tick.last_tick_at = Some(now);
+    }
+
+    /// Not engaged: heartbeat, and engage once the vehicle is ready and
+    /// located; gives up after the ready wait.
+    fn engage(
+        &mut self,
+        k: u64,
+        t: f64,
+        ready_ticks: u64,
+        fb: &Feedback,
+        report: &mut LiveReport,
+    ) -> Option<LoopEnd> {
+        if let Ok(f) = self.safety.heartbeat() {
+            self.send(&[f], t, report);
+        }
+        self.safety.on_status(fb.ready, fb.steer);
+        if fb.ready && fb.have_pose {
+            match self.safety.engage() {
+                Ok(f) => {
+                    self.ctrl.reset(0.0, fb.steer);
+                    self.send(&[f], t, report);
+                }
+                Err(e) => tracing::warn!("engage refused: {e}"),
+            }
+            None
+        } else {
+            (k > ready_ticks).then_some(LoopEnd::NeverReady)
+        }
+    }
+
+    /// What ends an engaged trip before its control step: a driver override,
+    /// the safety driver's command, the watchdog.
+    fn trip_ends(
+        &mut self,
+        k: u64,
+        t: f64,
+        tick: &mut Ticking,
+        report: &mut LiveReport,
+    ) -> Option<LoopEnd> {
+        let matrix = *self.matrix.borrow();
+        let fb = &mut tick.fb;
+        // Driver override: disengage within this tick and record the takeover.
+        let reason = match fb.override_reason.take() {
+            Some(reason) => Some(reason),
+            None => match self.commands.as_ref().and_then(|c| c.try_recv().ok()) {
+                Some(LoopCommand::Disengage) => Some("safety driver disengaged".to_string()),
                 Some(LoopCommand::EmergencyStop) => {
                     let hardest = self.safety.limits().accel_min;
-                    self.controlled_stop(hardest, fb.speed, fb.steer, t, &mut report);
-                    report.end = LoopEnd::EmergencyStop;
-                    break;
+                    self.controlled_stop(hardest, fb.speed, fb.steer, t, report);
+                    return Some(LoopEnd::EmergencyStop);
                 }
-                None => {}
+                None => None,
+            },
+        };
+        if let Some(reason) = reason {
+            if let Ok(f) = self.safety.disengage() {
+                self.send(&[f], t, report);
             }
-            // Watchdog: no valid feedback for 3 periods -> controlled stop.
-            let silent = last_valid.map_or(k, |l| k - l);
-            if silent >= WATCHDOG_PERIODS {
-                report.watchdog_tick = Some(k);
-                report.watchdog_periods = Some(silent);
-                self.controlled_stop(STOP_DECEL, fb.speed, fb.steer, t, &mut report);
-                report.end = LoopEnd::WatchdogStop;
-                break;
-            }
-
-            let tick_started = Instant::now();
-            let (rx, ry) = (fb.x, fb.y);
-            let on_ref = self.scenario.reference.project(rx, ry, fb.heading, hint);
-            let on_road = self.scenario.road.project(rx, ry, fb.heading, hint);
-            hint = on_road.index;
-            if on_road.s >= road_end - 0.5 {
-                report.end = LoopEnd::RouteDone;
-                break;
-            }
-            let curvature_ahead = self
-                .ctrl
-                .preview_distances(fb.speed)
-                .map(|d| self.scenario.reference.at(on_ref.s + d).kappa)
-                .collect();
-            // Follow the radar's lead only where the plan keeps us in its lane
-            // (or when it is close: time-to-collision under 3 s).
-            let lead = fb.lead.and_then(|(gap, speed)| {
-                let closing = fb.speed - speed;
-                let close = closing > 0.1 && gap / closing < 3.0;
-                let meet = if closing > 0.1 {
-                    on_road.s + lr + speed * gap / closing
-                } else {
-                    on_road.s + gap
-                };
-                let stays = (self.scenario.reference_offset(meet.min(on_road.s + 300.0))
-                    - on_road.e_y)
-                    .abs()
-                    < 0.5 * self.scenario.lane_width_m;
-                (close || stays).then_some(LeadObservation {
-                    gap_m: gap,
-                    speed_mps: speed,
-                })
+            report.takeovers.push(Takeover {
+                time_s: t,
+                reason,
+                matrix,
             });
-            let obs = Observation {
-                speed_mps: fb.speed,
-                target_speed_mps: self.scenario.target_speed_mps,
-                e_y: on_ref.e_y,
-                e_psi: wrap(on_ref.e_psi + fb.slip),
-                steer: fb.steer,
-                curvature_ahead,
-                lead,
-                visibility_m: self.road.map_or(VISIBILITY_UNREAD_M, |r| r.visibility_m),
-                road_friction: self.road.map(|r| r.friction),
-            };
-            let cmd = self.ctrl.step(&obs, &matrix);
-            let envelope_ok = self.envelope.contains(&matrix);
-            match self.safety.commands(cmd.accel, cmd.steer, dt, envelope_ok) {
-                Ok(frames) => self.send(&frames, t, &mut report),
-                Err(e) => tracing::warn!("commands refused: {e}"),
-            }
-            let compute_ms = tick_started.elapsed().as_secs_f64() * 1e3;
-            compute.push(compute_ms);
-            self.publish(Telemetry {
-                t,
-                ticks: k + 1,
-                engaged: self.safety.engaged(),
-                speed_mps: fb.speed,
-                accel_cmd: cmd.accel,
-                steer_rad: fb.steer,
-                lateral_error_m: on_ref.e_y,
-                progress: (on_road.s / road_end).clamp(0.0, 1.0),
-                frames_received: report.frames_received,
-                frames_sent: report.frames_sent,
-                frames_dropped: self.rx.faults.values().sum(),
-                feedback_age_periods: k - last_valid.unwrap_or(0),
-                compute_ms,
-                period_ms: last_period_ms,
-                end: None,
-            });
+            return Some(LoopEnd::Takeover);
         }
+        // Watchdog: no valid feedback for 3 periods -> controlled stop.
+        let silent = tick.last_valid.map_or(k, |l| k - l);
+        if silent >= WATCHDOG_PERIODS {
+            report.watchdog_tick = Some(k);
+            report.watchdog_periods = Some(silent);
+            self.controlled_stop(STOP_DECEL, fb.speed, fb.steer, t, report);
+            return Some(LoopEnd::WatchdogStop);
+        }
+        None
+    }
+
+    /// The radar's lead, if the planner should follow it: where the plan
+    /// keeps us in its lane, or when it is already close.
+    fn lead_to_follow(&self, fb: &Feedback, road_s: f64, e_y: f64) -> Option<LeadObservation> {
+        let lr = self.vehicle.cg_to_rear_m();
+        fb.lead.and_then(|(gap, speed)| {
+            let closing = fb.speed - speed;
+            let close = self.lead_rule.lead_is_close(gap, closing);
+            let meet = if closing > 0.1 {
+                road_s + lr + speed * gap / closing
+            } else {
+                road_s + gap
+            };
+            let horizon = road_s + self.lead_rule.lead_meet_horizon_m;
+            let stays = (self.scenario.reference_offset(meet.min(horizon)) - e_y).abs()
+                < 0.5 * self.scenario.lane_width_m;
+            (close || stays).then_some(LeadObservation {
+                gap_m: gap,
+                speed_mps: speed,
+            })
+        })
+    }
+
+    /// One control step: where we are, what the planner and controllers
+    /// command, through the safety layer onto the link; telemetry out.
+    fn control(
+        &mut self,
+        k: u64,
+        t: f64,
+        tick: &mut Ticking,
+        report: &mut LiveReport,
+    ) -> Option<LoopEnd> {
+        let tick_started = Instant::now();
+        let matrix = *self.matrix.borrow();
+        let fb = &tick.fb;
+        let on_ref = self
+            .scenario
+            .reference
+            .project(fb.x, fb.y, fb.heading, tick.hint);
+        let on_road = self
+            .scenario
+            .road
+            .project(fb.x, fb.y, fb.heading, tick.hint);
+        tick.hint = on_road.index;
+        let road_end = self.scenario.road.length();
+        if on_road.s >= road_end - 0.5 {
+            return Some(LoopEnd::RouteDone);
+        }
+        let curvature_ahead = self
+            .ctrl
+            .preview_distances(fb.speed)
+            .map(|d| self.scenario.reference.at(on_ref.s + d).kappa)
+            .collect();
+        let obs = Observation {
+            speed_mps: fb.speed,
+            target_speed_mps: self.scenario.target_speed_mps,
+            e_y: on_ref.e_y,
+            e_psi: wrap(on_ref.e_psi + fb.slip),
+            steer: fb.steer,
+            curvature_ahead,
+            lead: self.lead_to_follow(fb, on_road.s, on_road.e_y),
+            visibility_m: self.road.map_or(VISIBILITY_UNREAD_M, |r| r.visibility_m),
+            road_friction: self.road.map(|r| r.friction),
+        };
+        let cmd = self.ctrl.step(&obs, &matrix);
+        let envelope_ok = self.envelope.contains(&matrix);
+        match self
+            .safety
+            .commands(cmd.accel, cmd.steer, self.ctrl.period_s(), envelope_ok)
+        {
+            Ok(frames) => self.send(&frames, t, report),
+            Err(e) => tracing::warn!("commands refused: {e}"),
+        }
+        let compute_ms = tick_started.elapsed().as_secs_f64() * 1e3;
+        tick.compute.push(compute_ms);
+        let fb = &tick.fb;
+        self.publish(Telemetry {
+            t,
+            ticks: k + 1,
+            engaged: self.safety.engaged(),
+            speed_mps: fb.speed,
+            accel_cmd: cmd.accel,
+            steer_rad: fb.steer,
+            lateral_error_m: on_ref.e_y,
+            progress: (on_road.s / road_end).clamp(0.0, 1.0),
+            frames_received: report.frames_received,
+            frames_sent: report.frames_sent,
+            frames_dropped: self.rx.faults.values().sum(),
+            feedback_age_periods: k - tick.last_valid.unwrap_or(0),
+            compute_ms,
+            period_ms: tick.last_period_ms,
+            end: None,
+        });
+        None
+    }
+
+    /// The trip's totals into the report, and the end onto the telemetry.
+    fn finish(&mut self, tick: Ticking, report: &mut LiveReport) {
         report.dropped_frames = self
             .rx
             .faults
             .iter()
             .map(|(k, v)| (format!("{k:?}"), *v))
             .collect();
-        report.period_jitter_p99_ms = p99(jitter);
-        report.compute_p99_ms = p99(compute);
+        report.period_jitter_p99_ms = p99(tick.jitter);
+        report.compute_p99_ms = p99(tick.compute);
         if let Some(tx) = &self.telemetry {
             tx.send_modify(|t| {
                 t.end = Some(report.end);
@@ -535,6 +597,18 @@ impl LiveLoop {
                 t.frames_dropped = report.dropped_frames.values().sum();
             });
         }
-        report
     }
+}
+
+/// What one trip's ticks carry from one to the next.
+struct Ticking {
+    fb: Feedback,
+    last_valid: Option<u64>,
+    /// Where the last projection onto the road landed (the next starts there).
+    hint: usize,
+    jitter: Vec<f64>,
+    compute: Vec<f64>,
+    start: Instant,
+    last_tick_at: Option<Instant>,
+    last_period_ms: f64,
 }

@@ -18,6 +18,10 @@ pub struct SafetyLimits {
     pub accel_rate_max: f64,
     pub steer_max: f64,
     pub steer_rate_max: f64,
+    /// Driver torque that counts as steering (an override), Nm.
+    pub driver_torque_override_nm: f64,
+    /// How long a trip waits for the vehicle to be ready, s.
+    pub ready_wait_s: f64,
 }
 
 impl SafetyLimits {
@@ -27,7 +31,9 @@ impl SafetyLimits {
             && l.accel_max > 0.0
             && l.accel_rate_max > 0.0
             && l.steer_max > 0.0
-            && l.steer_rate_max > 0.0;
+            && l.steer_rate_max > 0.0
+            && l.driver_torque_override_nm > 0.0
+            && l.ready_wait_s > 0.0;
         if !ok {
             return Err(AssetError::Invalid {
                 path: assets::SAFETY.0.into(),
