@@ -181,7 +181,6 @@ struct Job<'a> {
     weather: Weather,
     instruction: Option<&'a Instruction>,
     policy: Decided,
-    clamps: usize,
 }
 
 pub fn run_drive(
@@ -232,7 +231,6 @@ pub fn run_drive(
                     scenario: si,
                     weather: w,
                     instruction: ins,
-                    clamps: d.clamps,
                     policy: d,
                 });
             }
@@ -252,59 +250,14 @@ pub fn run_drive(
 
     let mut trips = Vec::new();
     for j in &jobs {
-        let sc = &ctx.scenarios[j.scenario];
-        let base_log = &logs[&key(j.scenario, j.weather, &baseline)];
-        let base_metrics = trip_metrics(base_log, None);
-        let mut push = |name: &str,
-                        m: ActionMatrix,
-                        latency: Option<Duration>,
-                        clamps: usize,
-                        stages: Option<&serde_json::Value>| {
+        let base_metrics = trip_metrics(&logs[&key(j.scenario, j.weather, &baseline)], None);
+        let record = |name: &str, m: ActionMatrix, decided: Option<&Decided>| {
             let log = &logs[&key(j.scenario, j.weather, &m)];
-            let metrics = trip_metrics(log, latency);
-            let (ca, hit) = match j.instruction {
-                Some(ins) => (
-                    Some(command_alignment(
-                        ctx.envelope.ranges(),
-                        &ctx.weights,
-                        &m,
-                        ins.style,
-                        Some(&sc.name),
-                    )),
-                    Some(style_hit(
-                        ctx.envelope.ranges(),
-                        &m,
-                        ins.style,
-                        Some(&sc.name),
-                    )),
-                ),
-                None => (None, None),
-            };
-            trips.push(TripRecord {
-                scenario: sc.name.clone(),
-                weather: j.weather,
-                policy: name.to_string(),
-                instruction: j.instruction.map(|i| i.text.clone()),
-                level: j.instruction.map(|i| i.level),
-                expected_style: j.instruction.map(|i| i.style),
-                matrix: m,
-                clamps,
-                metrics,
-                driving_score: driving_score(&ctx.weights, &sc.name, &metrics, &base_metrics),
-                command_alignment: ca,
-                style_hit: hit,
-                stages_ms: stages.cloned(),
-            });
+            trip_record(ctx, j, name, log, decided, &base_metrics)
         };
-        push("baseline", baseline, None, 0, None);
+        trips.push(record("baseline", baseline, None));
         if !is_baseline {
-            push(
-                &policy_name,
-                j.policy.matrix,
-                j.policy.latency,
-                j.clamps,
-                j.policy.stages.as_ref(),
-            );
+            trips.push(record(&policy_name, j.policy.matrix, Some(&j.policy)));
         }
     }
 
@@ -344,6 +297,50 @@ pub fn run_drive(
         by_weather,
         trips,
     })
+}
+
+/// One trip of `job` as the report lists it; `decided` is the policy's
+/// decision (None: the baseline matrix).
+fn trip_record(
+    ctx: &DriveContext,
+    job: &Job<'_>,
+    name: &str,
+    log: &crate::sim::TripLog,
+    decided: Option<&Decided>,
+    base_metrics: &TripMetrics,
+) -> TripRecord {
+    let sc = &ctx.scenarios[job.scenario];
+    let m = log.matrix;
+    let metrics = trip_metrics(log, decided.and_then(|d| d.latency));
+    let ranges = ctx.envelope.ranges();
+    let (ca, hit) = match job.instruction {
+        Some(ins) => (
+            Some(command_alignment(
+                ranges,
+                &ctx.weights,
+                &m,
+                ins.style,
+                Some(&sc.name),
+            )),
+            Some(style_hit(ranges, &m, ins.style, Some(&sc.name))),
+        ),
+        None => (None, None),
+    };
+    TripRecord {
+        scenario: sc.name.clone(),
+        weather: job.weather,
+        policy: name.to_string(),
+        instruction: job.instruction.map(|i| i.text.clone()),
+        level: job.instruction.map(|i| i.level),
+        expected_style: job.instruction.map(|i| i.style),
+        matrix: m,
+        clamps: decided.map_or(0, |d| d.clamps),
+        metrics,
+        driving_score: driving_score(&ctx.weights, &sc.name, &metrics, base_metrics),
+        command_alignment: ca,
+        style_hit: hit,
+        stages_ms: decided.and_then(|d| d.stages.clone()),
+    }
 }
 
 fn drive_all(

@@ -19,7 +19,9 @@ use super::passenger::{Discomfort, PassengerError, Rider, SimulatedPassenger, St
 use super::plot::{BarGroup, bar_chart_svg};
 use super::stats::{Wilcoxon, wilcoxon_greater};
 use crate::control::RoadEstimate;
-use crate::copilot::{Camera, Passenger, Session, SimulatedCar, Situation, TripRunner, Vehicle};
+use crate::copilot::{
+    Camera, Decision, Passenger, Session, SimulatedCar, Situation, TripRunner, Vehicle,
+};
 use crate::memory::{HashEmbedder, MemoryStore, Outcome};
 use crate::policy::{ActionMatrix, Envelope, PolicyModel, Style};
 use crate::sim::{Scenario, Weather};
@@ -218,6 +220,41 @@ fn drive_once(
     })
 }
 
+/// The co-pilot's decision for one request, from the baseline matrix.
+fn decide(
+    rt: &tokio::runtime::Runtime,
+    session: &Session,
+    text: &str,
+    at: &Situation,
+) -> Result<Decision, StudyError> {
+    let baseline = session.envelope().ranges().default_matrix();
+    let d = rt
+        .block_on(session.decide(text, at, &baseline))
+        .map_err(|e| StudyError::Setup(format!("{text:?}: {e}")))?;
+    // A study that quietly lost its memory would measure nothing.
+    match &d.memory_note {
+        Some(note) => Err(StudyError::Memory(note.clone())),
+        None => Ok(d),
+    }
+}
+
+/// The decision and how the passenger rated its trip, into their memory.
+fn remember(
+    rt: &tokio::runtime::Runtime,
+    session: &Session,
+    text: &str,
+    d: &Decision,
+    outcome: &Outcome,
+) -> Result<String, StudyError> {
+    let entry = session.entry_for(text, d);
+    rt.block_on(async {
+        let id = session.remember(entry).await?;
+        session.finish(&id, outcome).await?;
+        Ok::<_, crate::copilot::SessionError>(id)
+    })
+    .map_err(|e| StudyError::Memory(e.to_string()))
+}
+
 /// One passenger's trips, by the passenger's index.
 type PassengerTrips = (usize, Result<Vec<StudyTrip>, StudyError>);
 
@@ -353,17 +390,7 @@ fn ride_passenger(
                 };
                 let decision = match session {
                     None => None,
-                    Some(session) => {
-                        let baseline = session.envelope().ranges().default_matrix();
-                        let d = rt
-                            .block_on(session.decide(&ins.text, &at, &baseline))
-                            .map_err(|e| StudyError::Setup(format!("{:?}: {e}", ins.text)))?;
-                        // A study that quietly lost its memory would measure nothing.
-                        if let Some(note) = &d.memory_note {
-                            return Err(StudyError::Memory(note.clone()));
-                        }
-                        Some(d)
-                    }
+                    Some(session) => Some(decide(&rt, session, &ins.text, &at)?),
                 };
                 let matrix = decision.as_ref().map_or_else(
                     || ctx.envelope.ranges().default_matrix(),
@@ -398,15 +425,7 @@ fn ride_passenger(
                             takeover,
                             metrics: None,
                         };
-                        let entry = session.entry_for(&ins.text, d);
-                        let id = rt
-                            .block_on(async {
-                                let id = session.remember(entry).await?;
-                                session.finish(&id, &outcome).await?;
-                                Ok::<_, crate::copilot::SessionError>(id)
-                            })
-                            .map_err(|e| StudyError::Memory(e.to_string()))?;
-                        Some(id)
+                        Some(remember(&rt, session, &ins.text, d, &outcome)?)
                     }
                     _ => None,
                 };
