@@ -2,7 +2,11 @@
 //! memory, with a camera frame, with a memory that fails; a `TripRunner`
 //! driving in-process and over UDP.
 
+mod common;
+
 use std::sync::Arc;
+
+use common::{drivetune, json_output};
 
 use drivetune::can::transport::{LinkSpec, open};
 use drivetune::copilot::{
@@ -207,4 +211,30 @@ fn a_trip_runs_over_udp_against_a_simulated_car_on_its_own_thread() {
     assert!(trip.node.is_none());
     assert!(trip.report.frames_received > 500);
     assert!(car.join().unwrap() > 10.0);
+}
+
+#[test]
+fn drive_plans_with_the_road_its_camera_reads() {
+    let road_of = |args: &[&str]| {
+        let v = json_output(
+            drivetune("copilot")
+                .args(["drive", "--scenario", "acceleration", "--json"])
+                .args(args),
+        );
+        assert_eq!(v["end"], "route_done", "{v}");
+        (
+            v["road"]["visibility_m"].as_f64().unwrap(),
+            v["road"]["friction"].as_f64().unwrap(),
+        )
+    };
+    // The simulated car's camera in fog: short sight, wet-road grip.
+    let (vis, mu) = road_of(&["--weather", "fog"]);
+    assert!(vis < 100.0 && (mu - 0.6).abs() < 1e-9, "{vis} {mu}");
+    // A still picture given beats the world's weather: a snow frame on a sunny drive.
+    let snow = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/scenes/synthetic_acceleration_snow.jpg"
+    );
+    let (_, mu) = road_of(&["--weather", "sunny", "--image", snow]);
+    assert!((mu - 0.35).abs() < 1e-9, "{mu}");
 }

@@ -31,6 +31,11 @@ pub(crate) struct DriveTripArgs {
     /// Pace ticks by the simulator's steps instead of the wall clock (co-simulation).
     #[arg(long)]
     lockstep: bool,
+    /// A camera frame (PNG or JPEG) the planner reads the road from (visibility, friction).
+    /// The simulated car has its own camera; on a link without one the planner keeps its
+    /// unknown-road defaults.
+    #[arg(long, value_name = "PATH")]
+    image: Option<PathBuf>,
     /// Where the candump log goes (default: <data dir>/trips/<scenario>-<unix time>.log).
     #[arg(long)]
     log: Option<PathBuf>,
@@ -149,15 +154,21 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
         None => ctx.envelope.ranges().default_matrix(),
     };
     let (_tx, rx) = tokio::sync::watch::channel(matrix);
-    let (vehicle, road) = match (&args.can, args.sim) {
-        (Some(spec), false) => (Vehicle::Link(spec.parse::<LinkSpec>()?), None),
+    let (vehicle, camera) = match (&args.can, args.sim) {
+        (Some(spec), false) => (Vehicle::Link(spec.parse::<LinkSpec>()?), Camera::None),
         (Some(_), true) => bail!("give either --sim or --can, not both"),
         // The simulated car has a camera: the planner reads the road from it.
         (None, _) => (
             Vehicle::Simulated(SimulatedCar::new(w, 1)),
-            Some(Camera::simulated().road(&Situation::new(Some(&scenario.name), Some(w)))),
+            Camera::simulated(),
         ),
     };
+    let camera = match &args.image {
+        Some(p) => Camera::Still(std::sync::Arc::new(drivetune::scene::load_frame(p)?)),
+        None => camera,
+    };
+    let at = Situation::new(Some(&scenario.name), Some(w));
+    let road = (!matches!(camera, Camera::None)).then(|| camera.road(&at));
     let mut runner = TripRunner::new(&ctx, &scenario, vehicle, rx)?.with_road(road);
     if args.lockstep {
         runner = runner.lockstep();
@@ -182,6 +193,7 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
     std::fs::write(&log_path, report.candump.join("\n") + "\n")
         .with_context(|| format!("cannot write {}", log_path.display()))?;
     let summary = serde_json::json!({
+        "road": road,
         "end": report.end, "ticks": report.ticks, "takeovers": report.takeovers,
         "watchdog_periods": report.watchdog_periods, "stop_commands": report.stop_commands, "dropped_frames": report.dropped_frames,
         "frames_sent": report.frames_sent, "frames_received": report.frames_received,
