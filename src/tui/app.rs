@@ -835,3 +835,71 @@ pub async fn run(cfg: AppConfig) -> Result<(), TuiError> {
     ratatui::restore();
     result
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The screen's loop keeps its frame rate while the memory writer works
+    /// through a queue of LanceDB writes (each a real append to a table).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn frames_keep_coming_while_memory_writes() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let embedder = Arc::new(crate::memory::HashEmbedder::shipped().expect("embedder"));
+        let store = MemoryStore::open(&dir.path().display().to_string(), embedder)
+            .await
+            .expect("store");
+        let ctx = AppContext::shipped().expect("context");
+        let session = Session::new(
+            Passenger::new("pat", "Pat"),
+            Arc::new(crate::policy::BuiltinModel::shipped().expect("model")),
+            ctx.envelope.clone(),
+        )
+        .with_memory(Some(Arc::new(store)));
+        let (events, mut heard) = mpsc::unbounded_channel();
+        let writer = spawn_memory_writer(session.clone(), events);
+        let m = ctx.envelope.ranges().default_matrix();
+        let writes = 100;
+        for trip in 0..writes {
+            let entry = Box::new(MemoryEntry::new("smooth please", "clear sky", m, "why"));
+            writer
+                .send(MemoryJob::Remember { trip, entry })
+                .expect("writer alive");
+        }
+        // The screen's side: a 30 Hz interval, counting ticks and how late
+        // each came, until the writer has reported every write.
+        let mut frame = tokio::time::interval(Duration::from_secs_f64(1.0 / 30.0));
+        frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let (mut ticks, mut refreshed, mut worst) = (0u32, 0u32, Duration::ZERO);
+        let started = std::time::Instant::now();
+        let mut last = std::time::Instant::now();
+        while refreshed < writes {
+            tokio::select! {
+                _ = frame.tick() => {
+                    ticks += 1;
+                    worst = worst.max(last.elapsed());
+                    last = std::time::Instant::now();
+                }
+                Some(ev) = heard.recv() => match ev {
+                    Event2::Memory(Ok(_)) => refreshed += 1,
+                    Event2::Written(Err(e)) | Event2::Memory(Err(e)) => panic!("{e}"),
+                    _ => {}
+                },
+            }
+        }
+        let elapsed = started.elapsed().as_secs_f64();
+        let rate = ticks as f64 / elapsed;
+        eprintln!("{writes} writes in {elapsed:.2} s; {rate:.1} frames/s, worst gap {worst:?}");
+        assert_eq!(
+            session
+                .memory()
+                .expect("store")
+                .count("pat")
+                .await
+                .expect("count"),
+            writes as usize
+        );
+        assert!(rate > 25.0, "{rate} frames/s");
+        assert!(worst < Duration::from_millis(150), "{worst:?}");
+    }
+}
