@@ -86,14 +86,6 @@ impl Camera {
     pub fn road(&self, at: &Situation) -> RoadEstimate {
         self.read(at).0.road()
     }
-
-    pub fn describe(&self) -> &'static str {
-        match self {
-            Camera::None => "no camera",
-            Camera::Still(_) => "still picture",
-            Camera::Simulated(_) => "simulated camera",
-        }
-    }
 }
 
 /// Where the car is when a request comes: the scenario being driven and the

@@ -199,7 +199,8 @@ impl Session {
             instruction: text,
             system_message: &system,
             frame,
-            scene_hint: (!scene_from_frame).then_some(scene),
+            // Read once here; the backend does not read the frame again.
+            scene_hint: Some(scene),
             history: &history,
             scenario: at.scenario.as_deref(),
         };

@@ -14,6 +14,7 @@ use super::{
     Instruction, Metric, ScoreWeights, TripMetrics, command_alignment, driving_score,
     more_conservative, style_hit, trip_metrics,
 };
+use crate::control::RoadEstimate;
 use crate::copilot::{AppContext, Camera, Situation};
 use crate::policy::{ActionMatrix, Envelope, Style};
 use crate::sim::{ScenarioError, TripEnd, TripSetup, Weather, run_trip};
@@ -351,8 +352,16 @@ fn drive_all(
     let next = AtomicUsize::new(0);
     let out = Mutex::new(HashMap::new());
     let threads = opts.threads.max(1).min(keys.len().max(1));
-    // Every car, baseline or policy, plans with what its camera shows.
+    // Every car, baseline or policy, plans with what its camera shows: one
+    // reading per scenario × weather, shared by all its trips.
     let camera = Camera::simulated();
+    let roads: HashMap<(usize, Weather), RoadEstimate> = keys
+        .iter()
+        .map(|&(si, w, _)| {
+            let at = Situation::new(Some(&ctx.scenarios[si].name), Some(w));
+            ((si, w), camera.road(&at))
+        })
+        .collect();
     std::thread::scope(|scope| {
         for _ in 0..threads {
             scope.spawn(|| {
@@ -363,7 +372,7 @@ fn drive_all(
                     let sc = &ctx.scenarios[si];
                     let m = bits.map(f64::from_bits);
                     let setup = TripSetup {
-                        road: camera.road(&Situation::new(Some(&sc.name), Some(w))),
+                        road: roads[&(si, w)],
                         scenario: sc,
                         weather: w,
                         effects: ctx.weather.get(w),

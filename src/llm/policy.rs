@@ -23,9 +23,8 @@ use thiserror::Error;
 
 use super::answer::{OutputMode, answer_format, grammar, parse_answer};
 use crate::assets::{self, AssetError};
-use crate::domain::Weather;
 use crate::policy::{BuiltinModel, PolicyError, PolicyInput, PolicyModel, Proposal, Ranges};
-use crate::scene::{SceneDescription, analyse};
+use crate::scene::SceneDescription;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -213,14 +212,6 @@ impl LlmPolicy {
             fallback,
             last_timing: Mutex::new(StageTiming::default()),
         })
-    }
-
-    fn scene(input: &PolicyInput<'_>) -> SceneDescription {
-        match (input.frame, &input.scene_hint) {
-            (Some(f), _) => analyse(f).0,
-            (None, Some(h)) => h.clone(),
-            (None, None) => SceneDescription::from_weather(Weather::Sunny),
-        }
     }
 
     /// The chat: S (+ the answer format), then the scene, H and I.
@@ -458,7 +449,7 @@ impl LlmPolicy {
         timing: &mut StageTiming,
     ) -> Result<Proposal, String> {
         let t0 = Instant::now();
-        let scene = Self::scene(input);
+        let scene = input.scene();
         let prompt = self.prompt(input, &scene)?;
         timing.prompt_ms = ms(t0.elapsed());
         let frame = if self.sees(input) { input.frame } else { None };

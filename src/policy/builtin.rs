@@ -9,8 +9,6 @@ use super::model::{MAX_INSTRUCTION_CHARS, PolicyError, PolicyInput, PolicyModel,
 use super::understanding::{Judgement, Understanding};
 use super::{Placement, Ranges, Style};
 use crate::assets::AssetError;
-use crate::domain::Weather;
-use crate::scene::{SceneDescription, analyse};
 
 pub struct BuiltinModel {
     ranges: Ranges,
@@ -223,12 +221,7 @@ impl PolicyModel for BuiltinModel {
         let mut notes = vec![read_note];
         let mut t = position(read_style, read_score);
 
-        // Scene: the frame when there is one, else the hint, else assume clear.
-        let scene = match (input.frame, &input.scene_hint) {
-            (Some(frame), _) => analyse(frame).0,
-            (None, Some(hint)) => hint.clone(),
-            (None, None) => SceneDescription::from_weather(Weather::Sunny),
-        };
+        let scene = input.scene();
         let shifts = self.lexicon.weather_shifts();
         let mut caution = shifts.get(scene.weather);
         if scene.visibility_m < 100.0 {
@@ -326,8 +319,10 @@ impl PolicyModel for BuiltinModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::Weather;
     use crate::policy::Envelope;
     use crate::policy::model::{HistoryEntry, decide};
+    use crate::scene::SceneDescription;
 
     fn ask(
         text: &str,

@@ -8,7 +8,8 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::{ActionMatrix, Clamp, Envelope, Style};
-use crate::scene::{SceneDescription, SceneError};
+use crate::domain::Weather;
+use crate::scene::{SceneDescription, SceneError, analyse};
 
 /// One retrieved past trip of this passenger: H = [I, D, P, F].
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -30,11 +31,25 @@ pub struct PolicyInput<'a> {
     pub system_message: &'a str,
     /// V: the camera frame, when there is one.
     pub frame: Option<&'a RgbImage>,
-    /// The scene when it is known without a frame (simulator, tests).
+    /// The scene, when the caller already knows it: read from `frame` once
+    /// (the co-pilot session does this for every decision), or known without
+    /// a frame (simulator, tests). Backends read the frame only without it.
     pub scene_hint: Option<SceneDescription>,
     /// H: retrieved history.
     pub history: &'a [HistoryEntry],
     pub scenario: Option<&'a str>,
+}
+
+impl PolicyInput<'_> {
+    /// The scene this decision is made in: the one given, else the frame as
+    /// the analyser reads it, else a clear day.
+    pub fn scene(&self) -> SceneDescription {
+        match (&self.scene_hint, self.frame) {
+            (Some(known), _) => known.clone(),
+            (None, Some(frame)) => analyse(frame).0,
+            (None, None) => SceneDescription::from_weather(Weather::Sunny),
+        }
+    }
 }
 
 /// What a backend proposes, before the envelope.

@@ -208,50 +208,18 @@ fn spawn_memory_writer(
 ) -> mpsc::UnboundedSender<MemoryJob> {
     let (tx, mut rx) = mpsc::unbounded_channel::<MemoryJob>();
     tokio::spawn(async move {
-        let mut latest: std::collections::HashMap<u32, String> = Default::default();
+        let mut latest = std::collections::HashMap::new();
         while let Some(job) = rx.recv().await {
-            let done = match job {
-                MemoryJob::Remember { trip, entry } => session.remember(*entry).await.map(|id| {
-                    latest.insert(trip, id);
-                    None
-                }),
-                MemoryJob::TripEnded { trip, outcome } => match latest.get(&trip) {
-                    Some(id) => session.finish(id, &outcome).await.map(|()| None),
-                    None => Ok(None),
-                },
-                MemoryJob::Rated {
-                    trip,
-                    unasked,
-                    outcome,
-                } => {
-                    let id = match latest.get(&trip) {
-                        Some(id) => Ok(id.clone()),
-                        None => session.remember(*unasked).await,
-                    };
-                    match id {
-                        Ok(id) => session.finish(&id, &outcome).await.map(|()| {
-                            Some(match outcome.rating {
-                                Some(r) => {
-                                    format!("rating {r} saved to your memory; n = next trip")
-                                }
-                                None => {
-                                    "skipped: remembered without a rating; n = next trip".into()
-                                }
-                            })
-                        }),
-                        Err(e) => Err(e),
+            let sent = match write(&session, &mut latest, job).await {
+                Ok(status) => {
+                    if let Some(status) = status {
+                        let _ = events.send(Event2::Written(Ok(status)));
                     }
-                }
-            };
-            let report = match done {
-                Ok(None) => continue_refresh(&session, &events).await,
-                Ok(Some(status)) => {
-                    let _ = events.send(Event2::Written(Ok(status)));
-                    continue_refresh(&session, &events).await
+                    send_memory_view(&session, &events).await
                 }
                 Err(e) => events.send(Event2::Written(Err(format!("memory write failed: {e}")))),
             };
-            if report.is_err() {
+            if sent.is_err() {
                 break; // the screen is gone
             }
         }
@@ -259,8 +227,44 @@ fn spawn_memory_writer(
     tx
 }
 
-/// After a write: the memory view's entries, read again.
-async fn continue_refresh(
+/// One job; `latest` maps a trip to its latest decision's entry. Returns
+/// what the status line should say, if anything.
+async fn write(
+    session: &Session,
+    latest: &mut std::collections::HashMap<u32, String>,
+    job: MemoryJob,
+) -> Result<Option<String>, crate::copilot::SessionError> {
+    match job {
+        MemoryJob::Remember { trip, entry } => {
+            latest.insert(trip, session.remember(*entry).await?);
+            Ok(None)
+        }
+        MemoryJob::TripEnded { trip, outcome } => {
+            if let Some(id) = latest.get(&trip) {
+                session.finish(id, &outcome).await?;
+            }
+            Ok(None)
+        }
+        MemoryJob::Rated {
+            trip,
+            unasked,
+            outcome,
+        } => {
+            let id = match latest.get(&trip) {
+                Some(id) => id.clone(),
+                None => session.remember(*unasked).await?,
+            };
+            session.finish(&id, &outcome).await?;
+            Ok(Some(match outcome.rating {
+                Some(r) => format!("rating {r} saved to your memory; n = next trip"),
+                None => "skipped: remembered without a rating; n = next trip".into(),
+            }))
+        }
+    }
+}
+
+/// The memory view's entries, read (again) and sent to the screen.
+async fn send_memory_view(
     session: &Session,
     events: &mpsc::UnboundedSender<Event2>,
 ) -> Result<(), mpsc::error::SendError<Event2>> {
@@ -465,13 +469,8 @@ impl App {
     }
 
     fn refresh_memory(&self) {
-        if let Some(st) = self.session.memory().cloned() {
-            let (tx, user) = (self.events.clone(), self.session.passenger().name.clone());
-            tokio::spawn(async move {
-                let r = st.entries(&user).await.map_err(|e| e.to_string());
-                let _ = tx.send(Event2::Memory(r));
-            });
-        }
+        let (session, events) = (self.session.clone(), self.events.clone());
+        tokio::spawn(async move { send_memory_view(&session, &events).await });
     }
 
     /// A language model loads once, in the background; the built-in model
