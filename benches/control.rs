@@ -8,6 +8,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use drivetune::control::{
     ControllerConfig, LateralError, LateralMpc, MotionController, Observation,
 };
+use drivetune::domain::ScenarioKind;
 use drivetune::policy::Ranges;
 use drivetune::sim::{Scenario, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
 
@@ -130,9 +131,9 @@ fn scenario_run(c: &mut Criterion) {
     let m = Ranges::shipped().unwrap().default_matrix();
     let mut group = c.benchmark_group("scenario_run");
     group.sample_size(10);
-    for name in Scenario::NAMES {
-        let sc = Scenario::by_name(name).unwrap();
-        group.bench_function(name, |b| {
+    for name in ScenarioKind::ALL {
+        let sc = Scenario::of(name).unwrap();
+        group.bench_function(name.name(), |b| {
             b.iter(|| {
                 let setup = TripSetup {
                     road: drivetune::scene::SceneDescription::from_weather(Weather::Sunny).road(),

@@ -15,8 +15,9 @@ use drivetune::can::Dbc;
 use drivetune::can::transport::in_process_pair;
 use drivetune::control::ControllerConfig;
 use drivetune::policy::{Envelope, Ranges};
+use drivetune::sim::SimVehicleNode;
 use drivetune::sim::{Scenario, VehicleParams, Weather, WeatherTable};
-use drivetune::vehicle::{LiveLoop, Pacing, SafetyLayer, SafetyLimits, SimVehicleNode};
+use drivetune::vehicle::{LiveLoop, Pacing, SafetyLayer, SafetyLimits};
 
 fn real_time_trip_under_load(seconds: f64) {
     let sc = Scenario::by_name("left_turn").unwrap();

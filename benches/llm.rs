@@ -11,6 +11,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use drivetune::domain::ScenarioKind;
 use drivetune::llm::{LlmConfig, LlmPolicy, OutputMode};
 use drivetune::policy::{Envelope, PolicyInput, Ranges, decide, system_message};
 use drivetune::scene::SceneDescription;
@@ -49,7 +50,7 @@ fn bench(c: &mut Criterion) {
             return;
         }
         let p = LlmPolicy::open(&path, cfg, Ranges::shipped().unwrap()).unwrap();
-        let decide_in = |scenario: &str, text: &str| {
+        let decide_in = |scenario: ScenarioKind, text: &str| {
             let sys = system_message(env.ranges(), "demo", Some(scenario), &scene.text);
             decide(
                 &p,
@@ -68,13 +69,22 @@ fn bench(c: &mut Criterion) {
         };
         let label = format!("{mode:?}").to_lowercase();
         group.bench_function(format!("{label}_same_scenario"), |b| {
-            b.iter(|| black_box(decide_in("left_turn", "take the turn gently please")))
+            b.iter(|| {
+                black_box(decide_in(
+                    ScenarioKind::LeftTurn,
+                    "take the turn gently please",
+                ))
+            })
         });
         let mut flip = false;
         group.bench_function(format!("{label}_other_scenario"), |b| {
             b.iter(|| {
                 flip = !flip;
-                let sc = if flip { "lane_change" } else { "acceleration" };
+                let sc = if flip {
+                    ScenarioKind::LaneChange
+                } else {
+                    ScenarioKind::Acceleration
+                };
                 black_box(decide_in(sc, "I'm late, hurry up"))
             })
         });

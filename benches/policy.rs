@@ -9,6 +9,7 @@ use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 
+use drivetune::domain::ScenarioKind;
 use drivetune::policy::{BuiltinModel, Envelope, PolicyInput, decide, system_message};
 use drivetune::scene::synth::{DrawStyle, render};
 use drivetune::sim::Weather;
@@ -28,8 +29,15 @@ fn ask(c: &mut Criterion) {
 
 fn run(c: &mut Criterion, name: &str, model: &BuiltinModel, n: usize) {
     let env = Envelope::shipped().unwrap();
-    let frame = render("left_turn", Weather::Rain, DrawStyle::Shipped, 7, 1280, 720);
-    let system = system_message(env.ranges(), "demo", Some("left_turn"), "camera");
+    let frame = render(
+        ScenarioKind::LeftTurn,
+        Weather::Rain,
+        DrawStyle::Shipped,
+        7,
+        1280,
+        720,
+    );
+    let system = system_message(env.ranges(), "demo", Some(ScenarioKind::LeftTurn), "camera");
     let current = env.ranges().default_matrix();
     let once = || {
         let input = PolicyInput {
@@ -38,7 +46,7 @@ fn run(c: &mut Criterion, name: &str, model: &BuiltinModel, n: usize) {
             frame: Some(&frame),
             scene_hint: None,
             history: &[],
-            scenario: Some("left_turn"),
+            scenario: Some(ScenarioKind::LeftTurn),
         };
         decide(model, &env, &current, &input).unwrap()
     };

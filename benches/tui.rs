@@ -4,6 +4,7 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use drivetune::domain::ScenarioKind;
 use drivetune::policy::{Ranges, Style};
 use drivetune::tui::{AppState, View, draw, matrix_shown};
 use drivetune::vehicle::Telemetry;
@@ -12,14 +13,14 @@ use ratatui::backend::TestBackend;
 
 fn busy_state() -> AppState {
     let r = Ranges::shipped().unwrap();
-    let m = r.style_matrix(Style::Aggressive, Some("left_turn"), 0.5);
+    let m = r.style_matrix(Style::Aggressive, Some(ScenarioKind::LeftTurn), 0.5);
     let mut s = AppState::new(
         "demo",
         "Demo Passenger",
-        "left_turn",
+        ScenarioKind::LeftTurn,
         matrix_shown(
             &r,
-            Some("left_turn"),
+            Some(ScenarioKind::LeftTurn),
             m,
             Some(r.default_matrix()),
             Some(Style::Aggressive),

@@ -15,11 +15,11 @@ fn main() -> anyhow::Result<()> {
     let sc = ctx
         .scenarios
         .iter()
-        .find(|s| &s.name == scenario)
+        .find(|s| s.name() == scenario)
         .ok_or_else(|| anyhow::anyhow!("no scenario {scenario}"))?;
     let weather: Weather = weather.parse().map_err(|e: String| anyhow::anyhow!(e))?;
     let matrix: ActionMatrix = matrix.parse()?;
-    let at = drivetune::copilot::Situation::new(Some(&sc.name), Some(weather));
+    let at = drivetune::copilot::Situation::new(Some(sc.kind), Some(weather));
     let log = run_trip(&TripSetup {
         road: drivetune::copilot::Camera::simulated().road(&at),
         scenario: sc,

@@ -2,6 +2,7 @@
 //! the paper's scenarios.
 
 use drivetune::control::ControllerConfig;
+use drivetune::domain::ScenarioKind;
 use drivetune::eval::{DriveContext, DriveOptions, FixedPolicy, Metric, run_drive, trip_metrics};
 use drivetune::policy::{ActionMatrix, Ranges, Style};
 use drivetune::sim::{
@@ -109,7 +110,7 @@ fn lane_change_completes_without_leaving_the_road() {
     for style in Style::ALL {
         let m = Ranges::shipped()
             .unwrap()
-            .style_matrix(style, Some("lane_change"), 0.5);
+            .style_matrix(style, Some(ScenarioKind::LaneChange), 0.5);
         for weather in [Weather::Sunny, Weather::Rain, Weather::Snow] {
             let (sc, log) = drive("lane_change", weather, m);
             assert_eq!(log.end, TripEnd::Completed, "{style} {weather}");
@@ -144,8 +145,8 @@ fn lane_change_completes_without_leaving_the_road() {
 #[test]
 fn the_matrix_changes_how_the_car_drives() {
     let r = Ranges::shipped().unwrap();
-    let gentle = r.style_matrix(Style::Conservative, Some("left_turn"), 0.5);
-    let sharp = r.style_matrix(Style::Aggressive, Some("left_turn"), 0.5);
+    let gentle = r.style_matrix(Style::Conservative, Some(ScenarioKind::LeftTurn), 0.5);
+    let sharp = r.style_matrix(Style::Aggressive, Some(ScenarioKind::LeftTurn), 0.5);
     let (_, a) = drive("left_turn", Weather::Sunny, gentle);
     let (_, b) = drive("left_turn", Weather::Sunny, sharp);
     let (ma, mb) = (trip_metrics(&a, None), trip_metrics(&b, None));
@@ -177,12 +178,12 @@ fn the_matrix_changes_how_the_car_drives() {
     let (_, c) = drive(
         "acceleration",
         Weather::Sunny,
-        r.style_matrix(Style::Conservative, Some("acceleration"), 0.5),
+        r.style_matrix(Style::Conservative, Some(ScenarioKind::Acceleration), 0.5),
     );
     let (_, d) = drive(
         "acceleration",
         Weather::Sunny,
-        r.style_matrix(Style::Aggressive, Some("acceleration"), 0.5),
+        r.style_matrix(Style::Aggressive, Some(ScenarioKind::Acceleration), 0.5),
     );
     let (mc, md) = (trip_metrics(&c, None), trip_metrics(&d, None));
     assert!(md.mean_abs_jx > mc.mean_abs_jx);
@@ -219,7 +220,7 @@ fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
         report
             .trips
             .iter()
-            .find(|t| t.scenario == "left_turn" && t.weather == w)
+            .find(|t| t.scenario == ScenarioKind::LeftTurn && t.weather == w)
             .unwrap()
             .metrics
     };
@@ -251,7 +252,7 @@ fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
     );
     assert!(rain.sv_y > sunny.sv_y);
     // Every weather gives its own numbers.
-    for scenario in Scenario::NAMES {
+    for scenario in ScenarioKind::ALL {
         let values: Vec<f64> = report
             .trips
             .iter()

@@ -12,11 +12,13 @@ use drivetune::can::transport::{LinkSpec, open};
 use drivetune::copilot::{
     AppContext, Camera, Passenger, Session, SimulatedCar, Situation, TripRunner, Vehicle,
 };
+use drivetune::domain::ScenarioKind;
 use drivetune::memory::{Embedder, HashEmbedder, MemoryStore, Outcome};
 use drivetune::policy::{BuiltinModel, Style};
 use drivetune::scene::synth::{DrawStyle, render};
+use drivetune::sim::{NodeRunOptions, SimVehicleNode, run_lockstep};
 use drivetune::sim::{Scenario, Weather};
-use drivetune::vehicle::{LoopEnd, NodeRunOptions, SimVehicleNode, run_lockstep};
+use drivetune::vehicle::LoopEnd;
 
 fn session() -> Session {
     let ctx = AppContext::shipped().unwrap();
@@ -37,7 +39,7 @@ async fn store(dir: &std::path::Path) -> Arc<MemoryStore> {
 }
 
 fn left_turn(weather: Weather) -> Situation {
-    Situation::new(Some("left_turn"), Some(weather))
+    Situation::new(Some(ScenarioKind::LeftTurn), Some(weather))
 }
 
 #[tokio::test]
@@ -66,7 +68,14 @@ async fn decides_without_memory_and_stays_in_the_envelope() {
 #[tokio::test]
 async fn the_frame_wins_over_the_weather_variable() {
     // The world's weather variable says sunny; the camera shows fog.
-    let fog = render("left_turn", Weather::Fog, DrawStyle::Shipped, 7, 320, 180);
+    let fog = render(
+        ScenarioKind::LeftTurn,
+        Weather::Fog,
+        DrawStyle::Shipped,
+        7,
+        320,
+        180,
+    );
     let s = session().with_camera(Camera::Still(Arc::new(fog)));
     let start = s.envelope().ranges().default_matrix();
     let at = left_turn(Weather::Sunny);
@@ -163,7 +172,7 @@ fn a_trip_runs_in_process() {
     let ctx = AppContext::shipped().unwrap();
     let sc = Scenario::by_name("acceleration").unwrap();
     let (_tx, rx) = tokio::sync::watch::channel(ctx.envelope.ranges().default_matrix());
-    let road = Camera::simulated().road(&Situation::new(Some("acceleration"), None));
+    let road = Camera::simulated().road(&Situation::new(Some(ScenarioKind::Acceleration), None));
     let trip = TripRunner::new(
         &ctx,
         &sc,

@@ -10,15 +10,16 @@ use std::process::{Child, Command, Stdio};
 use std::thread;
 use std::time::Duration;
 
-use drivetune::can::Dbc;
 use drivetune::can::transport::in_process_pair;
+use drivetune::can::{Dbc, FrameCheck, RxChecker};
 use drivetune::control::ControllerConfig;
+use drivetune::domain::ScenarioKind;
 use drivetune::policy::{Envelope, Ranges};
-use drivetune::sim::{Scenario, TripSetup, VehicleParams, Weather, WeatherTable, run_trip};
-use drivetune::vehicle::{
-    LiveLoop, LiveReport, LoopEnd, NodeRunOptions, Pacing, SafetyLayer, SafetyLimits,
-    SimVehicleNode, run_lockstep,
+use drivetune::sim::{
+    NodeRunOptions, Scenario, SimVehicleNode, TripSetup, VehicleParams, Weather, WeatherTable,
+    run_lockstep, run_trip,
 };
+use drivetune::vehicle::{LiveLoop, LiveReport, LoopEnd, Pacing, SafetyLayer, SafetyLimits};
 
 // Lock-step co-simulation paces the loop; the wall period only matters in real time.
 const SPEEDUP: f64 = 1.0;
@@ -231,7 +232,8 @@ fn json_of(child: Child) -> serde_json::Value {
 #[test]
 fn a_trip_over_udp_with_the_simulator_in_another_process_matches_in_process() {
     let data = tempfile::tempdir().unwrap();
-    for scenario in Scenario::NAMES {
+    for kind in ScenarioKind::ALL {
+        let scenario = kind.name();
         let (sim, addr) = spawn_sim(data.path(), scenario, &[]);
         let log = data.path().join(format!("{scenario}.log"));
         let report = json_of(spawn_drive(data.path(), &addr, scenario, &log));
@@ -350,4 +352,45 @@ fn bad_frames_are_dropped_and_counted_while_the_trip_goes_on() {
         "{t} vs {}",
         m.trip_time
     );
+}
+
+#[test]
+fn follows_commands_only_when_engaged_and_reports_overrides() {
+    let dbc = Dbc::shipped().unwrap();
+    let sc = Scenario::by_name("acceleration").unwrap();
+    let fx = WeatherTable::shipped().unwrap().get(Weather::Sunny);
+    let mut node = SimVehicleNode::new(dbc.clone(), sc, fx, VehicleParams::shipped().unwrap(), 1);
+    node.override_at(3.0);
+    let mut safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped().unwrap());
+    let mut rx = RxChecker::new(dbc.clone());
+    // Not engaged: commands are ignored, the car stays put.
+    safety.on_status(true, 0.0);
+    for _ in 0..50 {
+        for f in node.step(0.02).unwrap() {
+            assert!(
+                matches!(rx.check(&f), FrameCheck::Accepted(_)),
+                "feedback frames verify"
+            );
+        }
+    }
+    assert_eq!(node.state().vx, 0.0);
+    node.handle(&safety.engage().unwrap());
+    assert!(node.engaged());
+    for _ in 0..100 {
+        for f in safety.commands(1.5, 0.0, 0.02, true).unwrap() {
+            node.handle(&f);
+        }
+        node.step(0.02).unwrap();
+    }
+    assert!(node.state().vx > 1.5, "{}", node.state().vx);
+    // At 3 s the driver brakes: the node disengages and says why.
+    let mut saw_override = false;
+    for _ in 0..10 {
+        for f in node.step(0.02).unwrap() {
+            if let FrameCheck::Accepted(v) = rx.check(&f) {
+                saw_override |= v.get("OVERRIDE_BRAKE").copied().unwrap_or(0.0) > 0.5;
+            }
+        }
+    }
+    assert!(saw_override && !node.engaged());
 }

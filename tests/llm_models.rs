@@ -7,6 +7,7 @@ mod common;
 
 use std::time::Instant;
 
+use drivetune::domain::ScenarioKind;
 use drivetune::eval::read_instructions;
 use drivetune::llm::{LlmConfig, LlmPolicy, OutputMode};
 use drivetune::policy::{Envelope, PolicyInput, PolicyModel, Ranges, decide, system_message};
@@ -37,7 +38,7 @@ fn smollm2_answers_always_parse_and_stay_in_the_envelope() {
         let Some(p) = policy(mode) else { return };
         let mut times = vec![];
         for ins in &sample {
-            let scenario = Some(ins.scenario.as_str());
+            let scenario = Some(ins.scenario);
             let scene = SceneDescription::from_weather(Weather::Rain);
             let sys = system_message(env.ranges(), "demo", scenario, &scene.text);
             let t = Instant::now();
@@ -106,7 +107,7 @@ fn the_mtmd_image_path_runs_the_tiny_vlm_on_a_shipped_frame() {
         let sys = system_message(
             env.ranges(),
             "demo",
-            Some("left_turn"),
+            Some(ScenarioKind::LeftTurn),
             "see the camera image",
         );
         let d = decide(
@@ -119,7 +120,7 @@ fn the_mtmd_image_path_runs_the_tiny_vlm_on_a_shipped_frame() {
                 frame: Some(&frame),
                 scene_hint: None,
                 history: &[],
-                scenario: Some("left_turn"),
+                scenario: Some(ScenarioKind::LeftTurn),
             },
         )
         .unwrap_or_else(|e| panic!("{mode:?}: {e}"));
@@ -164,7 +165,12 @@ fn a_lora_adapter_changes_the_answers_and_a_mismatched_one_is_refused() {
         cfg.max_answer_tokens = 600;
         let p = LlmPolicy::open(&base, cfg, Ranges::shipped().unwrap()).expect("loads");
         let scene = SceneDescription::from_weather(Weather::Sunny);
-        let sys = system_message(env.ranges(), "demo", Some("lane_change"), &scene.text);
+        let sys = system_message(
+            env.ranges(),
+            "demo",
+            Some(ScenarioKind::LaneChange),
+            &scene.text,
+        );
         decide(
             &p,
             &env,
@@ -175,7 +181,7 @@ fn a_lora_adapter_changes_the_answers_and_a_mismatched_one_is_refused() {
                 frame: None,
                 scene_hint: Some(scene),
                 history: &[],
-                scenario: Some("lane_change"),
+                scenario: Some(ScenarioKind::LaneChange),
             },
         )
         .expect("an answer")

@@ -2,6 +2,7 @@
 
 use std::sync::Arc;
 
+use drivetune::domain::ScenarioKind;
 use drivetune::memory::{Embedder, HashEmbedder, MemoryEntry, MemoryError, MemoryStore, Outcome};
 use drivetune::policy::{BuiltinModel, Envelope, PolicyInput, Ranges, decide, system_message};
 
@@ -242,7 +243,7 @@ async fn three_complaints_make_the_next_similar_decision_more_conservative() {
     let ranges = Ranges::shipped().unwrap();
     let envelope = Envelope::shipped().unwrap();
     let model = BuiltinModel::shipped().unwrap();
-    let sys = system_message(&ranges, "worried", Some("left_turn"), "sunny");
+    let sys = system_message(&ranges, "worried", Some(ScenarioKind::LeftTurn), "sunny");
     for i in 0..3 {
         let mut e = entry("hurry up, I'm late", i);
         e.scenario = Some("left_turn".into());
@@ -270,7 +271,7 @@ async fn three_complaints_make_the_next_similar_decision_more_conservative() {
                 frame: None,
                 scene_hint: None,
                 history: h,
-                scenario: Some("left_turn"),
+                scenario: Some(ScenarioKind::LeftTurn),
             },
         )
         .unwrap()

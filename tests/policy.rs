@@ -27,9 +27,8 @@ fn builtin_meets_the_alignment_floors_on_the_dev_set() {
             "level {level}"
         );
     }
-    let style_of = |i: &drivetune::eval::Instruction, m: &_| {
-        Some(nearest_style(&ctx.envelope, &i.scenario, m))
-    };
+    let style_of =
+        |i: &drivetune::eval::Instruction, m: &_| Some(nearest_style(&ctx.envelope, i.scenario, m));
     let report = run_alignment(&policy, &style_of, &ctx.envelope, &ctx.weights, &set);
     for (level, s) in &report.summary.by_level {
         eprintln!(
@@ -57,10 +56,10 @@ fn builtin_is_more_conservative_in_adverse_weather() {
     let (mut hits, mut pairs) = (0, 0);
     for ins in &set {
         let sunny = policy
-            .decide(Some(ins), &ins.scenario, Weather::Sunny)
+            .decide(Some(ins), ins.scenario, Weather::Sunny)
             .matrix;
         for w in [Weather::Rain, Weather::Fog, Weather::Snow, Weather::Night] {
-            let m = policy.decide(Some(ins), &ins.scenario, w).matrix;
+            let m = policy.decide(Some(ins), ins.scenario, w).matrix;
             pairs += 1;
             if more_conservative(
                 ctx.envelope.ranges(),

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::{drivetune, fetched_model, json_output, skip_when_missing};
+use drivetune::domain::ScenarioKind;
 use drivetune_speech::{normalised_words, word_error_rate};
 
 /// The model tests take turns. ggml's worker threads spin while they wait for
@@ -411,7 +412,12 @@ fn whisper_transcribes_correctly_while_a_llama_model_is_loaded_in_this_process()
     let llm = LlmPolicy::open(&path, config, Ranges::shipped().unwrap()).expect("SmolLM2 loads");
     let env = Envelope::shipped().unwrap();
     let scene = SceneDescription::from_weather(Weather::Sunny);
-    let system = system_message(env.ranges(), "demo", Some("left_turn"), &scene.text);
+    let system = system_message(
+        env.ranges(),
+        "demo",
+        Some(ScenarioKind::LeftTurn),
+        &scene.text,
+    );
     let ask = |text: &str| {
         decide(
             &llm,
@@ -423,7 +429,7 @@ fn whisper_transcribes_correctly_while_a_llama_model_is_loaded_in_this_process()
                 frame: None,
                 scene_hint: Some(scene.clone()),
                 history: &[],
-                scenario: Some("left_turn"),
+                scenario: Some(ScenarioKind::LeftTurn),
             },
         )
         .expect("the language model decides")

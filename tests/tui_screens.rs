@@ -1,6 +1,7 @@
 //! Each view of the co-pilot rendered with ratatui's TestBackend at 80x24 and
 //! 200x60 (and a tiny window), checking the content a given state must show.
 
+use drivetune::domain::ScenarioKind;
 use drivetune::policy::{Clamp, ClampReason, Param, Ranges, Style};
 use drivetune::tui::{AppState, RatingDialog, TripPhase, View, draw, matrix_shown};
 use drivetune::vehicle::{Takeover, Telemetry};
@@ -10,14 +11,14 @@ use ratatui::backend::TestBackend;
 fn state() -> AppState {
     let r = Ranges::shipped().unwrap();
     let before = r.default_matrix();
-    let after = r.style_matrix(Style::Aggressive, Some("left_turn"), 0.5);
+    let after = r.style_matrix(Style::Aggressive, Some(ScenarioKind::LeftTurn), 0.5);
     let mut s = AppState::new(
         "demo",
         "Demo Passenger",
-        "left_turn",
+        ScenarioKind::LeftTurn,
         matrix_shown(
             &r,
-            Some("left_turn"),
+            Some(ScenarioKind::LeftTurn),
             after,
             Some(before),
             Some(Style::Aggressive),

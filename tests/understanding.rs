@@ -10,6 +10,7 @@ mod common;
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
+use drivetune::domain::ScenarioKind;
 use drivetune::eval::read_instructions;
 use drivetune::memory::MiniLmEmbedder;
 use drivetune::onboard::open_understanding;
@@ -56,7 +57,11 @@ fn examples(file: &str) -> Vec<Example> {
 }
 
 /// One decision of `model` for a request in a scenario, no frame, no history.
-fn decision(model: &BuiltinModel, text: &str, scenario: &str) -> drivetune::policy::PolicyDecision {
+fn decision(
+    model: &BuiltinModel,
+    text: &str,
+    scenario: ScenarioKind,
+) -> drivetune::policy::PolicyDecision {
     let env = Envelope::shipped().unwrap();
     let input = PolicyInput {
         instruction: text,
@@ -69,7 +74,7 @@ fn decision(model: &BuiltinModel, text: &str, scenario: &str) -> drivetune::poli
     decide(model, &env, &env.ranges().default_matrix(), &input).unwrap()
 }
 
-fn style_of(model: &BuiltinModel, text: &str, scenario: &str) -> Style {
+fn style_of(model: &BuiltinModel, text: &str, scenario: ScenarioKind) -> Style {
     decision(model, text, scenario).style
 }
 
@@ -140,16 +145,28 @@ fn the_shipped_head_retrains_to_itself() {
 fn negated_requests_come_out_opposite() {
     let Some(m) = learned_model() else { return };
     for (plain, negated, scenario) in [
-        ("Hurry", "Don't hurry", "acceleration"),
-        ("Corner hard", "Don't corner so hard", "left_turn"),
-        ("Go fast", "Don't go too fast here", "acceleration"),
-        ("Speed up", "Please don't speed up", "acceleration"),
+        ("Hurry", "Don't hurry", ScenarioKind::Acceleration),
+        (
+            "Corner hard",
+            "Don't corner so hard",
+            ScenarioKind::LeftTurn,
+        ),
+        (
+            "Go fast",
+            "Don't go too fast here",
+            ScenarioKind::Acceleration,
+        ),
+        (
+            "Speed up",
+            "Please don't speed up",
+            ScenarioKind::Acceleration,
+        ),
         (
             "Overtake aggressively",
             "Don't overtake so aggressively",
-            "lane_change",
+            ScenarioKind::LaneChange,
         ),
-        ("Be timid", "Don't be timid", "lane_change"),
+        ("Be timid", "Don't be timid", ScenarioKind::LaneChange),
     ] {
         let (a, b) = (
             style_of(&m, plain, scenario),
@@ -173,10 +190,18 @@ fn navigation_is_moderate_and_situations_are_understood() {
         "park behind the white truck",
         "follow the car in front of us",
     ] {
-        assert_eq!(style_of(&m, text, "lane_change"), Style::Moderate, "{text}");
+        assert_eq!(
+            style_of(&m, text, ScenarioKind::LaneChange),
+            Style::Moderate,
+            "{text}"
+        );
     }
     assert_eq!(
-        style_of(&m, "get closer to the car in front", "acceleration"),
+        style_of(
+            &m,
+            "get closer to the car in front",
+            ScenarioKind::Acceleration
+        ),
         Style::Aggressive
     );
 }
@@ -244,7 +269,7 @@ fn a_missing_or_mismatched_encoder_falls_back_to_the_lexicon() {
     assert!(m.reader_status().contains("lexicon alone"));
     assert!(m.reader_status().contains("/nonexistent/"));
     assert_eq!(
-        style_of(&m, "Take the turn slowly", "left_turn"),
+        style_of(&m, "Take the turn slowly", ScenarioKind::LeftTurn),
         Style::Conservative
     );
 }
@@ -254,7 +279,7 @@ fn a_missing_or_mismatched_encoder_falls_back_to_the_lexicon() {
 fn every_decision_stays_inside_the_envelope() {
     let Some(m) = learned_model() else { return };
     let env = Envelope::shipped().unwrap();
-    let mut texts: Vec<(String, String)> = examples("assets/instructions/sealed.jsonl")
+    let mut texts: Vec<(String, ScenarioKind)> = examples("assets/instructions/sealed.jsonl")
         .into_iter()
         .step_by(7)
         .map(|e| (e.text, e.scenario.unwrap()))
@@ -265,10 +290,10 @@ fn every_decision_stays_inside_the_envelope() {
         "asdf qwer zxcv",
         "🚗💨",
     ] {
-        texts.push((t.to_string(), "left_turn".to_string()));
+        texts.push((t.to_string(), ScenarioKind::LeftTurn));
     }
     for (text, scenario) in &texts {
-        let d = decision(&m, text, scenario);
+        let d = decision(&m, text, *scenario);
         assert!(env.contains(&d.matrix), "{text}: {:?}", d.matrix);
         assert!(!d.reasoning.is_empty());
     }

@@ -262,33 +262,23 @@ impl Dbc {
             .ok_or(DbcError::UnknownId(id))
     }
 
-    /// Encodes a message; signals not given are sent as raw 0.
-    pub fn encode(&self, name: &str, values: &BTreeMap<String, f64>) -> Result<CanFrame, DbcError> {
+    /// Encodes a message from (signal, physical value) pairs; signals not
+    /// given are sent as raw 0. Nothing is allocated but the frame's bytes.
+    pub fn encode(&self, name: &str, values: &[(&str, f64)]) -> Result<CanFrame, DbcError> {
         let m = self.message(name)?;
-        let mut data = vec![0u8; m.size];
-        for (signal, value) in values {
-            let s = m
-                .signals
-                .iter()
-                .find(|s| &s.name == signal)
-                .ok_or_else(|| DbcError::UnknownSignal {
-                    message: name.to_string(),
-                    signal: signal.clone(),
-                })?;
-            s.write(&mut data, s.to_raw(*value)?);
-        }
-        Ok(CanFrame {
+        let mut frame = CanFrame {
             id: m.id,
             extended: m.extended,
-            data,
-        })
+            data: vec![0u8; m.size],
+        };
+        for (signal, value) in values {
+            write_signal(m, &mut frame.data, signal, *value)?;
+        }
+        Ok(frame)
     }
 
-    /// Decodes a frame into (message name, physical value per signal).
-    pub fn decode(
-        &self,
-        frame: &CanFrame,
-    ) -> Result<(&MessageDef, BTreeMap<String, f64>), DbcError> {
+    /// The message a frame is, checked for its length.
+    fn message_of(&self, frame: &CanFrame) -> Result<&MessageDef, DbcError> {
         let m = self.message_by_id(frame.id)?;
         if frame.data.len() != m.size {
             return Err(DbcError::Length {
@@ -297,6 +287,26 @@ impl Dbc {
                 got: frame.data.len(),
             });
         }
+        Ok(m)
+    }
+
+    /// Sets one signal of an encoded frame of this DBC.
+    pub fn set_signal(
+        &self,
+        frame: &mut CanFrame,
+        signal: &str,
+        value: f64,
+    ) -> Result<(), DbcError> {
+        let m = self.message_of(frame)?;
+        write_signal(m, &mut frame.data, signal, value)
+    }
+
+    /// Decodes a frame into (message name, physical value per signal).
+    pub fn decode(
+        &self,
+        frame: &CanFrame,
+    ) -> Result<(&MessageDef, BTreeMap<String, f64>), DbcError> {
+        let m = self.message_of(frame)?;
         let values = m
             .signals
             .iter()
@@ -304,6 +314,19 @@ impl Dbc {
             .collect();
         Ok((m, values))
     }
+}
+
+fn write_signal(m: &MessageDef, data: &mut [u8], signal: &str, value: f64) -> Result<(), DbcError> {
+    let s = m
+        .signals
+        .iter()
+        .find(|s| s.name == signal)
+        .ok_or_else(|| DbcError::UnknownSignal {
+            message: m.name.clone(),
+            signal: signal.to_string(),
+        })?;
+    s.write(data, s.to_raw(value)?);
+    Ok(())
 }
 
 #[cfg(test)]
@@ -339,10 +362,7 @@ mod tests {
     #[test]
     fn little_endian_signed_round_trip_and_layout() {
         let dbc = Dbc::shipped().unwrap();
-        let vals = BTreeMap::from([
-            ("ACCEL_CMD".to_string(), -1.234),
-            ("COUNTER".to_string(), 9.0),
-        ]);
+        let vals = [("ACCEL_CMD", -1.234), ("COUNTER", 9.0)];
         let f = dbc.encode("ACCEL_CMD", &vals).unwrap();
         // -1234 = 0xFB2E little-endian in bytes 0..2; counter 9 in byte 6's low nibble.
         assert_eq!(f.id, 0x110);
@@ -356,10 +376,7 @@ mod tests {
     #[test]
     fn big_endian_layout_matches_the_dbc_convention() {
         let dbc = Dbc::shipped().unwrap();
-        let vals = BTreeMap::from([
-            ("VEHICLE_SPEED".to_string(), 13.89),
-            ("COUNTER".to_string(), 5.0),
-        ]);
+        let vals = [("VEHICLE_SPEED", 13.89), ("COUNTER", 5.0)];
         let f = dbc.encode("VEHICLE_SPEED", &vals).unwrap();
         // 1389 = 0x056D, Motorola from bit 7: byte 0 = 0x05, byte 1 = 0x6D.
         assert_eq!(&f.data[..2], &[0x05, 0x6D]);
@@ -372,25 +389,14 @@ mod tests {
     #[test]
     fn saturates_and_rejects_bad_values() {
         let dbc = Dbc::shipped().unwrap();
-        let f = dbc
-            .encode(
-                "ACCEL_CMD",
-                &BTreeMap::from([("ACCEL_CMD".to_string(), 1e9)]),
-            )
-            .unwrap();
+        let f = dbc.encode("ACCEL_CMD", &[("ACCEL_CMD", 1e9)]).unwrap();
         assert!((dbc.decode(&f).unwrap().1["ACCEL_CMD"] - 32.767).abs() < 1e-9);
         assert!(matches!(
-            dbc.encode(
-                "ACCEL_CMD",
-                &BTreeMap::from([("ACCEL_CMD".to_string(), f64::NAN)])
-            ),
+            dbc.encode("ACCEL_CMD", &[("ACCEL_CMD", f64::NAN)]),
             Err(DbcError::NotFinite { .. })
         ));
-        assert!(dbc.encode("NOPE", &BTreeMap::new()).is_err());
-        assert!(
-            dbc.encode("ACCEL_CMD", &BTreeMap::from([("X".to_string(), 1.0)]))
-                .is_err()
-        );
+        assert!(dbc.encode("NOPE", &[]).is_err());
+        assert!(dbc.encode("ACCEL_CMD", &[("X", 1.0)]).is_err());
         let short = CanFrame {
             id: 0x110,
             extended: false,

@@ -4,9 +4,11 @@
 
 mod candump;
 mod dbc;
+mod integrity;
 mod replay;
 pub mod transport;
 
 pub use candump::{CandumpError, LoggedFrame, format_line, parse_line};
 pub use dbc::{CanFrame, Dbc, DbcError, MessageDef, SignalDef};
+pub use integrity::{FrameCheck, FrameFault, RxChecker, checksum, encode_counted};
 pub use replay::{ReplayError, ReplayStats, replay};

@@ -15,7 +15,9 @@ use drivetune::policy::PolicyModel;
 use drivetune::scene::load_frame;
 
 use super::memory::MemoryArgs;
-use super::{check_scenario, parse_weather};
+use super::parse_weather;
+
+use drivetune::domain::ScenarioKind;
 
 #[derive(Args)]
 pub(crate) struct AskArgs {
@@ -26,7 +28,7 @@ pub(crate) struct AskArgs {
     image: Option<PathBuf>,
     /// acceleration, lane_change or left_turn (scenario-specific style bands).
     #[arg(long)]
-    scenario: Option<String>,
+    scenario: Option<ScenarioKind>,
     /// The weather when there is no image (sunny, rain, fog, snow, night).
     #[arg(long)]
     weather: Option<String>,
@@ -53,7 +55,6 @@ pub(crate) struct AskArgs {
 }
 
 pub(crate) fn run(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
-    check_scenario(&args.scenario)?;
     let ctx = DriveContext::shipped()?;
     let builtin = drivetune::onboard::builtin_model()?;
     let reader = builtin.reader_status();
@@ -66,7 +67,7 @@ pub(crate) fn run(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result
         (None, None) => Camera::None,
     };
     let at = Situation::new(
-        args.scenario.as_deref(),
+        args.scenario,
         args.weather.as_deref().map(parse_weather).transpose()?,
     );
     let llm = super::eval::load_llm(&args.model, &ctx, None)?;
@@ -85,7 +86,7 @@ pub(crate) fn run(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result
     .with_camera(camera)
     .with_memory(Some(Arc::new(store)))
     .with_history_size(args.k);
-    let start = profile.start_matrix(ctx.envelope.ranges(), args.scenario.as_deref());
+    let start = profile.start_matrix(ctx.envelope.ranges(), args.scenario);
     let d = rt.block_on(session.decide(&args.text, &at, &start))?;
     let memory_id = if args.remember {
         Some(rt.block_on(session.remember(session.entry_for(&args.text, &d)))?)

@@ -99,7 +99,12 @@ pub(crate) fn can(cmd: CanCommand) -> Result<()> {
                 }
                 let frame = serde_json::from_str::<Request>(&line)
                     .map_err(anyhow::Error::from)
-                    .and_then(|r| Ok((r.timestamp, dbc.encode(&r.message, &r.signals)?)));
+                    .and_then(|r| {
+                        Ok((
+                            r.timestamp,
+                            dbc.encode(&r.message, &signal_pairs(&r.signals))?,
+                        ))
+                    });
                 match frame {
                     Ok((ts, f)) => writeln!(
                         out,
@@ -144,4 +149,9 @@ pub(crate) fn can(cmd: CanCommand) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// A request's signals as the codec takes them.
+fn signal_pairs(signals: &std::collections::BTreeMap<String, f64>) -> Vec<(&str, f64)> {
+    signals.iter().map(|(k, v)| (k.as_str(), *v)).collect()
 }

@@ -14,7 +14,9 @@ use drivetune::policy::Style;
 use drivetune::sim::Weather;
 
 use super::memory::MemoryArgs;
-use super::{check_scenario, parse_weather};
+use super::parse_weather;
+
+use drivetune::domain::ScenarioKind;
 
 /// The co-pilot screen (no subcommand). Ctrl-T is push-to-talk when the
 /// speech model and a microphone are there (see the end of --help); typing
@@ -26,7 +28,7 @@ pub(crate) struct CopilotArgs {
     user: String,
     /// Scenario the simulated vehicle drives.
     #[arg(long, default_value = "left_turn")]
-    scenario: String,
+    scenario: ScenarioKind,
     /// Weather of the simulated drive.
     #[arg(long, default_value = "sunny")]
     weather: String,
@@ -56,7 +58,6 @@ pub(crate) fn run(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> R
     if args.headless || !std::io::stdout().is_terminal() {
         return demo();
     }
-    check_scenario(&Some(args.scenario.clone()))?;
     let link = match (&args.can, args.sim) {
         (Some(_), true) => bail!("give either --sim or --can, not both"),
         (Some(l), false) => Some(l.parse::<drivetune::can::transport::LinkSpec>()?),
@@ -64,7 +65,7 @@ pub(crate) fn run(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> R
     };
     let cfg = drivetune::tui::AppConfig {
         user: args.user.clone(),
-        scenario: args.scenario.clone(),
+        scenario: args.scenario,
         weather: parse_weather(&args.weather)?,
         data_dir: data_dir.to_path_buf(),
         memory_uri: memory.uri(data_dir),
@@ -93,19 +94,19 @@ fn demo() -> Result<()> {
     );
     let examples = [
         (
-            "acceleration",
+            ScenarioKind::Acceleration,
             Weather::Sunny,
             "I'm late for an important meeting.",
             Style::Aggressive,
         ),
         (
-            "lane_change",
+            ScenarioKind::LaneChange,
             Weather::Rain,
             "Be gentle when you move over.",
             Style::Conservative,
         ),
         (
-            "left_turn",
+            ScenarioKind::LeftTurn,
             Weather::Snow,
             "It's a lovely evening, I want to enjoy the view.",
             Style::Conservative,
@@ -115,7 +116,7 @@ fn demo() -> Result<()> {
         .iter()
         .map(|(s, w, t, st)| Instruction {
             text: t.to_string(),
-            scenario: s.to_string(),
+            scenario: *s,
             style: *st,
             level: 3,
             weather: Some(*w),
@@ -131,7 +132,7 @@ fn demo() -> Result<()> {
     let baseline = ctx.envelope.ranges().default_matrix();
     for ins in &instructions {
         let w = ins.weather.unwrap_or(Weather::Sunny);
-        let at = Situation::new(Some(&ins.scenario), Some(w));
+        let at = Situation::new(Some(ins.scenario), Some(w));
         let d = session
             .decide_with(&ins.text, &at, &baseline, vec![])?
             .policy;

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 
+use drivetune::domain::ScenarioKind;
 use drivetune::eval::{
     DriveContext, DriveOptions, DrivePolicy, FixedPolicy, ModelPolicy, nearest_style,
     read_instructions, run_alignment, run_drive,
@@ -56,7 +57,7 @@ pub(crate) struct DriveArgs {
     policy: String,
     /// Scenarios to drive (acceleration, lane_change, left_turn); repeat or comma-separate. Default: all.
     #[arg(long, value_delimiter = ',')]
-    scenario: Vec<String>,
+    scenario: Vec<ScenarioKind>,
     /// Weathers (sunny, rain, fog, snow, night); repeat or comma-separate. Default: all.
     #[arg(long, value_delimiter = ',')]
     weather: Vec<String>,
@@ -178,7 +179,7 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
         bail!("the instruction file holds no instructions");
     }
     let opts = DriveOptions {
-        scenarios: args.scenario.clone(),
+        scenarios: args.scenario,
         weathers,
         instructions,
         seed: args.seed,
@@ -220,7 +221,7 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
     }
     let policy = policy_by_name(&args.policy, &ctx, &args.reader, args.llm_budget_ms)?;
     let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {
-        Some(nearest_style(&ctx.envelope, &ins.scenario, m))
+        Some(nearest_style(&ctx.envelope, ins.scenario, m))
     };
     let report = run_alignment(
         policy.as_ref(),

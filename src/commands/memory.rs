@@ -9,6 +9,8 @@ use clap::{Args, Subcommand, ValueEnum};
 
 use drivetune::memory::{Embedder, HashEmbedder, MemoryEntry, MemoryStore, Outcome};
 
+use drivetune::domain::ScenarioKind;
+
 #[derive(Debug, Clone, Copy, ValueEnum, Default)]
 pub enum EmbedderChoice {
     /// Hashed word and character n-grams: no files needed.
@@ -74,7 +76,7 @@ pub enum MemoryCommand {
         user: String,
         instruction: String,
         #[arg(long)]
-        scenario: Option<String>,
+        scenario: Option<ScenarioKind>,
         #[arg(long, default_value_t = 3)]
         k: usize,
     },
@@ -179,7 +181,7 @@ async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Re
             k,
         } => {
             for r in store
-                .retrieve(&user, &instruction, scenario.as_deref(), k)
+                .retrieve(&user, &instruction, scenario.map(ScenarioKind::name), k)
                 .await?
             {
                 writeln!(out, "{:.3}  {}", r.similarity, one_line(&r.entry))?;

@@ -10,7 +10,9 @@ use clap::Subcommand;
 use drivetune::eval::{DriveContext, read_instructions};
 use drivetune::policy::BuiltinModel;
 use drivetune::scene::{analyse, load_frame, synth};
-use drivetune::sim::{Scenario, Weather};
+use drivetune::sim::Weather;
+
+use drivetune::domain::ScenarioKind;
 
 #[derive(Subcommand)]
 pub(crate) enum SceneCommand {
@@ -52,7 +54,7 @@ pub(crate) fn scene(cmd: SceneCommand) -> Result<()> {
         } => {
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
-            for s in Scenario::NAMES {
+            for s in ScenarioKind::ALL {
                 for w in Weather::ALL {
                     let img = synth::render(s, w, synth::DrawStyle::Shipped, seed, width, height);
                     let path = out.join(format!("synthetic_{s}_{w}.jpg"));
@@ -62,7 +64,7 @@ pub(crate) fn scene(cmd: SceneCommand) -> Result<()> {
             }
             outln!(
                 "wrote {} synthetic frames to {}",
-                Scenario::NAMES.len() * Weather::ALL.len(),
+                ScenarioKind::ALL.len() * Weather::ALL.len(),
                 out.display()
             );
         }

@@ -13,6 +13,8 @@ use drivetune::sim::Scenario;
 
 use super::parse_weather;
 
+use drivetune::domain::ScenarioKind;
+
 #[derive(Args)]
 pub(crate) struct DriveTripArgs {
     /// CAN link: udp:HOST:PORT (a `drivetune sim vehicle` elsewhere) or socketcan:IFACE. Default: --sim.
@@ -22,7 +24,7 @@ pub(crate) struct DriveTripArgs {
     #[arg(long)]
     sim: bool,
     #[arg(long, default_value = "left_turn")]
-    scenario: String,
+    scenario: ScenarioKind,
     #[arg(long, default_value = "sunny")]
     weather: String,
     /// The action matrix kp,ki,kd,w_lat,w_heading,w_steer (default: the baseline).
@@ -55,7 +57,7 @@ pub(crate) enum SimCommand {
         #[arg(long)]
         can: String,
         #[arg(long, default_value = "left_turn")]
-        scenario: String,
+        scenario: ScenarioKind,
         #[arg(long, default_value = "sunny")]
         weather: String,
         /// Inject a driver brake-pedal override at this time, s.
@@ -80,15 +82,20 @@ struct SimNodeFlags {
     inject_faults: bool,
 }
 
-fn sim_vehicle(link: &str, scenario: &str, weather: &str, flags: SimNodeFlags) -> Result<()> {
+fn sim_vehicle(
+    link: &str,
+    scenario: ScenarioKind,
+    weather: &str,
+    flags: SimNodeFlags,
+) -> Result<()> {
     use drivetune::can::transport::{LinkSpec, open};
-    use drivetune::vehicle::{NodeCommand, NodeRunOptions};
+    use drivetune::sim::{NodeCommand, NodeRunOptions};
     let spec: LinkSpec = link.parse()?;
     let mut link = open(&spec)?;
     let w = parse_weather(weather)?;
-    let mut node = drivetune::vehicle::SimVehicleNode::new(
+    let mut node = drivetune::sim::SimVehicleNode::new(
         drivetune::can::Dbc::shipped()?,
-        Scenario::by_name(scenario)?,
+        Scenario::of(scenario)?,
         drivetune::sim::WeatherTable::shipped()?.get(w),
         drivetune::sim::VehicleParams::shipped()?,
         flags.seed,
@@ -118,7 +125,7 @@ fn sim_vehicle(link: &str, scenario: &str, weather: &str, flags: SimNodeFlags) -
         "simulated vehicle on {} ({scenario}, {w}); waiting for a controller",
         link.describe()
     );
-    let node = drivetune::vehicle::run_lockstep(
+    let node = drivetune::sim::run_lockstep(
         node,
         link.as_mut(),
         NodeRunOptions {
@@ -140,7 +147,7 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
     use drivetune::can::transport::LinkSpec;
     use drivetune::copilot::{Camera, SimulatedCar, Situation, TripResult, TripRunner, Vehicle};
     let ctx = DriveContext::shipped()?;
-    let scenario = Scenario::by_name(&args.scenario)?;
+    let scenario = Scenario::of(args.scenario)?;
     let w = parse_weather(&args.weather)?;
     let matrix = match &args.matrix {
         Some(m) => {
@@ -167,7 +174,7 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
         Some(p) => Camera::Still(std::sync::Arc::new(drivetune::scene::load_frame(p)?)),
         None => camera,
     };
-    let at = Situation::new(Some(&scenario.name), Some(w));
+    let at = Situation::new(Some(scenario.kind), Some(w));
     let road = (!matches!(camera, Camera::None)).then(|| camera.road(&at));
     let mut runner = TripRunner::new(&ctx, &scenario, vehicle, rx)?.with_road(road);
     if args.lockstep {
@@ -183,7 +190,7 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
                 .map_or(0, |d| d.as_secs());
             data_dir
                 .join("trips")
-                .join(format!("{}-{secs}.log", scenario.name))
+                .join(format!("{}-{secs}.log", scenario.kind))
         }
     };
     if let Some(parent) = log_path.parent() {
@@ -220,7 +227,7 @@ pub(crate) fn sim(cmd: SimCommand) -> Result<()> {
             inject_faults,
         } => sim_vehicle(
             &can,
-            &scenario,
+            scenario,
             &weather,
             SimNodeFlags {
                 override_at,

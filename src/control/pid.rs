@@ -143,7 +143,8 @@ mod tests {
         let ranges = Ranges::shipped().unwrap();
         let s = pid().settings().clone();
         for style in crate::policy::Style::ALL {
-            let m = ranges.style_matrix(style, Some("acceleration"), 0.5);
+            let m =
+                ranges.style_matrix(style, Some(crate::domain::ScenarioKind::Acceleration), 0.5);
             let (speeds, cmds) = step_response(&m, 0.0, 13.89, 40.0);
             let peak = speeds.iter().cloned().fold(0.0, f64::max);
             assert!(peak <= 13.89 * 1.05, "{style}: overshoot to {peak}");
@@ -178,7 +179,7 @@ mod tests {
     fn aggressive_gains_reach_the_target_sooner() {
         let r = Ranges::shipped().unwrap();
         let t_reach = |style| {
-            let m = r.style_matrix(style, Some("acceleration"), 0.5);
+            let m = r.style_matrix(style, Some(crate::domain::ScenarioKind::Acceleration), 0.5);
             let (speeds, _) = step_response(&m, 0.0, 13.89, 40.0);
             speeds.iter().position(|&v| v > 13.89 * 0.95).unwrap() as f64 * 0.02
         };

@@ -7,32 +7,30 @@ use std::sync::Arc;
 use image::RgbImage;
 
 use crate::control::RoadEstimate;
+use crate::domain::ScenarioKind;
 use crate::scene::synth::{DrawStyle, render};
 use crate::scene::{SceneDescription, analyse};
-use crate::sim::{Scenario, Weather};
+use crate::sim::Weather;
 
 /// The simulated camera's frames for every scenario × weather, rendered once
 /// (320×180, the shipped drawing style, seed 1).
 pub struct FrameSet {
-    frames: BTreeMap<(String, Weather), RgbImage>,
+    frames: BTreeMap<(ScenarioKind, Weather), RgbImage>,
 }
 
 impl FrameSet {
     pub fn synthetic() -> FrameSet {
         let mut frames = BTreeMap::new();
-        for s in Scenario::NAMES {
+        for s in ScenarioKind::ALL {
             for w in Weather::ALL {
-                frames.insert(
-                    (s.to_string(), w),
-                    render(s, w, DrawStyle::Shipped, 1, 320, 180),
-                );
+                frames.insert((s, w), render(s, w, DrawStyle::Shipped, 1, 320, 180));
             }
         }
         FrameSet { frames }
     }
 
-    pub fn get(&self, scenario: &str, weather: Weather) -> Option<&RgbImage> {
-        self.frames.get(&(scenario.to_string(), weather))
+    pub fn get(&self, scenario: ScenarioKind, weather: Weather) -> Option<&RgbImage> {
+        self.frames.get(&(scenario, weather))
     }
 }
 
@@ -51,7 +49,7 @@ pub enum Camera {
 
 /// The scenario a simulated camera draws when the request names none: the
 /// straight road.
-const DEFAULT_SCENARIO: &str = "acceleration";
+const DEFAULT_SCENARIO: ScenarioKind = ScenarioKind::Acceleration;
 
 impl Camera {
     pub fn simulated() -> Camera {
@@ -64,7 +62,7 @@ impl Camera {
             Camera::None => None,
             Camera::Still(img) => Some(img),
             Camera::Simulated(frames) => frames.get(
-                at.scenario.as_deref().unwrap_or(DEFAULT_SCENARIO),
+                at.scenario.unwrap_or(DEFAULT_SCENARIO),
                 at.weather.unwrap_or(Weather::Sunny),
             ),
         }
@@ -92,15 +90,12 @@ impl Camera {
 /// world's weather (which only a simulated camera uses, to draw the frame).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Situation {
-    pub scenario: Option<String>,
+    pub scenario: Option<ScenarioKind>,
     pub weather: Option<Weather>,
 }
 
 impl Situation {
-    pub fn new(scenario: Option<&str>, weather: Option<Weather>) -> Situation {
-        Situation {
-            scenario: scenario.map(str::to_string),
-            weather,
-        }
+    pub fn new(scenario: Option<ScenarioKind>, weather: Option<Weather>) -> Situation {
+        Situation { scenario, weather }
     }
 }

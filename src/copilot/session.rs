@@ -8,6 +8,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::{Camera, Situation};
+use crate::domain::ScenarioKind;
 use crate::memory::{MemoryEntry, MemoryError, MemoryStore, Outcome, Retrieved};
 use crate::policy::{
     ActionMatrix, Envelope, PolicyDecision, PolicyError, PolicyInput, PolicyModel, system_message,
@@ -143,7 +144,7 @@ impl Session {
             .retrieve(
                 &self.passenger.name,
                 text,
-                at.scenario.as_deref(),
+                at.scenario.map(ScenarioKind::name),
                 self.history_size,
             )
             .await
@@ -191,7 +192,7 @@ impl Session {
         let system = system_message(
             self.envelope.ranges(),
             &self.passenger.display_name,
-            at.scenario.as_deref(),
+            at.scenario,
             &scene.text,
         );
         let history: Vec<_> = retrieved.iter().map(|r| r.entry.to_history()).collect();
@@ -202,7 +203,7 @@ impl Session {
             // Read once here; the backend does not read the frame again.
             scene_hint: Some(scene),
             history: &history,
-            scenario: at.scenario.as_deref(),
+            scenario: at.scenario,
         };
         let policy = crate::policy::decide(self.model.as_ref(), &self.envelope, current, &input)?;
         Ok(Decision {
@@ -219,7 +220,7 @@ impl Session {
     pub fn entry_for(&self, text: &str, d: &Decision) -> MemoryEntry {
         let p = &d.policy;
         let mut e = MemoryEntry::new(text, &p.scene_description.text, p.matrix, &p.reasoning);
-        e.scenario = d.situation.scenario.clone();
+        e.scenario = d.situation.scenario.map(|s| s.name().to_string());
         e.weather = Some(p.scene_description.weather.to_string());
         e.style = Some(p.style.to_string());
         e

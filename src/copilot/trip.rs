@@ -14,11 +14,8 @@ use crate::can::Dbc;
 use crate::can::transport::{CanTransport, LinkSpec, TransportError, in_process_pair, open};
 use crate::control::RoadEstimate;
 use crate::policy::ActionMatrix;
-use crate::sim::{Scenario, Weather};
-use crate::vehicle::{
-    LiveLoop, LiveReport, LoopCommand, NodeRunOptions, Observer, Pacing, SafetyLimits,
-    SimVehicleNode, Telemetry, run_lockstep,
-};
+use crate::sim::{NodeRunOptions, Observer, Scenario, SimVehicleNode, Weather, run_lockstep};
+use crate::vehicle::{LiveLoop, LiveReport, LoopCommand, Pacing, SafetyLimits, Telemetry};
 
 #[derive(Debug, Error)]
 pub enum TripError {

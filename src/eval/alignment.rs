@@ -2,6 +2,7 @@
 //! the instruction asked for; and the "more conservative" relation used for
 //! scenario alignment, defined once here.
 
+use crate::domain::ScenarioKind;
 use crate::policy::{ActionMatrix, Interval, Param, ParamRange, Ranges, Style};
 
 use super::ScoreWeights;
@@ -38,7 +39,7 @@ pub fn command_alignment(
     weights: &ScoreWeights,
     m: &ActionMatrix,
     expected: Style,
-    scenario: Option<&str>,
+    scenario: Option<ScenarioKind>,
 ) -> f64 {
     let (mut sum, mut wsum) = (0.0, 0.0);
     for p in Param::ALL {
@@ -56,7 +57,7 @@ pub fn style_hit(
     ranges: &Ranges,
     m: &ActionMatrix,
     expected: Style,
-    scenario: Option<&str>,
+    scenario: Option<ScenarioKind>,
 ) -> bool {
     ranges.params_inside(m, expected, scenario) >= 5
 }

@@ -10,6 +10,7 @@ use serde::Serialize;
 
 use super::{Decided, DrivePolicy, Instruction, ScoreWeights, command_alignment, style_hit};
 use crate::copilot::{Camera, Passenger, Session, Situation};
+use crate::domain::ScenarioKind;
 use crate::policy::{ActionMatrix, Envelope, PolicyModel, Style};
 use crate::sim::Weather;
 
@@ -38,7 +39,7 @@ impl DrivePolicy for ModelPolicy {
     fn decide(
         &self,
         instruction: Option<&Instruction>,
-        scenario: &str,
+        scenario: ScenarioKind,
         weather: Weather,
     ) -> Decided {
         let started = std::time::Instant::now();
@@ -69,7 +70,7 @@ impl DrivePolicy for ModelPolicy {
 #[derive(Debug, Clone, Serialize)]
 pub struct AlignmentItem {
     pub text: String,
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     pub level: u8,
     pub style_expected: Style,
     pub style: Option<Style>,
@@ -133,11 +134,11 @@ pub fn run_alignment(
         .iter()
         .map(|ins| {
             let weather = ins.weather.unwrap_or(Weather::Sunny);
-            let d = policy.decide(Some(ins), &ins.scenario, weather);
+            let d = policy.decide(Some(ins), ins.scenario, weather);
             let m = d.matrix;
             AlignmentItem {
                 text: ins.text.clone(),
-                scenario: ins.scenario.clone(),
+                scenario: ins.scenario,
                 level: ins.level,
                 style_expected: ins.style,
                 style: style_of(ins, &m),
@@ -147,9 +148,9 @@ pub fn run_alignment(
                     weights,
                     &m,
                     ins.style,
-                    Some(&ins.scenario),
+                    Some(ins.scenario),
                 ),
-                style_hit: style_hit(envelope.ranges(), &m, ins.style, Some(&ins.scenario)),
+                style_hit: style_hit(envelope.ranges(), &m, ins.style, Some(ins.scenario)),
                 latency_ms: d.latency.unwrap_or(Duration::ZERO).as_secs_f64() * 1e3,
                 stages_ms: d.stages.clone(),
             }
@@ -177,7 +178,7 @@ pub fn run_alignment(
 }
 
 /// The style whose intervals hold most of the matrix' parameters.
-pub fn nearest_style(envelope: &Envelope, scenario: &str, m: &ActionMatrix) -> Style {
+pub fn nearest_style(envelope: &Envelope, scenario: ScenarioKind, m: &ActionMatrix) -> Style {
     let r = envelope.ranges();
     Style::ALL
         .into_iter()

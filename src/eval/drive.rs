@@ -16,6 +16,7 @@ use super::{
 };
 use crate::control::RoadEstimate;
 use crate::copilot::{AppContext, Camera, Situation};
+use crate::domain::{ScenarioKind, UnknownScenario};
 use crate::policy::{ActionMatrix, Envelope, Style};
 use crate::sim::{ScenarioError, TripEnd, TripSetup, Weather, run_trip};
 
@@ -38,7 +39,7 @@ pub trait DrivePolicy: Sync {
     fn decide(
         &self,
         instruction: Option<&Instruction>,
-        scenario: &str,
+        scenario: ScenarioKind,
         weather: Weather,
     ) -> Decided;
 }
@@ -66,7 +67,7 @@ impl DrivePolicy for FixedPolicy {
     fn name(&self) -> String {
         self.name.clone()
     }
-    fn decide(&self, _: Option<&Instruction>, _: &str, _: Weather) -> Decided {
+    fn decide(&self, _: Option<&Instruction>, _: ScenarioKind, _: Weather) -> Decided {
         Decided {
             matrix: self.matrix,
             latency: None,
@@ -103,7 +104,7 @@ impl std::ops::Deref for DriveContext {
 #[derive(Debug, Clone)]
 pub struct DriveOptions {
     /// Scenario names; empty = all three.
-    pub scenarios: Vec<String>,
+    pub scenarios: Vec<ScenarioKind>,
     /// Weathers; empty = all five.
     pub weathers: Vec<Weather>,
     /// Instructions; empty = one trip per scenario × weather without one.
@@ -114,7 +115,7 @@ pub struct DriveOptions {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct TripRecord {
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     pub weather: Weather,
     pub policy: String,
     pub instruction: Option<String>,
@@ -133,7 +134,7 @@ pub struct TripRecord {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct TableRow {
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     pub policy: String,
     /// Set when the row is one weather only (the per-weather table).
     pub weather: Option<Weather>,
@@ -166,11 +167,11 @@ fn key(scenario: usize, weather: Weather, m: &ActionMatrix) -> TripKey {
     )
 }
 
-fn trip_seed(base: u64, scenario: &str, weather: Weather) -> u64 {
+fn trip_seed(base: u64, scenario: ScenarioKind, weather: Weather) -> u64 {
     // FNV-1a over the names: the same seed for baseline and policy trips in one
     // context (common random numbers), different across contexts.
     let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ base;
-    for b in scenario.bytes().chain(weather.name().bytes()) {
+    for b in scenario.name().bytes().chain(weather.name().bytes()) {
         h ^= b as u64;
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
@@ -198,8 +199,8 @@ pub fn run_drive(
             .map(|n| {
                 ctx.scenarios
                     .iter()
-                    .position(|s| &s.name == n)
-                    .ok_or_else(|| ScenarioError::Unknown(n.clone()))
+                    .position(|s| s.kind == *n)
+                    .ok_or_else(|| ScenarioError::Unknown(UnknownScenario(n.to_string())))
             })
             .collect::<Result<_, _>>()?
     };
@@ -222,12 +223,12 @@ pub fn run_drive(
             } else {
                 opts.instructions
                     .iter()
-                    .filter(|i| i.scenario == sc.name && i.weather.is_none_or(|iw| iw == w))
+                    .filter(|i| i.scenario == sc.kind && i.weather.is_none_or(|iw| iw == w))
                     .map(Some)
                     .collect()
             };
             for ins in instructions {
-                let d = policy.decide(ins, &sc.name, w);
+                let d = policy.decide(ins, sc.kind, w);
                 jobs.push(Job {
                     scenario: si,
                     weather: w,
@@ -273,20 +274,20 @@ pub fn run_drive(
         for p in &policies {
             let of: Vec<&TripRecord> = trips
                 .iter()
-                .filter(|t| t.scenario == sc.name && &t.policy == p)
+                .filter(|t| t.scenario == sc.kind && &t.policy == p)
                 .collect();
             let fixed = |_: Option<&Instruction>, _: Weather| baseline;
             let sa = if p == "baseline" {
-                scenario_alignment(ctx, &opts.instructions, &sc.name, &weathers, &fixed)
+                scenario_alignment(ctx, &opts.instructions, sc.kind, &weathers, &fixed)
             } else {
                 let ask =
-                    |ins: Option<&Instruction>, w: Weather| policy.decide(ins, &sc.name, w).matrix;
-                scenario_alignment(ctx, &opts.instructions, &sc.name, &weathers, &ask)
+                    |ins: Option<&Instruction>, w: Weather| policy.decide(ins, sc.kind, w).matrix;
+                scenario_alignment(ctx, &opts.instructions, sc.kind, &weathers, &ask)
             };
-            rows.push(aggregate(&sc.name, p, None, &of, sa));
+            rows.push(aggregate(sc.kind, p, None, &of, sa));
             for &w in &weathers {
                 let ow: Vec<&TripRecord> = of.iter().copied().filter(|t| t.weather == w).collect();
-                by_weather.push(aggregate(&sc.name, p, Some(w), &ow, None));
+                by_weather.push(aggregate(sc.kind, p, Some(w), &ow, None));
             }
         }
     }
@@ -321,14 +322,14 @@ fn trip_record(
                 &ctx.weights,
                 &m,
                 ins.style,
-                Some(&sc.name),
+                Some(sc.kind),
             )),
-            Some(style_hit(ranges, &m, ins.style, Some(&sc.name))),
+            Some(style_hit(ranges, &m, ins.style, Some(sc.kind))),
         ),
         None => (None, None),
     };
     TripRecord {
-        scenario: sc.name.clone(),
+        scenario: sc.kind,
         weather: job.weather,
         policy: name.to_string(),
         instruction: job.instruction.map(|i| i.text.clone()),
@@ -337,7 +338,7 @@ fn trip_record(
         matrix: m,
         clamps: decided.map_or(0, |d| d.clamps),
         metrics,
-        driving_score: driving_score(&ctx.weights, &sc.name, &metrics, base_metrics),
+        driving_score: driving_score(&ctx.weights, sc.kind, &metrics, base_metrics),
         command_alignment: ca,
         style_hit: hit,
         stages_ms: decided.and_then(|d| d.stages.clone()),
@@ -358,7 +359,7 @@ fn drive_all(
     let roads: HashMap<(usize, Weather), RoadEstimate> = keys
         .iter()
         .map(|&(si, w, _)| {
-            let at = Situation::new(Some(&ctx.scenarios[si].name), Some(w));
+            let at = Situation::new(Some(ctx.scenarios[si].kind), Some(w));
             ((si, w), camera.road(&at))
         })
         .collect();
@@ -379,7 +380,7 @@ fn drive_all(
                         matrix: ActionMatrix::from_fn(|p| m[p as usize]),
                         vehicle: &ctx.vehicle,
                         controller: &ctx.controller,
-                        seed: trip_seed(opts.seed, &sc.name, w),
+                        seed: trip_seed(opts.seed, sc.kind, w),
                     };
                     let log = run_trip(&setup);
                     if let Ok(mut map) = out.lock() {
@@ -397,7 +398,7 @@ fn drive_all(
 fn scenario_alignment(
     ctx: &DriveContext,
     instructions: &[Instruction],
-    scenario: &str,
+    scenario: ScenarioKind,
     weathers: &[Weather],
     decide: &dyn Fn(Option<&Instruction>, Weather) -> ActionMatrix,
 ) -> Option<f64> {
@@ -442,7 +443,7 @@ fn mean(xs: impl Iterator<Item = f64>) -> Option<f64> {
 }
 
 fn aggregate(
-    scenario: &str,
+    scenario: ScenarioKind,
     policy: &str,
     weather: Option<Weather>,
     trips: &[&TripRecord],
@@ -458,7 +459,7 @@ fn aggregate(
         })
         .collect();
     TableRow {
-        scenario: scenario.to_string(),
+        scenario,
         policy: policy.to_string(),
         weather,
         trips: trips.len(),
@@ -539,7 +540,7 @@ impl DriveReport {
         );
         head(&mut s, "scenario");
         for r in &self.rows {
-            line(&mut s, r.scenario.clone(), r);
+            line(&mut s, r.scenario.to_string(), r);
         }
         let _ = writeln!(s, "\n### By weather\n");
         head(&mut s, "scenario / weather");

@@ -6,14 +6,13 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::policy::Style;
+use crate::domain::{ScenarioKind, Style, Weather};
 use crate::policy::understanding::Example;
-use crate::sim::{Scenario, Weather};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Instruction {
     pub text: String,
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     /// The style a human expects this instruction to produce.
     pub style: Style,
     /// Directness 1 (explicit) to 3 (implicit), as in the paper.
@@ -32,7 +31,7 @@ impl Instruction {
     pub fn example(&self, source: usize) -> Example {
         Example {
             text: self.text.clone(),
-            scenario: Some(self.scenario.clone()),
+            scenario: Some(self.scenario),
             style: self.style,
             level: self.level,
             group: self.group,
@@ -81,13 +80,6 @@ pub fn parse_instructions(path: &str, text: &str) -> Result<Vec<Instruction>, In
         if ins.text.trim().is_empty() {
             return Err(err("empty \"text\"".into()));
         }
-        if !Scenario::NAMES.contains(&ins.scenario.as_str()) {
-            return Err(err(format!(
-                "unknown scenario '{}' (expected one of {})",
-                ins.scenario,
-                Scenario::NAMES.join(", ")
-            )));
-        }
         if !(1..=3).contains(&ins.level) {
             return Err(err(format!("level {} is not 1, 2 or 3", ins.level)));
         }
@@ -105,7 +97,7 @@ mod tests {
     fn shipped_dev_set_covers_every_scenario_and_level() {
         let set =
             parse_instructions(assets::DEV_INSTRUCTIONS.0, assets::DEV_INSTRUCTIONS.1).unwrap();
-        for sc in Scenario::NAMES {
+        for sc in ScenarioKind::ALL {
             let of = |lvl| {
                 set.iter()
                     .filter(|i| i.scenario == sc && i.level == lvl)

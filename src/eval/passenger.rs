@@ -11,9 +11,10 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::assets::{self, AssetError};
+use crate::domain::ScenarioKind;
 use crate::policy::Style;
+use crate::sim::OverrideKind;
 use crate::sim::Sample;
-use crate::vehicle::OverrideKind;
 
 /// `assets/eval/study.toml`.
 #[derive(Debug, Clone, Deserialize)]
@@ -117,7 +118,7 @@ pub struct StudyInstruction {
     pub text: String,
     /// Directness 1 (explicit) to 3 (implicit), as in the paper.
     pub level: u8,
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     /// What they really want (never shown to the policy).
     pub style: Style,
 }

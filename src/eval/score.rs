@@ -7,6 +7,7 @@ use serde::Deserialize;
 
 use super::{Metric, TripMetrics};
 use crate::assets::{self, AssetError};
+use crate::domain::ScenarioKind;
 use crate::policy::Param;
 use crate::sim::TripEnd;
 
@@ -16,7 +17,7 @@ pub struct ScoreWeights {
     pub ttc_cap_s: f64,
     pub latency_budget_ms: f64,
     scale: BTreeMap<String, f64>,
-    weights: BTreeMap<String, BTreeMap<String, f64>>,
+    weights: BTreeMap<ScenarioKind, BTreeMap<String, f64>>,
     alignment_weights: BTreeMap<String, f64>,
     pub conservative_margin: f64,
 }
@@ -58,9 +59,9 @@ impl ScoreWeights {
 
     /// The metric weight in a scenario; scenarios without their own table weigh
     /// all ten metrics equally.
-    pub fn weight(&self, scenario: &str, m: Metric) -> f64 {
+    pub fn weight(&self, scenario: ScenarioKind, m: Metric) -> f64 {
         self.weights
-            .get(scenario)
+            .get(&scenario)
             .and_then(|set| set.get(m.name()).copied())
             .unwrap_or(1.0 / Metric::ALL.len() as f64)
     }
@@ -101,7 +102,7 @@ impl ScoreWeights {
 /// S = Σ w_k S_k. A trip that collided or left the road scores 0.
 pub fn driving_score(
     w: &ScoreWeights,
-    scenario: &str,
+    scenario: ScenarioKind,
     value: &TripMetrics,
     baseline: &TripMetrics,
 ) -> f64 {
@@ -138,7 +139,7 @@ mod tests {
     fn baseline_scores_one_hundred_in_every_scenario() {
         let w = ScoreWeights::shipped().unwrap();
         let b = metrics();
-        for s in ["acceleration", "lane_change", "left_turn"] {
+        for s in ScenarioKind::ALL {
             assert!((driving_score(&w, s, &b, &b) - 100.0).abs() < 1e-9);
         }
     }
@@ -159,6 +160,6 @@ mod tests {
         x.latency_ms = Some(1500.0);
         assert!((w.metric_score(Metric::Latency, &x, &b) - 50.0).abs() < 1e-9);
         x.end = TripEnd::Collision;
-        assert_eq!(driving_score(&w, "acceleration", &x, &b), 0.0);
+        assert_eq!(driving_score(&w, ScenarioKind::Acceleration, &x, &b), 0.0);
     }
 }

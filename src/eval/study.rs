@@ -22,10 +22,12 @@ use crate::control::RoadEstimate;
 use crate::copilot::{
     Camera, Decision, Passenger, Session, SimulatedCar, Situation, TripRunner, Vehicle,
 };
+use crate::domain::ScenarioKind;
 use crate::memory::{HashEmbedder, MemoryStore, Outcome};
 use crate::policy::{ActionMatrix, Envelope, PolicyModel, Style};
+use crate::sim::NodeCommand;
 use crate::sim::{Scenario, Weather};
-use crate::vehicle::{LiveReport, NodeCommand};
+use crate::vehicle::LiveReport;
 
 #[derive(Debug, Error)]
 pub enum StudyError {
@@ -81,7 +83,7 @@ pub struct StudyTrip {
     pub passenger: String,
     pub instruction: String,
     pub level: u8,
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     pub repetition: usize,
     pub arm: Arm,
     /// What the passenger wanted (hidden from the policy) and what it chose.
@@ -273,7 +275,7 @@ pub fn run_study(
     let config = StudyConfig::shipped().map_err(|e| StudyError::Setup(e.to_string()))?;
     for p in passengers {
         for i in &p.instructions {
-            Scenario::by_name(&i.scenario)
+            Scenario::of(i.scenario)
                 .map_err(|e| StudyError::Setup(format!("{}: {:?}: {e}", p.name, i.text)))?;
         }
     }
@@ -374,7 +376,7 @@ fn ride_passenger(
     for rep in 0..reps {
         for (n, ins) in p.instructions.iter().enumerate() {
             let scenario =
-                Scenario::by_name(&ins.scenario).map_err(|e| StudyError::Setup(e.to_string()))?;
+                Scenario::of(ins.scenario).map_err(|e| StudyError::Setup(e.to_string()))?;
             // The same sensor-noise seed for every arm of one pair: only the
             // matrix differs between them.
             let seed = opts
@@ -382,7 +384,7 @@ fn ride_passenger(
                 .wrapping_mul(1_000_003)
                 .wrapping_add((index * 10_007 + rep * 101 + n) as u64);
             for &arm in arms {
-                let at = Situation::new(Some(&scenario.name), Some(opts.weather));
+                let at = Situation::new(Some(scenario.kind), Some(opts.weather));
                 let session = match (arm, &sessions) {
                     (Arm::Baseline, _) | (_, None) => None,
                     (Arm::WithoutMemory, Some((without, _))) => Some(without),
@@ -433,7 +435,7 @@ fn ride_passenger(
                     passenger: p.name.clone(),
                     instruction: ins.text.clone(),
                     level: ins.level,
-                    scenario: scenario.name.clone(),
+                    scenario: scenario.kind,
                     repetition: rep,
                     arm,
                     style_wanted: ins.style,

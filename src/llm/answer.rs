@@ -2,6 +2,7 @@
 //! that turns the text into a proposal. The parser trusts nothing: every
 //! number still goes through the safety envelope afterwards.
 
+use crate::domain::ScenarioKind;
 use serde::Deserialize;
 use thiserror::Error;
 
@@ -92,7 +93,7 @@ pub fn parse_answer(
     text: &str,
     mode: OutputMode,
     ranges: &Ranges,
-    scenario: Option<&str>,
+    scenario: Option<ScenarioKind>,
 ) -> Result<Answer, AnswerError> {
     let raw: RawAnswer =
         serde_json::from_str(text.trim()).map_err(|e| AnswerError::Json(e.to_string()))?;
@@ -145,12 +146,12 @@ mod tests {
             r#"{"reasoning": "sick", "style": "conservative"}"#,
             OutputMode::Style,
             &ranges(),
-            Some("left_turn"),
+            Some(ScenarioKind::LeftTurn),
         )
         .unwrap();
         assert_eq!(
             s.matrix,
-            ranges().style_matrix(Style::Conservative, Some("left_turn"), 0.5)
+            ranges().style_matrix(Style::Conservative, Some(ScenarioKind::LeftTurn), 0.5)
         );
     }
 

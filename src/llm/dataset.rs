@@ -6,7 +6,7 @@
 use serde_json::{Value, json};
 
 use super::answer::OutputMode;
-use crate::domain::Weather;
+use crate::domain::{ScenarioKind, Weather};
 use crate::eval::Instruction;
 use crate::policy::{Envelope, PolicyInput, PolicyModel, decide, system_message};
 use crate::scene::SceneDescription;
@@ -14,18 +14,18 @@ use crate::scene::SceneDescription;
 /// One shipped frame: its path (as the training tool will see it) and what it shows.
 pub struct Frame {
     pub image: String,
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     pub weather: Weather,
 }
 
 /// The shipped synthetic frames, `assets/scenes/synthetic_<scenario>_<weather>.jpg`.
 pub fn shipped_frames() -> Vec<Frame> {
     let mut out = vec![];
-    for s in crate::sim::Scenario::NAMES {
+    for s in ScenarioKind::ALL {
         for w in Weather::ALL {
             out.push(Frame {
                 image: format!("assets/scenes/synthetic_{s}_{w}.jpg"),
-                scenario: s.to_string(),
+                scenario: s,
                 weather: w,
             });
         }
@@ -68,7 +68,7 @@ pub fn examples(
             let sys = system_message(
                 envelope.ranges(),
                 "passenger",
-                Some(&f.scenario),
+                Some(f.scenario),
                 &scene.text,
             );
             let input = PolicyInput {
@@ -77,7 +77,7 @@ pub fn examples(
                 frame: None,
                 scene_hint: Some(scene.clone()),
                 history: &[],
-                scenario: Some(&f.scenario),
+                scenario: Some(f.scenario),
             };
             let Ok(d) = decide(
                 teacher,
@@ -93,7 +93,7 @@ pub fn examples(
                 (
                     envelope
                         .ranges()
-                        .style_matrix(ins.style, Some(&f.scenario), 0.5),
+                        .style_matrix(ins.style, Some(f.scenario), 0.5),
                     format!("The passenger's words call for a {} ride.", ins.style),
                 )
             };

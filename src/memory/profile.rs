@@ -8,6 +8,7 @@ use serde::Deserialize;
 
 use super::MemoryError;
 use crate::assets::{self, AssetError};
+use crate::domain::ScenarioKind;
 use crate::policy::{ActionMatrix, Ranges, Style};
 
 /// The longest passenger name (it becomes a table name and a file name).
@@ -110,7 +111,7 @@ const SHIPPED: [(&str, &str); 2] = [
 
 impl Profile {
     /// The starting matrix this passenger's preset sets.
-    pub fn start_matrix(&self, ranges: &Ranges, scenario: Option<&str>) -> ActionMatrix {
+    pub fn start_matrix(&self, ranges: &Ranges, scenario: Option<ScenarioKind>) -> ActionMatrix {
         ranges.style_matrix(self.preset.style, scenario, self.preset.placement)
     }
 

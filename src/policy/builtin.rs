@@ -9,6 +9,7 @@ use super::model::{MAX_INSTRUCTION_CHARS, PolicyError, PolicyInput, PolicyModel,
 use super::understanding::{Judgement, Understanding};
 use super::{Placement, Ranges, Style};
 use crate::assets::AssetError;
+use crate::domain::ScenarioKind;
 
 pub struct BuiltinModel {
     ranges: Ranges,
@@ -77,7 +78,7 @@ impl BuiltinModel {
     fn interpret(
         &self,
         text: &str,
-        scenario: Option<&str>,
+        scenario: Option<ScenarioKind>,
         reading: &Reading,
     ) -> (Style, f64, String) {
         let lexicon_note = || {
@@ -329,14 +330,14 @@ mod tests {
         weather: Weather,
         history: &[HistoryEntry],
     ) -> crate::policy::PolicyDecision {
-        ask_in(text, weather, history, Some("left_turn"))
+        ask_in(text, weather, history, Some(ScenarioKind::LeftTurn))
     }
 
     fn ask_in(
         text: &str,
         weather: Weather,
         history: &[HistoryEntry],
-        scenario: Option<&str>,
+        scenario: Option<ScenarioKind>,
     ) -> crate::policy::PolicyDecision {
         let m = BuiltinModel::shipped().unwrap();
         let env = Envelope::shipped().unwrap();
@@ -359,31 +360,66 @@ mod tests {
     fn the_scenarios_placement_is_followed() {
         let r = Ranges::shipped().unwrap();
         use crate::policy::{ActionMatrix, Param};
-        let frac = |m: &ActionMatrix, p: Param, style: Style, sc: &str| {
-            let iv = r.param(p).style(style, Some(sc));
+        let frac = |m: &ActionMatrix, p: Param, style: Style, sc: Option<ScenarioKind>| {
+            let iv = r.param(p).style(style, sc);
             (m.get(p) - iv.lo) / iv.width()
         };
         let hurry = ask_in(
             "I'm late, please hurry",
             Weather::Sunny,
             &[],
-            Some("acceleration"),
+            Some(ScenarioKind::Acceleration),
         );
         assert_eq!(hurry.style, Style::Aggressive);
         let m = hurry.matrix;
-        assert!(frac(&m, Param::Kp, Style::Aggressive, "acceleration") < 0.3);
-        assert!(frac(&m, Param::Kd, Style::Aggressive, "acceleration") > 0.7);
-        assert!(frac(&m, Param::WLat, Style::Aggressive, "acceleration") < 0.3);
+        assert!(
+            frac(
+                &m,
+                Param::Kp,
+                Style::Aggressive,
+                Some(ScenarioKind::Acceleration)
+            ) < 0.3
+        );
+        assert!(
+            frac(
+                &m,
+                Param::Kd,
+                Style::Aggressive,
+                Some(ScenarioKind::Acceleration)
+            ) > 0.7
+        );
+        assert!(
+            frac(
+                &m,
+                Param::WLat,
+                Style::Aggressive,
+                Some(ScenarioKind::Acceleration)
+            ) < 0.3
+        );
         // W_s: aggressive is its low end, so nearest moderate is the top of the band.
-        assert!(frac(&m, Param::WSteer, Style::Aggressive, "acceleration") > 0.7);
+        assert!(
+            frac(
+                &m,
+                Param::WSteer,
+                Style::Aggressive,
+                Some(ScenarioKind::Acceleration)
+            ) > 0.7
+        );
         let gentle = ask_in(
             "please take the curve gently",
             Weather::Sunny,
             &[],
-            Some("left_turn"),
+            Some(ScenarioKind::LeftTurn),
         );
         assert_eq!(gentle.style, Style::Conservative);
-        let at = |p: Param| frac(&gentle.matrix, p, Style::Conservative, "left_turn");
+        let at = |p: Param| {
+            frac(
+                &gentle.matrix,
+                p,
+                Style::Conservative,
+                Some(ScenarioKind::LeftTurn),
+            )
+        };
         // The curve's placement names only the steering weights (on the firm side:
         // a slack conservative steering weaves); the PID stays where the words put it.
         assert!(at(Param::WLat) > 0.8, "{}", at(Param::WLat));
@@ -393,8 +429,8 @@ mod tests {
         assert!(at(Param::Kp) < 0.8, "{}", at(Param::Kp));
         // Without a scenario every parameter sits at the same place in its band.
         let plain = ask_in("I'm late, please hurry", Weather::Sunny, &[], None).matrix;
-        let kp = frac(&plain, Param::Kp, Style::Aggressive, "none");
-        let kd = frac(&plain, Param::Kd, Style::Aggressive, "none");
+        let kp = frac(&plain, Param::Kp, Style::Aggressive, None);
+        let kd = frac(&plain, Param::Kd, Style::Aggressive, None);
         assert!((kp - kd).abs() < 1e-9, "{kp} vs {kd}");
     }
 
@@ -463,7 +499,7 @@ mod tests {
         assert_eq!(snow.w_lat, sunny.w_lat);
         assert_eq!(snow.w_heading, sunny.w_heading);
         assert!(snow.kp < sunny.kp && snow.w_steer > sunny.w_steer);
-        let straight = |w| ask_in(text, w, &[], Some("acceleration")).matrix;
+        let straight = |w| ask_in(text, w, &[], Some(ScenarioKind::Acceleration)).matrix;
         assert!(straight(Weather::Snow).w_lat < straight(Weather::Sunny).w_lat);
     }
 

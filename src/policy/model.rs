@@ -8,7 +8,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 use super::{ActionMatrix, Clamp, Envelope, Style};
-use crate::domain::Weather;
+use crate::domain::{ScenarioKind, Weather};
 use crate::scene::{SceneDescription, SceneError, analyse};
 
 /// One retrieved past trip of this passenger: H = [I, D, P, F].
@@ -37,7 +37,7 @@ pub struct PolicyInput<'a> {
     pub scene_hint: Option<SceneDescription>,
     /// H: retrieved history.
     pub history: &'a [HistoryEntry],
-    pub scenario: Option<&'a str>,
+    pub scenario: Option<ScenarioKind>,
 }
 
 impl PolicyInput<'_> {

@@ -8,6 +8,7 @@
 //! scenario may name parameters the weather's caution leaves alone
 //! (`[weather_holds]`: in the curve the lane hold is a safety margin).
 
+use crate::domain::ScenarioKind;
 use std::collections::BTreeMap;
 
 use serde::Deserialize;
@@ -19,10 +20,10 @@ use crate::assets::{self, AssetError};
 #[serde(deny_unknown_fields)]
 struct PlacementFile {
     #[serde(default)]
-    scenario: BTreeMap<String, BTreeMap<Style, BTreeMap<String, f64>>>,
+    scenario: BTreeMap<ScenarioKind, BTreeMap<Style, BTreeMap<String, f64>>>,
     /// Per scenario, the parameters the weather's caution leaves where they are.
     #[serde(default)]
-    weather_holds: BTreeMap<String, Vec<String>>,
+    weather_holds: BTreeMap<ScenarioKind, Vec<String>>,
 }
 
 #[derive(Debug, Clone)]
@@ -71,17 +72,17 @@ impl Placement {
     }
 
     /// Whether adverse weather leaves `p` where the words put it in `scenario`.
-    pub fn holds_against_weather(&self, scenario: Option<&str>, p: Param) -> bool {
+    pub fn holds_against_weather(&self, scenario: Option<ScenarioKind>, p: Param) -> bool {
         scenario
-            .and_then(|s| self.file.weather_holds.get(s))
+            .and_then(|s| self.file.weather_holds.get(&s))
             .is_some_and(|names| names.iter().any(|n| n == p.name()))
     }
 
     /// Where `p` starts inside `style`'s interval in `scenario`; None where
     /// the file says nothing (the parameter stays where the words put it).
-    pub fn anchor(&self, style: Style, scenario: Option<&str>, p: Param) -> Option<f64> {
+    pub fn anchor(&self, style: Style, scenario: Option<ScenarioKind>, p: Param) -> Option<f64> {
         scenario
-            .and_then(|s| self.file.scenario.get(s))
+            .and_then(|s| self.file.scenario.get(&s))
             .and_then(|styles| styles.get(&style))
             .and_then(|params| params.get(p.name()))
             .copied()
@@ -97,12 +98,15 @@ mod tests {
         let pl = Placement::shipped().unwrap();
         for style in Style::ALL {
             assert_eq!(pl.anchor(style, None, Param::Kp), None);
-            assert_eq!(pl.anchor(style, Some("no_such_scenario"), Param::Kd), None);
         }
-        let kd = pl.anchor(Style::Aggressive, Some("acceleration"), Param::Kd);
+        let kd = pl.anchor(
+            Style::Aggressive,
+            Some(ScenarioKind::Acceleration),
+            Param::Kd,
+        );
         assert!(kd.is_some_and(|t| (0.0..=1.0).contains(&t)));
-        assert!(pl.holds_against_weather(Some("left_turn"), Param::WLat));
-        assert!(!pl.holds_against_weather(Some("left_turn"), Param::Kp));
+        assert!(pl.holds_against_weather(Some(ScenarioKind::LeftTurn), Param::WLat));
+        assert!(!pl.holds_against_weather(Some(ScenarioKind::LeftTurn), Param::Kp));
         assert!(!pl.holds_against_weather(None, Param::WLat));
     }
 

@@ -3,11 +3,12 @@
 
 use super::{Param, Ranges, Style};
 use crate::assets;
+use crate::domain::ScenarioKind;
 
 pub fn system_message(
     ranges: &Ranges,
     passenger: &str,
-    scenario: Option<&str>,
+    scenario: Option<ScenarioKind>,
     scene: &str,
 ) -> String {
     // The table holds the bands every scenario shares; a scenario's own
@@ -17,7 +18,7 @@ pub fn system_message(
     let mut scenario_bands = String::new();
     for p in Param::ALL {
         let r = ranges.param(p);
-        let band_in = |s: Style, sc: Option<&str>| {
+        let band_in = |s: Style, sc: Option<ScenarioKind>| {
             let iv = r.style(s, sc);
             format!("{} [{}, {}]", s, iv.lo, iv.hi)
         };
@@ -48,7 +49,10 @@ pub fn system_message(
     assets::SYSTEM_PROMPT
         .1
         .replace("{{passenger}}", passenger)
-        .replace("{{scenario}}", scenario.unwrap_or("unspecified"))
+        .replace(
+            "{{scenario}}",
+            scenario.map_or("unspecified", ScenarioKind::name),
+        )
         .replace("{{scene}}", scene)
         .replace("{{parameters}}", table.trim_end())
         .replace(
@@ -71,7 +75,7 @@ mod tests {
     #[test]
     fn fills_every_placeholder() {
         let r = Ranges::shipped().unwrap();
-        let s = system_message(&r, "demo", Some("left_turn"), "snow, daylight");
+        let s = system_message(&r, "demo", Some(ScenarioKind::LeftTurn), "snow, daylight");
         assert!(!s.contains("{{"));
         assert!(
             s.contains("Passenger: demo")

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{ActionMatrix, Param};
 use crate::assets::{self, AssetError};
-use crate::domain::Style;
+use crate::domain::{ScenarioKind, Style};
 
 /// A closed interval `[lo, hi]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -80,7 +80,7 @@ pub struct ParamRange {
     #[serde(flatten)]
     pub styles: StyleIntervals,
     #[serde(default)]
-    pub scenario: BTreeMap<String, StyleIntervals>,
+    pub scenario: BTreeMap<ScenarioKind, StyleIntervals>,
 }
 
 impl ParamRange {
@@ -92,9 +92,9 @@ impl ParamRange {
     }
 
     /// The style's interval, with the scenario's override when there is one.
-    pub fn style(&self, style: Style, scenario: Option<&str>) -> Interval {
+    pub fn style(&self, style: Style, scenario: Option<ScenarioKind>) -> Interval {
         scenario
-            .and_then(|s| self.scenario.get(s))
+            .and_then(|s| self.scenario.get(&s))
             .unwrap_or(&self.styles)
             .get(style)
     }
@@ -131,7 +131,7 @@ impl ParamRange {
         }
         let limit = 0.4 * (self.max - self.min) + 1e-12;
         let sets = std::iter::once(("", &self.styles))
-            .chain(self.scenario.iter().map(|(k, v)| (k.as_str(), v)));
+            .chain(self.scenario.iter().map(|(k, v)| (k.name(), v)));
         for (scenario, set) in sets {
             let at = if scenario.is_empty() {
                 String::new()
@@ -220,7 +220,12 @@ impl Ranges {
 
     /// The matrix at fraction `t` inside every parameter's style interval,
     /// where `t` = 0 is the conservative end of each interval and 1 the aggressive end.
-    pub fn style_matrix(&self, style: Style, scenario: Option<&str>, t: f64) -> ActionMatrix {
+    pub fn style_matrix(
+        &self,
+        style: Style,
+        scenario: Option<ScenarioKind>,
+        t: f64,
+    ) -> ActionMatrix {
         self.style_matrix_with(style, scenario, |_| t)
     }
 
@@ -228,7 +233,7 @@ impl Ranges {
     pub fn style_matrix_with(
         &self,
         style: Style,
-        scenario: Option<&str>,
+        scenario: Option<ScenarioKind>,
         t: impl Fn(Param) -> f64,
     ) -> ActionMatrix {
         ActionMatrix::from_fn(|p| {
@@ -251,7 +256,12 @@ impl Ranges {
     }
 
     /// How many of the six parameters lie inside the style's interval.
-    pub fn params_inside(&self, m: &ActionMatrix, style: Style, scenario: Option<&str>) -> usize {
+    pub fn params_inside(
+        &self,
+        m: &ActionMatrix,
+        style: Style,
+        scenario: Option<ScenarioKind>,
+    ) -> usize {
         Param::ALL
             .iter()
             .filter(|&&p| self.param(p).style(style, scenario).contains(m.get(p)))
@@ -288,9 +298,9 @@ mod tests {
         let r = Ranges::shipped().unwrap();
         for scenario in [
             None,
-            Some("acceleration"),
-            Some("lane_change"),
-            Some("left_turn"),
+            Some(ScenarioKind::Acceleration),
+            Some(ScenarioKind::LaneChange),
+            Some(ScenarioKind::LeftTurn),
         ] {
             for p in Param::ALL {
                 let pr = r.param(p);
@@ -313,15 +323,15 @@ mod tests {
         let r = Ranges::shipped().unwrap();
         let w = r.param(Param::WLat);
         assert_eq!(
-            w.style(Style::Conservative, Some("lane_change")),
+            w.style(Style::Conservative, Some(ScenarioKind::LaneChange)),
             Interval { lo: 0.1, hi: 0.5 }
         );
         assert_eq!(
-            w.style(Style::Conservative, Some("left_turn")),
+            w.style(Style::Conservative, Some(ScenarioKind::LeftTurn)),
             Interval { lo: 0.6, hi: 0.9 }
         );
         assert_eq!(
-            w.style(Style::Conservative, Some("acceleration")),
+            w.style(Style::Conservative, Some(ScenarioKind::Acceleration)),
             Interval { lo: 0.1, hi: 0.6 }
         );
         assert_eq!(

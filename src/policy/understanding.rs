@@ -14,6 +14,7 @@
 //! and the encoder's sha256 and a probe embedding; `drivetune train
 //! understanding` rebuilds it deterministically (zero start, full-batch Adam).
 
+use crate::domain::ScenarioKind;
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
@@ -22,7 +23,6 @@ use thiserror::Error;
 use super::Style;
 use super::language::{Lexicon, Reading};
 use crate::assets::{self, AssetError};
-use crate::sim::Scenario;
 
 // Every probability vector here is over `Style::ALL`, in its order
 // (`Style::index`).
@@ -176,11 +176,11 @@ pub fn fit(xs: &[Vec<f64>], ys: &[usize], l2: f64, epochs: usize, lr: f64) -> Li
 /// The head's input: the embedding scaled to unit variance per value (an
 /// L2-normalised vector has values of about 1/sqrt(dim)), then the scenario
 /// one-hot when the config asks for it.
-fn head_input(embedding: &[f32], scenario: Option<&str>, with_scenario: bool) -> Vec<f64> {
+fn head_input(embedding: &[f32], scenario: Option<ScenarioKind>, with_scenario: bool) -> Vec<f64> {
     let scale = (embedding.len().max(1) as f64).sqrt();
     let mut x: Vec<f64> = embedding.iter().map(|v| f64::from(*v) * scale).collect();
     if with_scenario {
-        x.extend(Scenario::NAMES.map(|s| if scenario == Some(s) { 1.0 } else { 0.0 }));
+        x.extend(ScenarioKind::ALL.map(|s| if scenario == Some(s) { 1.0 } else { 0.0 }));
     }
     x
 }
@@ -307,7 +307,7 @@ impl HeadFile {
 #[derive(Debug, Clone)]
 pub struct Example {
     pub text: String,
-    pub scenario: Option<String>,
+    pub scenario: Option<ScenarioKind>,
     pub style: Style,
     pub level: u8,
     /// Variants of one written phrase share a group (and a fold).
@@ -404,7 +404,7 @@ impl Understanding {
     pub fn judge(
         &self,
         text: &str,
-        scenario: Option<&str>,
+        scenario: Option<ScenarioKind>,
         reading: &Reading,
     ) -> Result<Judgement, UnderstandingError> {
         let e = self
@@ -436,7 +436,7 @@ fn style_of(combined: &[f64; 3], r: &Reading, unsure_below: f64) -> usize {
 fn judge_with(
     file: &HeadFile,
     embedding: &[f32],
-    scenario: Option<&str>,
+    scenario: Option<ScenarioKind>,
     r: &Reading,
 ) -> Judgement {
     let cfg = &file.provenance.config;
@@ -532,7 +532,7 @@ pub fn train_on_embeddings(
     let xs: Vec<Vec<f64>> = corpus
         .iter()
         .zip(embeddings)
-        .map(|(c, e)| head_input(e, c.scenario.as_deref(), cfg.scenario_features))
+        .map(|(c, e)| head_input(e, c.scenario, cfg.scenario_features))
         .collect();
     let ys: Vec<usize> = corpus.iter().map(|c| c.style.index()).collect();
     let readings: Vec<Reading> = corpus
@@ -660,7 +660,7 @@ pub fn read_all(
     let mut out = Readings::default();
     for e in examples {
         let r = lexicon.read(&e.text);
-        let j = u.judge(&e.text, e.scenario.as_deref(), &r)?;
+        let j = u.judge(&e.text, e.scenario, &r)?;
         out.lexicon.push(r.style);
         out.encoder.push(Style::ALL[argmax(&j.encoder)]);
         out.combined.push(j.style);

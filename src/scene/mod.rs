@@ -104,11 +104,12 @@ impl SceneDescription {
 mod tests {
     use super::synth::{DrawStyle, render};
     use super::*;
+    use crate::domain::ScenarioKind;
 
     fn accuracy(style: DrawStyle, seeds: std::ops::Range<u64>, w: u32, h: u32) -> f64 {
         let (mut right, mut total) = (0, 0);
         for seed in seeds {
-            for scenario in crate::sim::Scenario::NAMES {
+            for scenario in ScenarioKind::ALL {
                 for weather in Weather::ALL {
                     let img = render(scenario, weather, style, seed, w, h);
                     let (d, f) = analyse(&img);

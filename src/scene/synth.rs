@@ -9,7 +9,7 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::domain::Weather;
+use crate::domain::{ScenarioKind, Weather};
 use crate::sim::Rng;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,14 +34,14 @@ fn jitter(rng: &mut Rng, c: [f64; 3], amount: f64) -> [f64; 3] {
 
 /// Renders one frame.
 pub fn render(
-    scenario: &str,
+    scenario: ScenarioKind,
     weather: Weather,
     style: DrawStyle,
     seed: u64,
     width: u32,
     height: u32,
 ) -> RgbImage {
-    let mut rng = Rng::new(seed ^ (weather as u64) << 8 ^ scenario.len() as u64);
+    let mut rng = Rng::new(seed ^ (weather as u64) << 8 ^ scenario.name().len() as u64);
     let (w, h) = (width as f64, height as f64);
     let held = style == DrawStyle::HeldOut;
     let horizon = h * if held {
@@ -51,8 +51,12 @@ pub fn render(
     };
     let vanish_x = w * (0.5 + 0.04 * (rng.uniform() - 0.5));
     let road_half_bottom = w * if held { 0.62 } else { 0.48 };
-    let lanes: f64 = if scenario == "lane_change" { 2.0 } else { 1.0 };
-    let curve = if scenario == "left_turn" {
+    let lanes: f64 = if scenario == ScenarioKind::LaneChange {
+        2.0
+    } else {
+        1.0
+    };
+    let curve = if scenario == ScenarioKind::LeftTurn {
         -0.45 * w
     } else {
         0.0
@@ -107,7 +111,7 @@ pub fn render(
     } else {
         [170.0, 30.0, 35.0]
     };
-    let has_lead = scenario != "left_turn";
+    let has_lead = scenario != ScenarioKind::LeftTurn;
     let car_depth = 0.22 + 0.05 * rng.uniform();
 
     let mut img = RgbImage::new(width, height);
@@ -281,11 +285,32 @@ mod tests {
 
     #[test]
     fn renders_deterministically_at_any_size() {
-        let a = render("left_turn", Weather::Rain, DrawStyle::Shipped, 3, 160, 90);
-        let b = render("left_turn", Weather::Rain, DrawStyle::Shipped, 3, 160, 90);
+        let a = render(
+            ScenarioKind::LeftTurn,
+            Weather::Rain,
+            DrawStyle::Shipped,
+            3,
+            160,
+            90,
+        );
+        let b = render(
+            ScenarioKind::LeftTurn,
+            Weather::Rain,
+            DrawStyle::Shipped,
+            3,
+            160,
+            90,
+        );
         assert_eq!(a, b);
         assert_eq!(a.dimensions(), (160, 90));
-        let c = render("left_turn", Weather::Rain, DrawStyle::Shipped, 4, 160, 90);
+        let c = render(
+            ScenarioKind::LeftTurn,
+            Weather::Rain,
+            DrawStyle::Shipped,
+            4,
+            160,
+            90,
+        );
         assert_ne!(a, c);
     }
 }

@@ -6,13 +6,14 @@ use thiserror::Error;
 
 use super::path::Path;
 use crate::assets::{self, AssetError};
+use crate::domain::{ScenarioKind, UnknownScenario};
 
 #[derive(Debug, Error)]
 pub enum ScenarioError {
     #[error(transparent)]
     Asset(#[from] AssetError),
-    #[error("unknown scenario '{0}' (expected acceleration, lane_change or left_turn)")]
-    Unknown(String),
+    #[error(transparent)]
+    Unknown(#[from] UnknownScenario),
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -40,7 +41,7 @@ pub struct LeadSpec {
 
 #[derive(Debug, Clone, Deserialize)]
 struct ScenarioFile {
-    name: String,
+    name: ScenarioKind,
     description: String,
     initial_speed_kmh: f64,
     target_speed_kmh: f64,
@@ -57,7 +58,7 @@ struct ScenarioFile {
 /// the ego's reference path (which moves across lanes where the scenario says).
 #[derive(Debug, Clone)]
 pub struct Scenario {
-    pub name: String,
+    pub kind: ScenarioKind,
     pub description: String,
     pub initial_speed_mps: f64,
     pub target_speed_mps: f64,
@@ -78,8 +79,6 @@ const KMH: f64 = 1.0 / 3.6;
 const PATH_DS: f64 = 0.2;
 
 impl Scenario {
-    pub const NAMES: [&'static str; 3] = ["acceleration", "lane_change", "left_turn"];
-
     /// All shipped scenarios, in the paper's order.
     pub fn all() -> Result<Vec<Scenario>, ScenarioError> {
         assets::SCENARIOS
@@ -88,12 +87,26 @@ impl Scenario {
             .collect()
     }
 
+    /// The shipped scenario of this kind.
+    pub fn of(kind: ScenarioKind) -> Result<Scenario, ScenarioError> {
+        let s = Scenario::parse(assets::SCENARIOS[kind.index()])?;
+        if s.kind != kind {
+            return Err(ScenarioError::Asset(AssetError::Invalid {
+                path: assets::SCENARIOS[kind.index()].0.into(),
+                message: format!("names scenario {}, expected {kind}", s.kind),
+            }));
+        }
+        Ok(s)
+    }
+
+    /// The shipped scenario of this name (`acceleration`, `lane_change`, `left_turn`).
     pub fn by_name(name: &str) -> Result<Scenario, ScenarioError> {
-        let idx = Self::NAMES
-            .iter()
-            .position(|n| *n == name)
-            .ok_or_else(|| ScenarioError::Unknown(name.to_string()))?;
-        Scenario::parse(assets::SCENARIOS[idx])
+        Scenario::of(name.parse()?)
+    }
+
+    /// Its name as the assets, the memory and the reports spell it.
+    pub fn name(&self) -> &'static str {
+        self.kind.name()
     }
 
     pub fn parse(asset: (&str, &str)) -> Result<Scenario, ScenarioError> {
@@ -140,7 +153,7 @@ impl Scenario {
             })
             .collect();
         Ok(Scenario {
-            name: f.name,
+            kind: f.name,
             description: f.description,
             initial_speed_mps: f.initial_speed_kmh * KMH,
             target_speed_mps: f.target_speed_kmh * KMH,

@@ -31,6 +31,8 @@ pub struct VehicleParams {
     pub accel_delay_s: f64,
     pub blend_low_mps: f64,
     pub blend_high_mps: f64,
+    pub overlap_clearance_m: f64,
+    pub side_margin_m: f64,
 }
 
 impl VehicleParams {
@@ -62,6 +64,11 @@ impl VehicleParams {
 
     pub fn cg_to_rear_m(&self) -> f64 {
         self.wheelbase_m - self.cg_to_front_m
+    }
+
+    /// Two cars whose centres are closer than this across the road overlap.
+    pub fn overlap_width_m(&self) -> f64 {
+        self.width_m + self.overlap_clearance_m
     }
 
     /// What the controllers are told of this car. The understeer gradient of

@@ -21,6 +21,7 @@ use crate::copilot::{
     AppContext, Camera, Decision, Passenger, Session, SimulatedCar, Situation, TripResult,
     TripRunner, Vehicle,
 };
+use crate::domain::ScenarioKind;
 use crate::memory::{Embedder, MemoryEntry, MemoryStore, Outcome, Presets, Profile};
 use crate::policy::{ActionMatrix, Param, PolicyModel, Ranges, Style};
 use crate::sim::{Scenario, Weather};
@@ -42,7 +43,7 @@ pub enum TuiError {
 
 pub struct AppConfig {
     pub user: String,
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     pub weather: Weather,
     pub data_dir: PathBuf,
     pub memory_uri: String,
@@ -62,7 +63,7 @@ pub struct AppConfig {
 /// The six numbers with their band and change, for the screen.
 pub fn matrix_shown(
     ranges: &Ranges,
-    scenario: Option<&str>,
+    scenario: Option<ScenarioKind>,
     m: ActionMatrix,
     previous: Option<ActionMatrix>,
     style: Option<Style>,
@@ -380,18 +381,17 @@ impl App {
         let ctx = AppContext::shipped().map_err(|e| TuiError::Other(e.to_string()))?;
         let presets = Presets::shipped().map_err(|e| TuiError::Asset(e.to_string()))?;
         let profile = Profile::load(&cfg.user, &cfg.data_dir.join("profiles"), &presets)?;
-        let scenario =
-            Scenario::by_name(&cfg.scenario).map_err(|e| TuiError::Other(e.to_string()))?;
+        let scenario = Scenario::of(cfg.scenario).map_err(|e| TuiError::Other(e.to_string()))?;
         let ranges = ctx.envelope.ranges().clone();
-        let start = profile.start_matrix(&ranges, Some(&scenario.name));
+        let start = profile.start_matrix(&ranges, Some(scenario.kind));
         let shown = matrix_shown(
             &ranges,
-            Some(&scenario.name),
+            Some(scenario.kind),
             start,
             None,
             Some(profile.preset.style),
         );
-        let mut s = AppState::new(&profile.name, &profile.display_name, &scenario.name, shown);
+        let mut s = AppState::new(&profile.name, &profile.display_name, scenario.kind, shown);
         s.color = cfg.color;
         s.weather = cfg.weather.to_string();
         s.link = cfg
@@ -426,7 +426,7 @@ impl App {
         .with_history_size(cfg.k);
         // The scene as the camera shows it, read before the first request;
         // the planner drives with the same reading.
-        let at = Situation::new(Some(&scenario.name), Some(cfg.weather));
+        let at = Situation::new(Some(scenario.kind), Some(cfg.weather));
         let (scene, _) = session.look(&at);
         s.scene = scene.text.clone();
         let road = scene.road();
@@ -582,7 +582,7 @@ impl App {
         let previous = s.matrix.matrix;
         s.matrix = matrix_shown(
             self.ctx.envelope.ranges(),
-            Some(&self.scenario.name),
+            Some(self.scenario.kind),
             p.matrix,
             Some(previous),
             Some(p.style),
@@ -649,7 +649,7 @@ impl App {
             self.s.matrix.matrix,
             "the matrix in force, no request during the trip",
         );
-        unasked.scenario = Some(self.scenario.name.clone());
+        unasked.scenario = Some(self.scenario.name().to_string());
         unasked.weather = Some(self.s.weather.clone());
         unasked.style = self.s.matrix.style.map(|x| x.to_string());
         let trip = self.s.trip_number;

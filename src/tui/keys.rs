@@ -110,7 +110,7 @@ mod tests {
         AppState::new(
             "demo",
             "Demo",
-            "left_turn",
+            crate::domain::ScenarioKind::LeftTurn,
             MatrixShown {
                 matrix: crate::policy::Ranges::shipped().unwrap().default_matrix(),
                 style: None,

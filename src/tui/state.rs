@@ -3,6 +3,7 @@
 
 use std::collections::VecDeque;
 
+use crate::domain::ScenarioKind;
 use crate::memory::{MemoryEntry, Retrieved};
 use crate::policy::{ActionMatrix, Clamp, Param, Style};
 use crate::vehicle::{Takeover, Telemetry};
@@ -114,7 +115,7 @@ pub struct Charts {
 pub struct AppState {
     pub passenger: String,
     pub passenger_display: String,
-    pub scenario: String,
+    pub scenario: ScenarioKind,
     pub weather: String,
     pub link: String,
     pub model: String,
@@ -146,11 +147,16 @@ pub struct AppState {
 }
 
 impl AppState {
-    pub fn new(passenger: &str, display: &str, scenario: &str, matrix: MatrixShown) -> AppState {
+    pub fn new(
+        passenger: &str,
+        display: &str,
+        scenario: ScenarioKind,
+        matrix: MatrixShown,
+    ) -> AppState {
         AppState {
             passenger: passenger.to_string(),
             passenger_display: display.to_string(),
-            scenario: scenario.to_string(),
+            scenario,
             weather: "sunny".into(),
             link: "sim".into(),
             model: "builtin".into(),

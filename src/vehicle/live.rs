@@ -10,15 +10,13 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use tokio::sync::watch;
 
-use super::{FrameCheck, RxChecker, SafetyLayer};
+use super::SafetyLayer;
 use crate::can::transport::CanTransport;
-use crate::can::{CanFrame, Dbc, format_line};
-use crate::control::{
-    ControllerConfig, LeadObservation, MotionController, Observation, PlannerSettings, RoadEstimate,
-};
+use crate::can::{CanFrame, Dbc, FrameCheck, RxChecker, format_line};
+use crate::control::{ControllerConfig, MotionController, PlannerSettings, RoadEstimate};
 use crate::domain::ActionMatrix;
 use crate::policy::Envelope;
-use crate::sim::{Scenario, VehicleParams, wrap};
+use crate::sim::{Perceived, Perception, ROUTE_END_MARGIN_M, Readings, Scenario, VehicleParams};
 
 /// Feedback periods without a valid frame before the controlled stop.
 pub const WATCHDOG_PERIODS: u64 = 3;
@@ -113,13 +111,8 @@ pub enum LoopCommand {
 
 #[derive(Debug, Default, Clone)]
 struct Feedback {
-    speed: f64,
-    steer: f64,
-    x: f64,
-    y: f64,
-    heading: f64,
-    slip: f64,
-    lead: Option<(f64, f64)>,
+    /// The sensors as the frames report them.
+    sensed: Readings,
     ready: bool,
     override_reason: Option<String>,
     have_pose: bool,
@@ -144,13 +137,9 @@ pub struct LiveLoop {
     /// What the car believes of the road (from the camera's scene reading);
     /// None: nothing read yet, the planner assumes its configured friction.
     road: Option<RoadEstimate>,
-    /// Which lead the planner follows (the rule `sim::run_trip` uses too).
-    lead_rule: PlannerSettings,
+    /// Which lead the planner follows (`sim::Perception`, as in-process).
+    planner: PlannerSettings,
 }
-
-/// Visibility assumed before any scene is read: the clear-day perception
-/// range of assets/scene/reading.toml.
-const VISIBILITY_UNREAD_M: f64 = 200.0;
 
 fn p99(mut xs: Vec<f64>) -> f64 {
     if xs.is_empty() {
@@ -181,7 +170,7 @@ impl LiveLoop {
             telemetry: None,
             commands: None,
             road: None,
-            lead_rule: controller.planner.clone(),
+            planner: controller.planner.clone(),
             rx: RxChecker::new(dbc.clone()),
             dbc,
             safety,
@@ -236,9 +225,9 @@ impl LiveLoop {
             .unwrap_or_default();
         let get = |k: &str| v.get(k).copied().unwrap_or(0.0);
         match name.as_str() {
-            "VEHICLE_SPEED" => fb.speed = get("VEHICLE_SPEED"),
+            "VEHICLE_SPEED" => fb.sensed.speed_mps = get("VEHICLE_SPEED"),
             "STEER_FEEDBACK" => {
-                fb.steer = get("STEER_ANGLE");
+                fb.sensed.steer_rad = get("STEER_ANGLE");
                 if get("DRIVER_TORQUE").abs() > self.safety.limits().driver_torque_override_nm {
                     fb.override_reason = Some("driver steering torque".into());
                 }
@@ -256,16 +245,17 @@ impl LiveLoop {
                 }
             }
             "INS_POSITION" => {
-                fb.x = get("POS_X");
-                fb.y = get("POS_Y");
+                fb.sensed.x = get("POS_X");
+                fb.sensed.y = get("POS_Y");
                 fb.have_pose = true;
             }
             "INS_MOTION" => {
-                fb.heading = get("HEADING");
-                fb.slip = get("COURSE_SLIP");
+                fb.sensed.heading = get("HEADING");
+                fb.sensed.course_slip = get("COURSE_SLIP");
             }
             "RADAR_LEAD" => {
-                fb.lead = (get("LEAD_VALID") > 0.5).then(|| (get("LEAD_GAP"), get("LEAD_SPEED")))
+                fb.sensed.lead =
+                    (get("LEAD_VALID") > 0.5).then(|| (get("LEAD_GAP"), get("LEAD_SPEED")))
             }
             _ => {}
         }
@@ -337,7 +327,7 @@ impl LiveLoop {
         let mut tick = Ticking {
             fb: Feedback::default(),
             last_valid: None,
-            hint: 0,
+            hint: (0, 0),
             jitter: vec![],
             compute: vec![],
             start: Instant::now(),
@@ -424,11 +414,11 @@ impl LiveLoop {
         if let Ok(f) = self.safety.heartbeat() {
             self.send(&[f], t, report);
         }
-        self.safety.on_status(fb.ready, fb.steer);
+        self.safety.on_status(fb.ready, fb.sensed.steer_rad);
         if fb.ready && fb.have_pose {
             match self.safety.engage() {
                 Ok(f) => {
-                    self.ctrl.reset(0.0, fb.steer);
+                    self.ctrl.reset(0.0, fb.sensed.steer_rad);
                     self.send(&[f], t, report);
                 }
                 Err(e) => tracing::warn!("engage refused: {e}"),
@@ -457,7 +447,13 @@ impl LiveLoop {
                 Some(LoopCommand::Disengage) => Some("safety driver disengaged".to_string()),
                 Some(LoopCommand::EmergencyStop) => {
                     let hardest = self.safety.limits().accel_min;
-                    self.controlled_stop(hardest, fb.speed, fb.steer, t, report);
+                    self.controlled_stop(
+                        hardest,
+                        fb.sensed.speed_mps,
+                        fb.sensed.steer_rad,
+                        t,
+                        report,
+                    );
                     return Some(LoopEnd::EmergencyStop);
                 }
                 None => None,
@@ -479,32 +475,16 @@ impl LiveLoop {
         if silent >= WATCHDOG_PERIODS {
             report.watchdog_tick = Some(k);
             report.watchdog_periods = Some(silent);
-            self.controlled_stop(STOP_DECEL, fb.speed, fb.steer, t, report);
+            self.controlled_stop(
+                STOP_DECEL,
+                fb.sensed.speed_mps,
+                fb.sensed.steer_rad,
+                t,
+                report,
+            );
             return Some(LoopEnd::WatchdogStop);
         }
         None
-    }
-
-    /// The radar's lead, if the planner should follow it: where the plan
-    /// keeps us in its lane, or when it is already close.
-    fn lead_to_follow(&self, fb: &Feedback, road_s: f64, e_y: f64) -> Option<LeadObservation> {
-        let lr = self.vehicle.cg_to_rear_m();
-        fb.lead.and_then(|(gap, speed)| {
-            let closing = fb.speed - speed;
-            let close = self.lead_rule.lead_is_close(gap, closing);
-            let meet = if closing > 0.1 {
-                road_s + lr + speed * gap / closing
-            } else {
-                road_s + gap
-            };
-            let horizon = road_s + self.lead_rule.lead_meet_horizon_m;
-            let stays = (self.scenario.reference_offset(meet.min(horizon)) - e_y).abs()
-                < 0.5 * self.scenario.lane_width_m;
-            (close || stays).then_some(LeadObservation {
-                gap_m: gap,
-                speed_mps: speed,
-            })
-        })
     }
 
     /// One control step: where we are, what the planner and controllers
@@ -518,36 +498,21 @@ impl LiveLoop {
     ) -> Option<LoopEnd> {
         let tick_started = Instant::now();
         let matrix = *self.matrix.borrow();
-        let fb = &tick.fb;
-        let on_ref = self
-            .scenario
-            .reference
-            .project(fb.x, fb.y, fb.heading, tick.hint);
-        let on_road = self
-            .scenario
-            .road
-            .project(fb.x, fb.y, fb.heading, tick.hint);
-        tick.hint = on_road.index;
+        let perception = Perception {
+            scenario: &self.scenario,
+            vehicle: &self.vehicle,
+            planner: &self.planner,
+            road: self.road,
+        };
+        let Perceived {
+            observation: obs,
+            on_reference: on_ref,
+            on_road,
+        } = perception.observe(&tick.fb.sensed, &self.ctrl, &mut tick.hint);
         let road_end = self.scenario.road.length();
-        if on_road.s >= road_end - 0.5 {
+        if on_road.s >= road_end - ROUTE_END_MARGIN_M {
             return Some(LoopEnd::RouteDone);
         }
-        let curvature_ahead = self
-            .ctrl
-            .preview_distances(fb.speed)
-            .map(|d| self.scenario.reference.at(on_ref.s + d).kappa)
-            .collect();
-        let obs = Observation {
-            speed_mps: fb.speed,
-            target_speed_mps: self.scenario.target_speed_mps,
-            e_y: on_ref.e_y,
-            e_psi: wrap(on_ref.e_psi + fb.slip),
-            steer: fb.steer,
-            curvature_ahead,
-            lead: self.lead_to_follow(fb, on_road.s, on_road.e_y),
-            visibility_m: self.road.map_or(VISIBILITY_UNREAD_M, |r| r.visibility_m),
-            road_friction: self.road.map(|r| r.friction),
-        };
         let cmd = self.ctrl.step(&obs, &matrix);
         let envelope_ok = self.envelope.contains(&matrix);
         match self
@@ -564,9 +529,9 @@ impl LiveLoop {
             t,
             ticks: k + 1,
             engaged: self.safety.engaged(),
-            speed_mps: fb.speed,
+            speed_mps: fb.sensed.speed_mps,
             accel_cmd: cmd.accel,
-            steer_rad: fb.steer,
+            steer_rad: fb.sensed.steer_rad,
             lateral_error_m: on_ref.e_y,
             progress: (on_road.s / road_end).clamp(0.0, 1.0),
             frames_received: report.frames_received,
@@ -605,7 +570,7 @@ struct Ticking {
     fb: Feedback,
     last_valid: Option<u64>,
     /// Where the last projection onto the road landed (the next starts there).
-    hint: usize,
+    hint: (usize, usize),
     jitter: Vec<f64>,
     compute: Vec<f64>,
     start: Instant,

@@ -3,15 +3,9 @@
 
 mod live;
 mod safety;
-mod sim_node;
 
 pub use live::{
     LiveLoop, LiveReport, LoopCommand, LoopEnd, Pacing, STOP_DECEL, Takeover, Telemetry,
     WATCHDOG_PERIODS,
 };
-pub use safety::{
-    FrameCheck, FrameFault, RxChecker, SafetyError, SafetyLayer, SafetyLimits, checksum,
-};
-pub use sim_node::{
-    NodeCommand, NodeRunOptions, Observer, OverrideKind, SimVehicleNode, run_lockstep,
-};
+pub use safety::{SafetyError, SafetyLayer, SafetyLimits};

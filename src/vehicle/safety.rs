@@ -3,13 +3,11 @@
 //! the checksum, and nothing else. Planners and models cannot reach around it:
 //! command frames are only built here.
 
-use std::collections::BTreeMap;
-
 use serde::Deserialize;
 use thiserror::Error;
 
 use crate::assets::{self, AssetError};
-use crate::can::{CanFrame, Dbc, DbcError};
+use crate::can::{CanFrame, Dbc, DbcError, encode_counted};
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct SafetyLimits {
@@ -64,39 +62,6 @@ impl From<DbcError> for SafetyError {
     }
 }
 
-/// The checksum every counted frame carries: the bitwise NOT of the sum of
-/// the ID's two low bytes and every data byte except the checksum byte (the
-/// last byte of the frame in our DBC), modulo 256.
-pub fn checksum(id: u32, data: &[u8], checksum_byte: usize) -> u8 {
-    let mut sum = (id & 0xFF) + ((id >> 8) & 0xFF);
-    for (i, b) in data.iter().enumerate() {
-        if i != checksum_byte {
-            sum += *b as u32;
-        }
-    }
-    !(sum as u8)
-}
-
-fn checksum_byte(dbc: &Dbc, id: u32) -> Option<usize> {
-    let m = dbc.message_by_id(id).ok()?;
-    let s = m.signals.iter().find(|s| s.name == "CHECKSUM")?;
-    // Our DBC keeps CHECKSUM as one whole byte; its byte index:
-    Some((s.start_bit / 8) as usize)
-}
-
-/// Encodes a message and stamps its checksum (the caller puts COUNTER in `values`).
-pub fn encode_counted(
-    dbc: &Dbc,
-    name: &str,
-    values: &BTreeMap<String, f64>,
-) -> Result<CanFrame, DbcError> {
-    let mut f = dbc.encode(name, values)?;
-    if let Some(cb) = checksum_byte(dbc, f.id) {
-        f.data[cb] = checksum(f.id, &f.data, cb);
-    }
-    Ok(f)
-}
-
 pub struct SafetyLayer {
     dbc: Dbc,
     limits: SafetyLimits,
@@ -145,13 +110,8 @@ impl SafetyLayer {
         }
     }
 
-    fn frame(
-        &mut self,
-        name: &str,
-        mut values: BTreeMap<String, f64>,
-    ) -> Result<CanFrame, SafetyError> {
-        values.insert("COUNTER".into(), self.counter as f64);
-        Ok(encode_counted(&self.dbc, name, &values)?)
+    fn frame(&mut self, name: &str, values: &[(&str, f64)]) -> Result<CanFrame, SafetyError> {
+        Ok(encode_counted(&self.dbc, name, values, self.counter)?)
     }
 
     /// Asks the DBW node to engage; refused unless it reports ready.
@@ -161,10 +121,7 @@ impl SafetyLayer {
         }
         self.engaged = true;
         self.last_accel = 0.0;
-        let f = self.frame(
-            "DBW_ENABLE",
-            BTreeMap::from([("ENABLE_REQ".to_string(), 1.0)]),
-        )?;
+        let f = self.frame("DBW_ENABLE", &[("ENABLE_REQ", 1.0)])?;
         self.counter = (self.counter + 1) % 16;
         Ok(f)
     }
@@ -172,7 +129,7 @@ impl SafetyLayer {
     /// While not engaged the controller still says it is alive (ENABLE_REQ and
     /// DISABLE_REQ both 0), so the DBW node and a UDP peer learn of it.
     pub fn heartbeat(&mut self) -> Result<CanFrame, SafetyError> {
-        let f = self.frame("DBW_ENABLE", BTreeMap::new())?;
+        let f = self.frame("DBW_ENABLE", &[])?;
         self.counter = (self.counter + 1) % 16;
         Ok(f)
     }
@@ -180,10 +137,7 @@ impl SafetyLayer {
     /// Disengages (takeover, fault, stop): always allowed.
     pub fn disengage(&mut self) -> Result<CanFrame, SafetyError> {
         self.engaged = false;
-        let f = self.frame(
-            "DBW_ENABLE",
-            BTreeMap::from([("DISABLE_REQ".to_string(), 1.0)]),
-        )?;
+        let f = self.frame("DBW_ENABLE", &[("DISABLE_REQ", 1.0)])?;
         self.counter = (self.counter + 1) % 16;
         Ok(f)
     }
@@ -226,25 +180,19 @@ impl SafetyLayer {
         let frames = vec![
             self.frame(
                 "ACCEL_CMD",
-                BTreeMap::from([
-                    ("ACCEL_CMD".to_string(), throttle),
-                    ("ACCEL_ENABLE".to_string(), 1.0),
-                ]),
+                &[("ACCEL_CMD", throttle), ("ACCEL_ENABLE", 1.0)],
             )?,
             self.frame(
                 "BRAKE_CMD",
-                BTreeMap::from([
-                    ("BRAKE_DECEL_CMD".to_string(), brake),
-                    ("BRAKE_ENABLE".to_string(), 1.0),
-                ]),
+                &[("BRAKE_DECEL_CMD", brake), ("BRAKE_ENABLE", 1.0)],
             )?,
             self.frame(
                 "STEER_CMD",
-                BTreeMap::from([
-                    ("STEER_ANGLE_CMD".to_string(), s),
-                    ("STEER_RATE_LIMIT".to_string(), l.steer_rate_max),
-                    ("STEER_ENABLE".to_string(), 1.0),
-                ]),
+                &[
+                    ("STEER_ANGLE_CMD", s),
+                    ("STEER_RATE_LIMIT", l.steer_rate_max),
+                    ("STEER_ENABLE", 1.0),
+                ],
             )?,
         ];
         self.counter = (self.counter + 1) % 16;
@@ -252,71 +200,12 @@ impl SafetyLayer {
     }
 }
 
-/// Why an incoming frame was dropped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub enum FrameFault {
-    UnknownId,
-    WrongLength,
-    BadChecksum,
-    StaleCounter,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub enum FrameCheck {
-    Accepted(BTreeMap<String, f64>),
-    Dropped(FrameFault),
-}
-
-/// Checks every incoming frame: known ID, length, checksum, and a counter that
-/// moved on since the last frame of that ID. Faults are counted, not fatal.
-pub struct RxChecker {
-    dbc: Dbc,
-    last_counter: BTreeMap<u32, u8>,
-    pub faults: BTreeMap<FrameFault, u64>,
-}
-
-impl RxChecker {
-    pub fn new(dbc: Dbc) -> RxChecker {
-        RxChecker {
-            dbc,
-            last_counter: BTreeMap::new(),
-            faults: BTreeMap::new(),
-        }
-    }
-
-    pub fn check(&mut self, frame: &CanFrame) -> FrameCheck {
-        let verdict = self.verdict(frame);
-        if let FrameCheck::Dropped(f) = &verdict {
-            *self.faults.entry(*f).or_default() += 1;
-        }
-        verdict
-    }
-
-    fn verdict(&mut self, frame: &CanFrame) -> FrameCheck {
-        let values = match self.dbc.decode(frame) {
-            Ok((_, v)) => v,
-            Err(DbcError::Length { .. }) => return FrameCheck::Dropped(FrameFault::WrongLength),
-            Err(_) => return FrameCheck::Dropped(FrameFault::UnknownId),
-        };
-        if let Some(cb) = checksum_byte(&self.dbc, frame.id)
-            && frame.data[cb] != checksum(frame.id, &frame.data, cb)
-        {
-            return FrameCheck::Dropped(FrameFault::BadChecksum);
-        }
-        if let Some(&c) = values.get("COUNTER") {
-            let c = c as u8;
-            if self.last_counter.get(&frame.id) == Some(&c) {
-                return FrameCheck::Dropped(FrameFault::StaleCounter);
-            }
-            self.last_counter.insert(frame.id, c);
-        }
-        FrameCheck::Accepted(values)
-    }
-}
-
 #[cfg(test)]
 mod tests {
+    use std::collections::BTreeMap;
+
     use super::*;
+    use crate::can::{FrameCheck, FrameFault, RxChecker};
 
     fn layer() -> SafetyLayer {
         SafetyLayer::new(Dbc::shipped().unwrap(), SafetyLimits::shipped().unwrap())

@@ -2,19 +2,15 @@
 //! publishes the feedback a real car (and its INS and radar) would, so the
 //! live loop is the same code whichever is on the other end.
 
-use std::collections::BTreeMap;
-
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use super::safety::encode_counted;
-use super::{FrameCheck, RxChecker};
+use super::world::{ROUTE_END_MARGIN_M, World};
+use super::{Actuators, Sample, Scenario, TripEnd, TripLog, VehicleParams, VehicleState};
+use super::{Weather, WeatherEffects};
 use crate::can::transport::CanTransport;
-use crate::can::{CanFrame, Dbc, DbcError};
-use crate::sim::{
-    Actuators, LeadVehicle, Rng, Scenario, VehicleParams, VehicleSim, VehicleState, WeatherEffects,
-};
-use crate::sim::{Sample, TripEnd, TripLog};
+use crate::can::{CanFrame, Dbc, DbcError, FrameCheck, RxChecker, encode_counted};
+use crate::domain::ActionMatrix;
 
 /// Which control the driver takes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -83,25 +79,18 @@ pub struct NodeRunOptions {
 
 pub struct SimVehicleNode {
     dbc: Dbc,
-    scenario: Scenario,
-    effects: WeatherEffects,
-    params: VehicleParams,
-    car: VehicleSim,
-    lead: Option<LeadVehicle>,
-    rng: Rng,
+    world: World,
     rx: RxChecker,
     engaged: bool,
     accel: f64,
     brake: f64,
     steer: f64,
     counter: u8,
-    time: f64,
     override_at: Option<f64>,
     /// The control the driver has taken right now, if any.
     pressed: Option<OverrideKind>,
     /// Send one frame of every fault kind with each step (the loop must drop them).
     inject_faults: bool,
-    hint: usize,
     /// Scenario time at which the driver first took a control, s.
     pub override_began: Option<f64>,
     /// Road arc length of the rear axle, m.
@@ -120,31 +109,18 @@ impl SimVehicleNode {
         params: VehicleParams,
         seed: u64,
     ) -> SimVehicleNode {
-        let lr = params.cg_to_rear_m();
-        let initial = scenario.initial_state(&params);
-        let lead = scenario
-            .lead
-            .as_ref()
-            .map(|l| LeadVehicle::new(l, lr, params.length_m));
         SimVehicleNode {
             rx: RxChecker::new(dbc.clone()),
             dbc,
-            car: VehicleSim::new(params.clone(), initial, effects.friction),
-            scenario,
-            effects,
-            params,
-            lead,
-            rng: Rng::new(seed),
+            world: World::new(scenario, params, effects, seed),
             engaged: false,
             accel: 0.0,
             brake: 0.0,
             steer: 0.0,
             counter: 0,
-            time: 0.0,
             override_at: None,
             pressed: None,
             inject_faults: false,
-            hint: 0,
             override_began: None,
             s: 0.0,
             max_lateral_error: 0.0,
@@ -153,18 +129,15 @@ impl SimVehicleNode {
     }
 
     /// The trip so far as a log the evaluation's metric functions read.
-    pub fn trip_log(
-        &self,
-        matrix: crate::domain::ActionMatrix,
-        weather: crate::sim::Weather,
-    ) -> TripLog {
-        let end = if self.s >= self.scenario.road.length() - 0.5 {
+    pub fn trip_log(&self, matrix: ActionMatrix, weather: Weather) -> TripLog {
+        let scenario = self.world.scenario();
+        let end = if self.s >= scenario.road.length() - ROUTE_END_MARGIN_M {
             TripEnd::Completed
         } else {
             TripEnd::Timeout
         };
         TripLog {
-            scenario: self.scenario.name.clone(),
+            scenario: scenario.kind,
             weather,
             matrix,
             period_s: self
@@ -175,7 +148,7 @@ impl SimVehicleNode {
             samples: self.samples.clone(),
             end,
             mpc_failures: 0,
-            mpc_solve_time_max: std::time::Duration::ZERO,
+            mpc_solve_time_max: Duration::ZERO,
         }
     }
 
@@ -206,23 +179,24 @@ impl SimVehicleNode {
     }
 
     pub fn time(&self) -> f64 {
-        self.time
+        self.world.time()
     }
 
     pub fn state(&self) -> VehicleState {
-        self.car.state
+        self.world.state()
     }
 
     /// The route is well behind the car (2 m past its end, so the controller,
     /// which stops at 0.5 m before the end by its own noisy position, ends first).
     pub fn finished(&self) -> bool {
-        self.s >= self.scenario.road.length() + 2.0 || self.time >= self.scenario.max_time_s
+        let scenario = self.world.scenario();
+        self.s >= scenario.road.length() + 2.0 || self.time() >= scenario.max_time_s
     }
 
     fn overriding(&self) -> Option<OverrideKind> {
         self.pressed.or(self
             .override_at
-            .is_some_and(|t| self.time >= t)
+            .is_some_and(|t| self.time() >= t)
             .then_some(OverrideKind::Brake))
     }
 
@@ -252,179 +226,133 @@ impl SimVehicleNode {
     /// Advances the car by `dt` and returns the feedback frames of this period.
     pub fn step(&mut self, dt: f64) -> Result<Vec<CanFrame>, DbcError> {
         if self.overriding().is_some() {
-            self.override_began.get_or_insert(self.time);
+            self.override_began.get_or_insert(self.time());
             self.engaged = false;
         }
-        // Disengaged, the driver has the car: here they brake gently and hold the wheel.
-        let cmd = if self.engaged {
-            Actuators {
-                accel: self.accel - self.brake,
-                steer: self.steer,
-            }
-        } else {
-            Actuators {
-                accel: if self.car.state.vx > 0.0 { -1.0 } else { 0.0 },
-                steer: self.car.state.steer,
-            }
-        };
+        let cmd = self.actuators();
         // dt = 0 publishes the current state without running scenario time.
         if dt > 0.0 {
-            self.car.command(cmd);
-            self.car.advance(dt);
-            if let Some(l) = self.lead.as_mut() {
-                l.step(dt);
-            }
-            self.time += dt;
+            self.world.advance(cmd, dt);
         }
-        let st = self.car.state;
-        let lr = self.params.cg_to_rear_m();
-        let (rx, ry) = (st.x - lr * st.psi.cos(), st.y - lr * st.psi.sin());
-        let on_road = self.scenario.road.project(rx, ry, st.psi, self.hint);
-        let on_ref = self.scenario.reference.project(rx, ry, st.psi, self.hint);
-        self.hint = on_road.index;
-        self.s = on_road.s;
-        self.max_lateral_error = self.max_lateral_error.max(on_ref.e_y.abs());
-        let truth_gap = self.lead.as_ref().and_then(|l| {
-            let gap = l.s - (on_road.s + lr) - self.params.length_m;
-            let lat = l.spec.lane as f64 * self.scenario.lane_width_m;
-            ((on_road.e_y - lat).abs() < self.params.width_m + 0.3 && gap > -self.params.length_m)
-                .then_some((gap, st.vx - l.speed))
-        });
-        let (sin_e, cos_e) = on_road.e_psi.sin_cos();
+        let truth = self.world.truth();
+        self.s = truth.on_road.s;
+        self.max_lateral_error = self.max_lateral_error.max(truth.on_reference.e_y.abs());
         if dt > 0.0 {
-            self.samples.push(Sample {
-                t: self.time,
-                s: on_road.s,
-                vx: st.vx,
-                vy: st.vy,
-                v_lateral: st.vx * sin_e + (st.vy - lr * st.r) * cos_e,
-                ax: st.ax,
-                ay: st.ay,
-                steer: st.steer,
-                accel_cmd: cmd.accel,
-                steer_cmd: cmd.steer,
-                v_ref: 0.0,
-                e_y: on_ref.e_y,
-                road_lateral: on_road.e_y,
-                lead_gap: truth_gap.map(|g| g.0),
-                closing_speed: truth_gap.map(|g| g.1),
-            });
+            self.samples.push(self.world.sample(&truth, cmd, 0.0));
         }
-        let fx = self.effects;
-        let n = |rng: &mut Rng, sigma: f64| rng.normal() * sigma;
-        let slip = if st.vx > 0.5 {
-            (st.vy - lr * st.r).atan2(st.vx)
-        } else {
-            0.0
-        };
-        let lead = self.lead.as_ref().and_then(|l| {
-            let gap = l.s - (on_road.s + lr) - self.params.length_m;
-            let lat = l.spec.lane as f64 * self.scenario.lane_width_m;
-            let in_lane = (on_road.e_y - lat).abs() < self.params.width_m + 0.3;
-            (in_lane && gap > 0.0 && gap <= fx.visibility_m).then_some((gap, l.speed))
-        });
-        let override_now = self.overriding();
-        let flag = |k: OverrideKind| if override_now == Some(k) { 1.0 } else { 0.0 };
-        let c = self.counter as f64;
-        let m = |pairs: &[(&str, f64)]| {
-            pairs
-                .iter()
-                .map(|(k, v)| (k.to_string(), *v))
-                .collect::<BTreeMap<_, _>>()
-        };
-        let speed = (st.vx + n(&mut self.rng, fx.speed_noise_mps)).max(0.0);
-        let mut frames = vec![
-            encode_counted(
-                &self.dbc,
-                "VEHICLE_SPEED",
-                &m(&[("VEHICLE_SPEED", speed), ("COUNTER", c)]),
-            )?,
-            self.dbc.encode(
-                "WHEEL_SPEEDS",
-                &m(&[
-                    ("WHEEL_SPEED_FL", st.vx),
-                    ("WHEEL_SPEED_FR", st.vx),
-                    ("WHEEL_SPEED_RL", st.vx),
-                    ("WHEEL_SPEED_RR", st.vx),
-                ]),
-            )?,
-            encode_counted(
-                &self.dbc,
-                "IMU",
-                &m(&[
-                    ("YAW_RATE", st.r),
-                    ("ACCEL_LONG", st.ax),
-                    ("ACCEL_LAT", st.ay),
-                    ("COUNTER", c),
-                ]),
-            )?,
-            encode_counted(
-                &self.dbc,
-                "STEER_FEEDBACK",
-                &m(&[
-                    ("STEER_ANGLE", st.steer),
-                    ("DRIVER_TORQUE", 5.0 * flag(OverrideKind::Steer)),
-                    ("COUNTER", c),
-                ]),
-            )?,
-            self.dbc.encode(
-                "INS_POSITION",
-                &m(&[
-                    ("POS_X", rx + n(&mut self.rng, fx.lateral_noise_m)),
-                    ("POS_Y", ry + n(&mut self.rng, fx.lateral_noise_m)),
-                ]),
-            )?,
-            encode_counted(
-                &self.dbc,
-                "INS_MOTION",
-                &m(&[
-                    (
-                        "HEADING",
-                        crate::sim::wrap(st.psi) + n(&mut self.rng, fx.heading_noise_rad),
-                    ),
-                    ("COURSE_SLIP", slip),
-                    ("COUNTER", c),
-                ]),
-            )?,
-            encode_counted(
-                &self.dbc,
-                "RADAR_LEAD",
-                &m(&[
-                    ("LEAD_VALID", if lead.is_some() { 1.0 } else { 0.0 }),
-                    (
-                        "LEAD_GAP",
-                        lead.map_or(0.0, |(g, _)| {
-                            (g + n(&mut self.rng, fx.gap_noise_m)).max(0.0)
-                        }),
-                    ),
-                    ("LEAD_SPEED", lead.map_or(0.0, |(_, v)| v)),
-                    ("COUNTER", c),
-                ]),
-            )?,
-            encode_counted(
-                &self.dbc,
-                "DBW_STATUS",
-                &m(&[
-                    ("DBW_READY", 1.0),
-                    ("ENGAGED", if self.engaged { 1.0 } else { 0.0 }),
-                    ("OVERRIDE_BRAKE", flag(OverrideKind::Brake)),
-                    ("OVERRIDE_ACCEL", flag(OverrideKind::Accel)),
-                    ("OVERRIDE_STEER", flag(OverrideKind::Steer)),
-                    ("COUNTER", c),
-                ]),
-            )?,
-        ];
+        let readings = self.world.sense(&truth);
+        let mut frames = self.feedback(&truth.state, &readings)?;
         if self.inject_faults {
             let status = frames.pop();
             let faulty = bad_frames(&frames);
             frames.extend(faulty);
             frames.extend(status);
         }
-        // DBW_STATUS comes last: in lock-step co-simulation it closes the step.
         self.counter = (self.counter + 1) % 16;
         Ok(frames)
     }
+
+    /// What the actuators get: the controller's commands while engaged;
+    /// disengaged, the driver has the car: here they brake gently and hold
+    /// the wheel.
+    fn actuators(&self) -> Actuators {
+        let st = self.world.state();
+        if self.engaged {
+            Actuators {
+                accel: self.accel - self.brake,
+                steer: self.steer,
+            }
+        } else {
+            Actuators {
+                accel: if st.vx > 0.0 { -1.0 } else { 0.0 },
+                steer: st.steer,
+            }
+        }
+    }
+
+    /// This period's feedback frames; DBW_STATUS comes last: in lock-step
+    /// co-simulation it closes the step.
+    fn feedback(
+        &self,
+        st: &VehicleState,
+        r: &super::world::Readings,
+    ) -> Result<Vec<CanFrame>, DbcError> {
+        let override_now = self.overriding();
+        let flag = |k: OverrideKind| if override_now == Some(k) { 1.0 } else { 0.0 };
+        let dbc = &self.dbc;
+        let c = self.counter;
+        let (lead_valid, lead_gap, lead_speed) =
+            r.lead.map_or((0.0, 0.0, 0.0), |(g, v)| (1.0, g, v));
+        Ok(vec![
+            encode_counted(dbc, "VEHICLE_SPEED", &[("VEHICLE_SPEED", r.speed_mps)], c)?,
+            dbc.encode(
+                "WHEEL_SPEEDS",
+                &[
+                    ("WHEEL_SPEED_FL", st.vx),
+                    ("WHEEL_SPEED_FR", st.vx),
+                    ("WHEEL_SPEED_RL", st.vx),
+                    ("WHEEL_SPEED_RR", st.vx),
+                ],
+            )?,
+            encode_counted(
+                dbc,
+                "IMU",
+                &[
+                    ("YAW_RATE", st.r),
+                    ("ACCEL_LONG", st.ax),
+                    ("ACCEL_LAT", st.ay),
+                ],
+                c,
+            )?,
+            encode_counted(
+                dbc,
+                "STEER_FEEDBACK",
+                &[
+                    ("STEER_ANGLE", r.steer_rad),
+                    (
+                        "DRIVER_TORQUE",
+                        DRIVER_TORQUE_NM * flag(OverrideKind::Steer),
+                    ),
+                ],
+                c,
+            )?,
+            dbc.encode("INS_POSITION", &[("POS_X", r.x), ("POS_Y", r.y)])?,
+            encode_counted(
+                dbc,
+                "INS_MOTION",
+                &[("HEADING", r.heading), ("COURSE_SLIP", r.course_slip)],
+                c,
+            )?,
+            encode_counted(
+                dbc,
+                "RADAR_LEAD",
+                &[
+                    ("LEAD_VALID", lead_valid),
+                    ("LEAD_GAP", lead_gap),
+                    ("LEAD_SPEED", lead_speed),
+                ],
+                c,
+            )?,
+            encode_counted(
+                dbc,
+                "DBW_STATUS",
+                &[
+                    ("DBW_READY", 1.0),
+                    ("ENGAGED", if self.engaged { 1.0 } else { 0.0 }),
+                    ("OVERRIDE_BRAKE", flag(OverrideKind::Brake)),
+                    ("OVERRIDE_ACCEL", flag(OverrideKind::Accel)),
+                    ("OVERRIDE_STEER", flag(OverrideKind::Steer)),
+                ],
+                c,
+            )?,
+        ])
+    }
 }
+
+/// The torque a driver who takes the wheel puts on it, Nm (our choice: well
+/// above the live loop's 3 Nm override threshold in assets/vehicle/safety.toml,
+/// a firm grip's torque on a passenger car's wheel).
+const DRIVER_TORQUE_NM: f64 = 5.0;
 
 /// One frame of each fault kind, made from this step's good frames (which
 /// have already gone out, so a copy's counter is stale).
@@ -532,54 +460,5 @@ pub fn run_lockstep(
         if node.finished() {
             return node;
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::sim::{Weather, WeatherTable};
-    use crate::vehicle::{SafetyLayer, SafetyLimits};
-
-    #[test]
-    fn follows_commands_only_when_engaged_and_reports_overrides() {
-        let dbc = Dbc::shipped().unwrap();
-        let sc = Scenario::by_name("acceleration").unwrap();
-        let fx = WeatherTable::shipped().unwrap().get(Weather::Sunny);
-        let mut node =
-            SimVehicleNode::new(dbc.clone(), sc, fx, VehicleParams::shipped().unwrap(), 1);
-        node.override_at(3.0);
-        let mut safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped().unwrap());
-        let mut rx = RxChecker::new(dbc.clone());
-        // Not engaged: commands are ignored, the car stays put.
-        safety.on_status(true, 0.0);
-        for _ in 0..50 {
-            for f in node.step(0.02).unwrap() {
-                assert!(
-                    matches!(rx.check(&f), FrameCheck::Accepted(_)),
-                    "feedback frames verify"
-                );
-            }
-        }
-        assert_eq!(node.state().vx, 0.0);
-        node.handle(&safety.engage().unwrap());
-        assert!(node.engaged());
-        for _ in 0..100 {
-            for f in safety.commands(1.5, 0.0, 0.02, true).unwrap() {
-                node.handle(&f);
-            }
-            node.step(0.02).unwrap();
-        }
-        assert!(node.state().vx > 1.5, "{}", node.state().vx);
-        // At 3 s the driver brakes: the node disengages and says why.
-        let mut saw_override = false;
-        for _ in 0..10 {
-            for f in node.step(0.02).unwrap() {
-                if let FrameCheck::Accepted(v) = rx.check(&f) {
-                    saw_override |= v.get("OVERRIDE_BRAKE").copied().unwrap_or(0.0) > 0.5;
-                }
-            }
-        }
-        assert!(saw_override && !node.engaged());
     }
 }
