@@ -217,11 +217,7 @@ async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Re
             writeln!(out, "forgot {n} entr{}", if n == 1 { "y" } else { "ies" })?;
         }
         MemoryCommand::Export { user, out: path } => {
-            let mut text = String::new();
-            for e in store.entries(&user).await? {
-                text.push_str(&serde_json::to_string(&e)?);
-                text.push('\n');
-            }
+            let text = export_text(&store.entries(&user).await?)?;
             match path {
                 Some(p) => std::fs::write(&p, text)
                     .with_context(|| format!("cannot write {}", p.display()))?,
@@ -233,19 +229,7 @@ async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Re
             file,
             commit_every,
         } => {
-            let f = std::fs::File::open(&file)
-                .with_context(|| format!("cannot open {}", file.display()))?;
-            // Read and check the whole file first: a bad line imports nothing.
-            let mut entries = Vec::new();
-            for (n, line) in std::io::BufReader::new(f).lines().enumerate() {
-                let line = line?;
-                if line.trim().is_empty() {
-                    continue;
-                }
-                let e: MemoryEntry = serde_json::from_str(&line)
-                    .with_context(|| format!("{} line {}", file.display(), n + 1))?;
-                entries.push(e);
-            }
+            let entries = read_export(&file)?;
             let chunk = commit_every.unwrap_or(entries.len()).max(1);
             let mut done = 0;
             for part in entries.chunks(chunk) {
@@ -265,4 +249,30 @@ async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Re
         }
     }
     Ok(())
+}
+
+/// Entries as `memory export` writes them: one JSON object a line.
+fn export_text(entries: &[MemoryEntry]) -> Result<String> {
+    let mut text = String::new();
+    for e in entries {
+        text.push_str(&serde_json::to_string(e)?);
+        text.push('\n');
+    }
+    Ok(text)
+}
+
+/// Reads and checks a whole export file first: a bad line imports nothing.
+fn read_export(file: &Path) -> Result<Vec<MemoryEntry>> {
+    let f = std::fs::File::open(file).with_context(|| format!("cannot open {}", file.display()))?;
+    let mut entries = Vec::new();
+    for (n, line) in std::io::BufReader::new(f).lines().enumerate() {
+        let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let e: MemoryEntry = serde_json::from_str(&line)
+            .with_context(|| format!("{} line {}", file.display(), n + 1))?;
+        entries.push(e);
+    }
+    Ok(entries)
 }

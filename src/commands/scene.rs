@@ -92,7 +92,8 @@ pub(crate) enum DatasetCommand {
 }
 
 fn dataset_export(out: &Path, n: usize, instructions: &Path, mode: &str) -> Result<()> {
-    use drivetune::llm::{OutputMode, dataset};
+    use drivetune::eval::dataset;
+    use drivetune::llm::OutputMode;
     let ctx = DriveContext::shipped()?;
     let ins = read_instructions(instructions)?;
     let mode = if mode == "style" {

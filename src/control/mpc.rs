@@ -175,11 +175,46 @@ impl LateralMpc {
         // At a standstill the error model has no authority; a small floor keeps
         // the QP well posed and the steering still (the rate term dominates).
         let v = speed.max(0.5);
-        let h = self.model.step_s;
-        let l = self.model.chassis.effective_wheelbase(v);
-        let (ad, bd, mw) = self.model.discrete(v);
+        let (y_free, g) = self.prediction(err, v, curvature);
+        let (hmat, f) = self.cost(err, v, curvature, m, &y_free, &g);
+        let (p_colptr, p_rowval, p_nzval) = upper_triangle_csc(&hmat);
+        let (a_colptr, a_rowval, a_nzval) = box_and_rate_rows(n);
+        let du = self.max_rate * self.model.step_s;
+        let u_prev = err.last_command.clamp(-self.max_steer, self.max_steer);
+        let mut b = vec![0.0; 4 * n];
+        for k in 0..n {
+            b[k] = self.max_steer;
+            b[n + k] = self.max_steer;
+            b[2 * n + k] = du + if k == 0 { u_prev } else { 0.0 };
+            b[3 * n + k] = du - if k == 0 { u_prev } else { 0.0 };
+        }
+        Ok(CondensedQp {
+            n,
+            p_colptr,
+            p_rowval,
+            p_nzval,
+            q: f.as_slice().to_vec(),
+            a_colptr,
+            a_rowval,
+            a_nzval,
+            b,
+            y_free,
+            g,
+        })
+    }
 
-        // Free response (U = 0) and impulse responses Ad^i Bd.
+    /// The prediction over the horizon: the free response (U = 0) of
+    /// (e_y, e_psi) at every step, and G, the response to each future
+    /// steering command (impulse responses Ad^i Bd, lower block-triangular).
+    fn prediction(
+        &self,
+        err: &LateralError,
+        v: f64,
+        curvature: &[f64],
+    ) -> (DVector<f64>, DMatrix<f64>) {
+        let n = self.horizon;
+        let h = self.model.step_s;
+        let (ad, bd, mw) = self.model.discrete(v);
         let mut y_free = DVector::zeros(2 * n);
         let mut x = Vector3::new(err.e_y, err.e_psi, err.steer);
         for k in 0..n {
@@ -202,6 +237,24 @@ impl LateralMpc {
                 g[(2 * k + 1, j)] = r[1];
             }
         }
+        (y_free, g)
+    }
+
+    /// The QP's cost ½UᵀHU + fᵀU from the matrix' weights: tracking
+    /// (W_l, W_h), the steering rate (W_s) and a small pull toward the
+    /// curvature's feed-forward angle.
+    fn cost(
+        &self,
+        err: &LateralError,
+        v: f64,
+        curvature: &[f64],
+        m: &ActionMatrix,
+        y_free: &DVector<f64>,
+        g: &DMatrix<f64>,
+    ) -> (DMatrix<f64>, DVector<f64>) {
+        let n = self.horizon;
+        let h = self.model.step_s;
+        let l = self.model.chassis.effective_wheelbase(v);
         // W_h weighs the lateral speed the heading error causes, (v e_psi)²,
         // as Autoware's mpc_weight_heading_error_squared_vel does: a plain
         // weight on e_psi² (radians) is negligible against W_l's metres at
@@ -230,71 +283,14 @@ impl LateralMpc {
             }
         }
         hmat *= 2.0;
-        let mut f = qg.transpose() * &y_free;
+        let mut f = qg.transpose() * y_free;
         for k in 0..n {
             let u_ff = (l * curvature[k]).atan();
             f[k] -= rho * u_ff;
         }
         f[0] -= rate_w * err.last_command;
         f *= 2.0;
-
-        // P: dense upper triangle, column by column.
-        let mut p_colptr = Vec::with_capacity(n + 1);
-        let mut p_rowval = Vec::with_capacity(n * (n + 1) / 2);
-        let mut p_nzval = Vec::with_capacity(n * (n + 1) / 2);
-        p_colptr.push(0);
-        for j in 0..n {
-            for i in 0..=j {
-                p_rowval.push(i);
-                p_nzval.push(hmat[(i, j)]);
-            }
-            p_colptr.push(p_rowval.len());
-        }
-
-        // A = [I; −I; D; −D] (4n × n), D the first-difference matrix.
-        let mut a_colptr = Vec::with_capacity(n + 1);
-        let mut a_rowval = Vec::new();
-        let mut a_nzval = Vec::new();
-        a_colptr.push(0);
-        for j in 0..n {
-            let mut push = |row: usize, v: f64| {
-                a_rowval.push(row);
-                a_nzval.push(v);
-            };
-            push(j, 1.0);
-            push(n + j, -1.0);
-            push(2 * n + j, 1.0);
-            if j + 1 < n {
-                push(2 * n + j + 1, -1.0);
-            }
-            push(3 * n + j, -1.0);
-            if j + 1 < n {
-                push(3 * n + j + 1, 1.0);
-            }
-            a_colptr.push(a_rowval.len());
-        }
-        let du = self.max_rate * h;
-        let u_prev = err.last_command.clamp(-self.max_steer, self.max_steer);
-        let mut b = vec![0.0; 4 * n];
-        for k in 0..n {
-            b[k] = self.max_steer;
-            b[n + k] = self.max_steer;
-            b[2 * n + k] = du + if k == 0 { u_prev } else { 0.0 };
-            b[3 * n + k] = du - if k == 0 { u_prev } else { 0.0 };
-        }
-        Ok(CondensedQp {
-            n,
-            p_colptr,
-            p_rowval,
-            p_nzval,
-            q: f.as_slice().to_vec(),
-            a_colptr,
-            a_rowval,
-            a_nzval,
-            b,
-            y_free,
-            g,
-        })
+        (hmat, f)
     }
 
     fn settings() -> DefaultSettings<f64> {
@@ -369,6 +365,53 @@ impl LateralMpc {
         let qp = self.condense(err, speed, curvature, m)?;
         self.solve_condensed(&qp)
     }
+}
+
+/// A CSC matrix as clarabel takes it: column pointers, row indices, values.
+type Csc = (Vec<usize>, Vec<usize>, Vec<f64>);
+
+/// The dense upper triangle of `h`, column by column.
+fn upper_triangle_csc(h: &DMatrix<f64>) -> Csc {
+    let n = h.ncols();
+    let mut colptr = Vec::with_capacity(n + 1);
+    let mut rowval = Vec::with_capacity(n * (n + 1) / 2);
+    let mut nzval = Vec::with_capacity(n * (n + 1) / 2);
+    colptr.push(0);
+    for j in 0..n {
+        for i in 0..=j {
+            rowval.push(i);
+            nzval.push(h[(i, j)]);
+        }
+        colptr.push(rowval.len());
+    }
+    (colptr, rowval, nzval)
+}
+
+/// A = [I; −I; D; −D] (4n × n), D the first-difference matrix: the steering
+/// angle's box and its rate, each side as a row of `A U ≤ b`.
+fn box_and_rate_rows(n: usize) -> Csc {
+    let mut colptr = Vec::with_capacity(n + 1);
+    let mut rowval = Vec::new();
+    let mut nzval = Vec::new();
+    colptr.push(0);
+    for j in 0..n {
+        let mut push = |row: usize, v: f64| {
+            rowval.push(row);
+            nzval.push(v);
+        };
+        push(j, 1.0);
+        push(n + j, -1.0);
+        push(2 * n + j, 1.0);
+        if j + 1 < n {
+            push(2 * n + j + 1, -1.0);
+        }
+        push(3 * n + j, -1.0);
+        if j + 1 < n {
+            push(3 * n + j + 1, 1.0);
+        }
+        colptr.push(rowval.len());
+    }
+    (colptr, rowval, nzval)
 }
 
 #[cfg(test)]

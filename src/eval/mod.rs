@@ -3,6 +3,7 @@
 
 mod alignment;
 mod alignment_eval;
+pub mod dataset;
 mod drive;
 mod instructions;
 mod metrics;

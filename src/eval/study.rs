@@ -53,6 +53,17 @@ pub enum Arm {
     WithMemory,
 }
 
+impl Arm {
+    /// As the report and the log files spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Arm::Baseline => "baseline",
+            Arm::WithoutMemory => "without_memory",
+            Arm::WithMemory => "with_memory",
+        }
+    }
+}
+
 pub struct StudyOptions {
     pub trips_per_instruction: usize,
     /// Drive the with-memory arm too (the ablation needs it).
@@ -340,18 +351,8 @@ fn ride_passenger(
         .enable_all()
         .build()
         .map_err(|e| StudyError::Setup(e.to_string()))?;
-    let memory_dir = opts.work_dir.join("memory").join(&p.name);
-    // A study starts every passenger with an empty memory.
-    let _ = std::fs::remove_dir_all(&memory_dir);
     let store = if arms.contains(&Arm::WithMemory) {
-        let embedder = HashEmbedder::shipped().map_err(|e| StudyError::Setup(e.to_string()))?;
-        Some(
-            rt.block_on(MemoryStore::open(
-                &memory_dir.display().to_string(),
-                Arc::new(embedder),
-            ))
-            .map_err(|e| StudyError::Memory(e.to_string()))?,
-        )
+        Some(empty_memory(&rt, opts, &p.name)?)
     } else {
         None
     };
@@ -406,16 +407,8 @@ fn ride_passenger(
                 let ratings = aspect_ratings(&driven.rider, overall, config);
                 let takeover = !driven.report.takeovers.is_empty();
                 let candump_log = if takeover {
-                    let path = logs_dir.join(format!(
-                        "{}-{rep}-{n}-{}.log",
-                        p.name,
-                        serde_json::to_value(arm)
-                            .ok()
-                            .and_then(|v| v.as_str().map(str::to_string))
-                            .unwrap_or_default()
-                    ));
-                    write_text(&path, &(driven.report.candump.join("\n") + "\n"))?;
-                    Some(path.display().to_string())
+                    let name = format!("{}-{rep}-{n}-{}.log", p.name, arm.name());
+                    Some(save_candump(&logs_dir.join(name), &driven.report)?)
                 } else {
                     None
                 };
@@ -457,6 +450,29 @@ fn ride_passenger(
         }
     }
     Ok(trips)
+}
+
+/// A passenger's memory for the study, emptied first: a study starts every
+/// passenger with no history.
+fn empty_memory(
+    rt: &tokio::runtime::Runtime,
+    opts: &StudyOptions,
+    passenger: &str,
+) -> Result<MemoryStore, StudyError> {
+    let memory_dir = opts.work_dir.join("memory").join(passenger);
+    let _ = std::fs::remove_dir_all(&memory_dir);
+    let embedder = HashEmbedder::shipped().map_err(|e| StudyError::Setup(e.to_string()))?;
+    rt.block_on(MemoryStore::open(
+        &memory_dir.display().to_string(),
+        Arc::new(embedder),
+    ))
+    .map_err(|e| StudyError::Memory(e.to_string()))
+}
+
+/// A trip's frames as a candump log (kept for trips that ended in a takeover).
+fn save_candump(path: &Path, report: &LiveReport) -> Result<String, StudyError> {
+    write_text(path, &(report.candump.join("\n") + "\n"))?;
+    Ok(path.display().to_string())
 }
 
 fn write_text(path: &Path, text: &str) -> Result<(), StudyError> {

@@ -2,7 +2,6 @@
 //! our tracing log file instead of the terminal the screen draws on.
 
 mod answer;
-pub mod dataset;
 mod policy;
 
 use std::sync::OnceLock;

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use llama_cpp_2::context::LlamaContext;
 use llama_cpp_2::context::params::LlamaContextParams;
+use llama_cpp_2::llama_backend::LlamaBackend;
 use llama_cpp_2::llama_batch::LlamaBatch;
 use llama_cpp_2::model::params::LlamaModelParams;
 use llama_cpp_2::model::{LlamaChatMessage, LlamaLoraAdapter, LlamaModel};
@@ -293,69 +294,11 @@ impl LlmPolicy {
             .lock()
             .map_err(|_| "the model session is poisoned".to_string())?;
         if guard.is_none() {
-            let params = LlamaContextParams::default()
-                .with_n_ctx(NonZeroU32::new(self.cfg.context_tokens))
-                .with_n_batch(self.cfg.context_tokens)
-                .with_n_threads(threads)
-                .with_n_threads_batch(threads);
-            let mut ctx = self
-                .model
-                .new_context(backend, params)
-                .map_err(|e| e.to_string())?;
-            if let Some(lora) = &self.lora {
-                let mut adapter = lora.lock().map_err(|_| "the LoRA adapter is poisoned")?;
-                ctx.lora_adapter_set(&mut adapter, self.cfg.lora_scale)
-                    .map_err(|e| format!("setting the LoRA adapter: {e}"))?;
-            }
-            *guard = Some(Session {
-                ctx,
-                cached: vec![],
-            });
+            *guard = Some(self.open_session(backend, threads)?);
         }
         let session = guard.as_mut().ok_or("no model session")?;
         if let (Some(vision), Some(frame)) = (&self.vision, frame) {
-            // The image path: text and image chunks through mtmd, from an
-            // empty cache (the image's embeddings differ every time).
-            session.cached.clear();
-            session
-                .ctx
-                .clear_kv_cache_seq(Some(0), None, None)
-                .map_err(|e| e.to_string())?;
-            let mut mtmd = vision
-                .lock()
-                .map_err(|_| "the image encoder is poisoned".to_string())?;
-            let bitmap = MtmdBitmap::from_image_data(frame.width(), frame.height(), frame.as_raw())
-                .map_err(|e| format!("camera frame: {e}"))?;
-            let chunks = mtmd
-                .tokenize(
-                    MtmdInputText {
-                        text: prompt.to_string(),
-                        add_special: false,
-                        parse_special: true,
-                    },
-                    &[&bitmap],
-                )
-                .map_err(|e| format!("tokenising the image prompt: {e}"))?;
-            let n = chunks.total_positions() as usize;
-            if n + self.cfg.max_answer_tokens > room {
-                return Err(format!(
-                    "the prompt is {n} positions; the context holds {room}"
-                ));
-            }
-            let n_past = chunks
-                .eval_chunks(
-                    &mut mtmd,
-                    &mut session.ctx,
-                    0,
-                    0,
-                    self.cfg.context_tokens as i32,
-                    true,
-                )
-                .map_err(|e| format!("encoding the image prompt: {e}"))?;
-            timing.prompt_tokens = n;
-            timing.prefill_ms = ms(started.elapsed());
-            let mut batch = LlamaBatch::new(room, 1);
-            return self.decode_answer(&mut session.ctx, &mut batch, n_past, -1, started, timing);
+            return self.generate_with_image(session, vision, frame, prompt, started, timing);
         }
         // Reuse the longest common prefix (at least one token is decoded, for its logits).
         let common = session
@@ -395,6 +338,82 @@ impl LlmPolicy {
             session.cached = tokens;
         }
         out
+    }
+
+    /// A fresh llama context for the decisions (with the LoRA adapter set).
+    fn open_session(&self, backend: &LlamaBackend, threads: i32) -> Result<Session, String> {
+        let params = LlamaContextParams::default()
+            .with_n_ctx(NonZeroU32::new(self.cfg.context_tokens))
+            .with_n_batch(self.cfg.context_tokens)
+            .with_n_threads(threads)
+            .with_n_threads_batch(threads);
+        let mut ctx = self
+            .model
+            .new_context(backend, params)
+            .map_err(|e| e.to_string())?;
+        if let Some(lora) = &self.lora {
+            let mut adapter = lora.lock().map_err(|_| "the LoRA adapter is poisoned")?;
+            ctx.lora_adapter_set(&mut adapter, self.cfg.lora_scale)
+                .map_err(|e| format!("setting the LoRA adapter: {e}"))?;
+        }
+        Ok(Session {
+            ctx,
+            cached: vec![],
+        })
+    }
+
+    /// The image path: text and image chunks through mtmd, from an empty
+    /// cache (the image's embeddings differ every time).
+    fn generate_with_image(
+        &self,
+        session: &mut Session,
+        vision: &Mutex<MtmdContext>,
+        frame: &image::RgbImage,
+        prompt: &str,
+        started: Instant,
+        timing: &mut StageTiming,
+    ) -> Result<String, String> {
+        let room = self.cfg.context_tokens as usize;
+        session.cached.clear();
+        session
+            .ctx
+            .clear_kv_cache_seq(Some(0), None, None)
+            .map_err(|e| e.to_string())?;
+        let mut mtmd = vision
+            .lock()
+            .map_err(|_| "the image encoder is poisoned".to_string())?;
+        let bitmap = MtmdBitmap::from_image_data(frame.width(), frame.height(), frame.as_raw())
+            .map_err(|e| format!("camera frame: {e}"))?;
+        let chunks = mtmd
+            .tokenize(
+                MtmdInputText {
+                    text: prompt.to_string(),
+                    add_special: false,
+                    parse_special: true,
+                },
+                &[&bitmap],
+            )
+            .map_err(|e| format!("tokenising the image prompt: {e}"))?;
+        let n = chunks.total_positions() as usize;
+        if n + self.cfg.max_answer_tokens > room {
+            return Err(format!(
+                "the prompt is {n} positions; the context holds {room}"
+            ));
+        }
+        let n_past = chunks
+            .eval_chunks(
+                &mut mtmd,
+                &mut session.ctx,
+                0,
+                0,
+                self.cfg.context_tokens as i32,
+                true,
+            )
+            .map_err(|e| format!("encoding the image prompt: {e}"))?;
+        timing.prompt_tokens = n;
+        timing.prefill_ms = ms(started.elapsed());
+        let mut batch = LlamaBatch::new(room, 1);
+        self.decode_answer(&mut session.ctx, &mut batch, n_past, -1, started, timing)
     }
 
     /// Samples the answer under the grammar from position `n_past`, the

@@ -5,9 +5,9 @@
 
 use serde_json::{Value, json};
 
-use super::answer::OutputMode;
+use super::Instruction;
 use crate::domain::{ScenarioKind, Weather};
-use crate::eval::Instruction;
+use crate::llm::OutputMode;
 use crate::policy::{Envelope, PolicyInput, PolicyModel, decide, system_message};
 use crate::scene::SceneDescription;
 
