@@ -5,28 +5,28 @@ use serde::de::DeserializeOwned;
 use thiserror::Error;
 
 /// Shipped asset files, by their path under `assets/`.
-pub const RANGES: (&str, &str) = (
+pub(crate) const RANGES: (&str, &str) = (
     "policy/ranges.toml",
     include_str!("../assets/policy/ranges.toml"),
 );
-pub const PLACEMENT: (&str, &str) = (
+pub(crate) const PLACEMENT: (&str, &str) = (
     "policy/placement.toml",
     include_str!("../assets/policy/placement.toml"),
 );
-pub const LEXICON: (&str, &str) = (
+pub(crate) const LEXICON: (&str, &str) = (
     "policy/lexicon.toml",
     include_str!("../assets/policy/lexicon.toml"),
 );
-pub const UNDERSTANDING: (&str, &str) = (
+pub(crate) const UNDERSTANDING: (&str, &str) = (
     "policy/understanding.toml",
     include_str!("../assets/policy/understanding.toml"),
 );
 /// Written by `drivetune train understanding`.
-pub const UNDERSTANDING_HEAD: (&str, &str) = (
+pub(crate) const UNDERSTANDING_HEAD: (&str, &str) = (
     "policy/understanding_head.json",
     include_str!("../assets/policy/understanding_head.json"),
 );
-pub const SYSTEM_PROMPT: (&str, &str) = (
+pub(crate) const SYSTEM_PROMPT: (&str, &str) = (
     "prompts/system.md",
     include_str!("../assets/prompts/system.md"),
 );
@@ -38,11 +38,11 @@ pub const SAFETY: (&str, &str) = (
     "vehicle/safety.toml",
     include_str!("../assets/vehicle/safety.toml"),
 );
-pub const CONTROLLER: (&str, &str) = (
+pub(crate) const CONTROLLER: (&str, &str) = (
     "control/controller.toml",
     include_str!("../assets/control/controller.toml"),
 );
-pub const VEHICLE: (&str, &str) = (
+pub(crate) const VEHICLE: (&str, &str) = (
     "vehicle/rx450h.toml",
     include_str!("../assets/vehicle/rx450h.toml"),
 );
@@ -50,30 +50,31 @@ pub const WEATHER: (&str, &str) = (
     "sim/weather.toml",
     include_str!("../assets/sim/weather.toml"),
 );
-pub const SCENE_READING: (&str, &str) = (
+pub(crate) const SCENE_READING: (&str, &str) = (
     "scene/reading.toml",
     include_str!("../assets/scene/reading.toml"),
 );
-pub const EVAL_WEIGHTS: (&str, &str) = (
+pub(crate) const EVAL_WEIGHTS: (&str, &str) = (
     "eval/weights.toml",
     include_str!("../assets/eval/weights.toml"),
 );
-pub const EMBEDDER: (&str, &str) = (
+pub(crate) const EMBEDDER: (&str, &str) = (
     "memory/embedder.toml",
     include_str!("../assets/memory/embedder.toml"),
 );
-pub const MEMORY_STORE: (&str, &str) = (
+pub(crate) const MEMORY_STORE: (&str, &str) = (
     "memory/store.toml",
     include_str!("../assets/memory/store.toml"),
 );
-pub const PRESETS: (&str, &str) = (
+pub(crate) const PRESETS: (&str, &str) = (
     "memory/presets.toml",
     include_str!("../assets/memory/presets.toml"),
 );
-pub const STUDY: (&str, &str) = ("eval/study.toml", include_str!("../assets/eval/study.toml"));
-pub const LLM: (&str, &str) = ("llm/model.toml", include_str!("../assets/llm/model.toml"));
+pub(crate) const STUDY: (&str, &str) =
+    ("eval/study.toml", include_str!("../assets/eval/study.toml"));
+pub(crate) const LLM: (&str, &str) = ("llm/model.toml", include_str!("../assets/llm/model.toml"));
 
-pub const SCENARIOS: [(&str, &str); 3] = [
+pub(crate) const SCENARIOS: [(&str, &str); 3] = [
     (
         "scenarios/acceleration.toml",
         include_str!("../assets/scenarios/acceleration.toml"),
@@ -87,7 +88,9 @@ pub const SCENARIOS: [(&str, &str); 3] = [
         include_str!("../assets/scenarios/left_turn.toml"),
     ),
 ];
-pub const DEV_INSTRUCTIONS: (&str, &str) = (
+/// The dev set as shipped (tests read it; the binary reads the file).
+#[cfg(test)]
+pub(crate) const DEV_INSTRUCTIONS: (&str, &str) = (
     "instructions/dev.jsonl",
     include_str!("../assets/instructions/dev.jsonl"),
 );
@@ -105,7 +108,7 @@ pub enum AssetError {
 }
 
 /// Parses one TOML asset into its typed form.
-pub fn parse_toml<T: DeserializeOwned>((path, text): (&str, &str)) -> Result<T, AssetError> {
+pub(crate) fn parse_toml<T: DeserializeOwned>((path, text): (&str, &str)) -> Result<T, AssetError> {
     toml::from_str(text).map_err(|source| AssetError::Parse {
         path: path.to_string(),
         source,

@@ -106,7 +106,7 @@ impl SignalDef {
 
     /// Physical value to the raw integer the frame carries (rounded, saturated
     /// to what the bits can hold).
-    pub fn to_raw(&self, value: f64) -> Result<u64, DbcError> {
+    pub(crate) fn to_raw(&self, value: f64) -> Result<u64, DbcError> {
         if !value.is_finite() {
             return Err(DbcError::NotFinite {
                 signal: self.name.clone(),
@@ -120,7 +120,7 @@ impl SignalDef {
         Ok(((raw as u128) & mask) as u64)
     }
 
-    pub fn from_raw(&self, raw: u64) -> f64 {
+    pub(crate) fn physical(&self, raw: u64) -> f64 {
         let v = if self.signed && self.size < 64 && raw & (1 << (self.size - 1)) != 0 {
             raw as i128 - (1i128 << self.size)
         } else {
@@ -255,7 +255,7 @@ impl Dbc {
             .ok_or_else(|| DbcError::UnknownMessage(name.to_string()))
     }
 
-    pub fn message_by_id(&self, id: u32) -> Result<&MessageDef, DbcError> {
+    pub(crate) fn message_by_id(&self, id: u32) -> Result<&MessageDef, DbcError> {
         self.messages
             .iter()
             .find(|m| m.id == id)
@@ -291,7 +291,7 @@ impl Dbc {
     }
 
     /// Sets one signal of an encoded frame of this DBC.
-    pub fn set_signal(
+    pub(crate) fn set_signal(
         &self,
         frame: &mut CanFrame,
         signal: &str,
@@ -310,7 +310,7 @@ impl Dbc {
         let values = m
             .signals
             .iter()
-            .map(|s| (s.name.clone(), s.from_raw(s.read(&frame.data))))
+            .map(|s| (s.name.clone(), s.physical(s.read(&frame.data))))
             .collect();
         Ok((m, values))
     }

@@ -27,7 +27,7 @@ fn checksum_byte(dbc: &Dbc, id: u32) -> Option<usize> {
 }
 
 /// Encodes a message with its rolling counter and stamps its checksum.
-pub fn encode_counted(
+pub(crate) fn encode_counted(
     dbc: &Dbc,
     name: &str,
     values: &[(&str, f64)],

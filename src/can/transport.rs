@@ -89,7 +89,7 @@ fn is_timeout(e: &std::io::Error) -> bool {
 }
 
 /// Our datagram: CAN ID as u32 big-endian (bit 31 = extended), DLC, data.
-pub fn to_datagram(f: &CanFrame) -> Vec<u8> {
+pub(crate) fn to_datagram(f: &CanFrame) -> Vec<u8> {
     let id = f.id | if f.extended { 1 << 31 } else { 0 };
     let mut out = id.to_be_bytes().to_vec();
     out.push(f.data.len() as u8);
@@ -97,7 +97,7 @@ pub fn to_datagram(f: &CanFrame) -> Vec<u8> {
     out
 }
 
-pub fn from_datagram(b: &[u8]) -> Result<CanFrame, TransportError> {
+pub(crate) fn from_datagram(b: &[u8]) -> Result<CanFrame, TransportError> {
     if b.len() < 5 {
         return Err(TransportError::Malformed(b.len()));
     }
@@ -236,7 +236,7 @@ impl CanTransport for InProcessLink {
     }
 }
 
-pub struct SocketCanLink {
+pub(crate) struct SocketCanLink {
     socket: socketcan::CanSocket,
     iface: String,
 }

@@ -27,7 +27,7 @@ pub struct EstimatorSettings {
 
 /// What the estimator is told each period.
 #[derive(Debug, Clone, Copy)]
-pub struct LateralMeasurement {
+pub(crate) struct LateralMeasurement {
     pub e_y: f64,
     pub e_psi: f64,
     pub speed_mps: f64,
@@ -37,7 +37,7 @@ pub struct LateralMeasurement {
 }
 
 #[derive(Debug, Clone)]
-pub struct LateralEstimator {
+pub(crate) struct LateralEstimator {
     settings: EstimatorSettings,
     chassis: Chassis,
     state: Option<(Vector2<f64>, Matrix2<f64>)>,
@@ -54,7 +54,7 @@ impl LateralEstimator {
 
     /// Forget the estimate (start of a trip, re-engagement): the next
     /// measurement is taken as it is.
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.state = None;
     }
 
@@ -62,7 +62,7 @@ impl LateralEstimator {
     /// there is none (filter disabled, a non-finite measurement, a degenerate
     /// covariance) the measurement is passed through as it is and the next
     /// finite one starts the estimate afresh.
-    pub fn update(&mut self, z: &LateralMeasurement, dt: f64) -> (f64, f64) {
+    pub(crate) fn update(&mut self, z: &LateralMeasurement, dt: f64) -> (f64, f64) {
         self.state = self.next_state(z, dt);
         self.state.map_or((z.e_y, z.e_psi), |(x, _)| (x[0], x[1]))
     }

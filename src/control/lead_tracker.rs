@@ -33,7 +33,7 @@ pub struct LeadTrackerSettings {
 type Track = (Vector3<f64>, Matrix3<f64>);
 
 #[derive(Debug, Clone)]
-pub struct LeadTracker {
+pub(crate) struct LeadTracker {
     settings: LeadTrackerSettings,
     state: Option<Track>,
 }
@@ -47,12 +47,12 @@ impl LeadTracker {
     }
 
     /// Forget the track (start of a trip, re-engagement).
-    pub fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         self.state = None;
     }
 
     /// The tracked lead's acceleration, m/s² (0 without a track).
-    pub fn lead_accel(&self) -> f64 {
+    pub(crate) fn lead_accel(&self) -> f64 {
         self.state.map_or(0.0, |(x, _)| x[2])
     }
 
@@ -60,7 +60,7 @@ impl LeadTracker {
     /// which ends the track). `ego_speed` moves the predicted gap. Where there
     /// is no estimate (tracker disabled, a non-finite measurement) the
     /// measurement is passed through and the next one starts a new track.
-    pub fn update(
+    pub(crate) fn update(
         &mut self,
         z: Option<LeadObservation>,
         ego_speed: f64,

@@ -13,12 +13,21 @@ mod planner;
 
 use serde::Deserialize;
 
-pub use estimator::{EstimatorSettings, LateralEstimator, LateralMeasurement};
-pub use lead_tracker::{LeadTracker, LeadTrackerSettings};
-pub use motion::{Command, MotionController, Observation, RoadEstimate};
-pub use mpc::{CondensedQp, LateralError, LateralModel, LateralMpc, MpcError, MpcSolution};
-pub use pid::{PidSettings, SpeedPid};
-pub use planner::{LeadObservation, PlannerSettings, SpeedPlanner};
+pub use estimator::EstimatorSettings;
+
+pub(crate) use estimator::{LateralEstimator, LateralMeasurement};
+pub(crate) use lead_tracker::LeadTracker;
+pub use lead_tracker::LeadTrackerSettings;
+pub use motion::RoadEstimate;
+pub use motion::{Command, MotionController, Observation};
+pub use mpc::MpcError;
+pub use mpc::MpcSolution;
+pub use mpc::{CondensedQp, LateralError, LateralMpc};
+pub use pid::PidSettings;
+pub(crate) use pid::SpeedPid;
+pub use planner::LeadObservation;
+pub use planner::PlannerSettings;
+pub(crate) use planner::SpeedPlanner;
 
 use crate::assets::{self, AssetError};
 
@@ -39,7 +48,7 @@ impl Chassis {
     /// The wheelbase a kinematic model needs at speed `v` to turn as much as
     /// the car does in a steady curve. An oversteering car's would shrink to
     /// nothing at its critical speed; it is kept at half the wheelbase or more.
-    pub fn effective_wheelbase(&self, v: f64) -> f64 {
+    pub(crate) fn effective_wheelbase(&self, v: f64) -> f64 {
         (self.wheelbase_m + self.understeer_gradient * v * v).max(0.5 * self.wheelbase_m)
     }
 }

@@ -70,16 +70,16 @@ impl MotionController {
         }
     }
 
-    pub fn period_s(&self) -> f64 {
+    pub(crate) fn period_s(&self) -> f64 {
         self.period_s
     }
 
-    pub fn mpc_failures(&self) -> u64 {
+    pub(crate) fn mpc_failures(&self) -> u64 {
         self.mpc_failures
     }
 
     /// Restart from the given actuator state (start of a trip, re-engagement).
-    pub fn reset(&mut self, accel: f64, steer: f64) {
+    pub(crate) fn reset(&mut self, accel: f64, steer: f64) {
         self.pid.reset(accel);
         self.estimator.reset();
         self.lead_tracker.reset();

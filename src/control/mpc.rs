@@ -52,7 +52,7 @@ pub struct LateralError {
 /// with the tyres' understeer, which a curve otherwise turns into a lateral
 /// error that only the W_l feedback removes (the slacker the weights, the larger).
 #[derive(Debug, Clone, Copy)]
-pub struct LateralModel {
+pub(crate) struct LateralModel {
     pub chassis: Chassis,
     pub steer_tau_s: f64,
     pub step_s: f64,
@@ -61,7 +61,7 @@ pub struct LateralModel {
 impl LateralModel {
     /// Discrete (Ad, Bd, M) at speed v, where the curvature disturbance of step k
     /// enters as M·[0, −v κ_k, 0]ᵀ·Δt.
-    pub fn discrete(&self, v: f64) -> (Matrix3<f64>, Vector3<f64>, Matrix3<f64>) {
+    pub(crate) fn discrete(&self, v: f64) -> (Matrix3<f64>, Vector3<f64>, Matrix3<f64>) {
         let h = self.step_s;
         let a = Matrix3::new(
             0.0,
@@ -148,7 +148,7 @@ impl LateralMpc {
         self.horizon
     }
 
-    pub fn step_s(&self) -> f64 {
+    pub(crate) fn step_s(&self) -> f64 {
         self.model.step_s
     }
 

@@ -18,7 +18,7 @@ pub struct PidSettings {
 }
 
 #[derive(Debug, Clone)]
-pub struct SpeedPid {
+pub(crate) struct SpeedPid {
     settings: PidSettings,
     integral: f64,
     last_error: Option<f64>,
@@ -37,12 +37,13 @@ impl SpeedPid {
         }
     }
 
+    #[cfg(test)]
     pub fn settings(&self) -> &PidSettings {
         &self.settings
     }
 
     /// Starts from rest, or after a takeover, with the actuator at `accel`.
-    pub fn reset(&mut self, accel: f64) {
+    pub(crate) fn reset(&mut self, accel: f64) {
         self.integral = 0.0;
         self.last_error = None;
         self.derivative = 0.0;

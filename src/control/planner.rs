@@ -32,7 +32,7 @@ pub struct PlannerSettings {
 impl PlannerSettings {
     /// A lead we close in on fast enough that it counts whatever the plan
     /// (the same rule in simulation and on the car).
-    pub fn lead_is_close(&self, gap_m: f64, closing_mps: f64) -> bool {
+    pub(crate) fn lead_is_close(&self, gap_m: f64, closing_mps: f64) -> bool {
         closing_mps > 0.1 && gap_m / closing_mps < self.lead_close_ttc_s
     }
 }
@@ -48,7 +48,7 @@ pub struct LeadObservation {
 }
 
 #[derive(Debug, Clone)]
-pub struct SpeedPlanner {
+pub(crate) struct SpeedPlanner {
     settings: PlannerSettings,
 }
 
@@ -58,7 +58,7 @@ impl SpeedPlanner {
     }
 
     /// Gap the planner wants behind a lead at ego speed `v`.
-    pub fn desired_gap(&self, v: f64) -> f64 {
+    pub(crate) fn desired_gap(&self, v: f64) -> f64 {
         self.settings.standstill_gap_m + self.settings.time_headway_s * v.max(0.0)
     }
 
@@ -69,7 +69,7 @@ impl SpeedPlanner {
     /// at `ego_mps` while the speed loop catches up. Autoware's velocity
     /// smoother caps lateral acceleration too; ours scales the cap with the
     /// friction, so a curve that is easy on a dry road is taken slower on snow.
-    pub fn curve_speed_limit(
+    pub(crate) fn curve_speed_limit(
         &self,
         preview: impl Iterator<Item = (f64, f64)>,
         ego_mps: f64,
@@ -91,7 +91,11 @@ impl SpeedPlanner {
     /// moved by its tracked acceleration, so the gap rule answers a lead that
     /// speeds up or brakes before the gap has changed (openpilot's planner
     /// also predicts the lead with its acceleration).
-    pub fn anticipate(&self, lead: LeadObservation, lead_accel_mps2: f64) -> LeadObservation {
+    pub(crate) fn anticipate(
+        &self,
+        lead: LeadObservation,
+        lead_accel_mps2: f64,
+    ) -> LeadObservation {
         let ahead = lead.speed_mps + self.settings.lead_accel_lookahead_s * lead_accel_mps2;
         LeadObservation {
             speed_mps: if ahead.is_finite() {

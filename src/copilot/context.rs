@@ -44,7 +44,7 @@ impl AppContext {
     /// The live loop for one trip of `scenario` over `link`, wired with this
     /// context's controller, envelope and vehicle. `TripRunner` adds the
     /// pacing, the road reading, telemetry and commands.
-    pub fn live_loop(
+    pub(crate) fn live_loop(
         &self,
         link: Box<dyn CanTransport>,
         dbc: Dbc,
@@ -67,7 +67,7 @@ impl AppContext {
 
     /// Control ticks after which a live trip of `scenario` is given up: the
     /// scenario's time limit plus 10 s (500 ticks) for engaging and stopping.
-    pub fn max_ticks(&self, scenario: &Scenario) -> u64 {
+    pub(crate) fn max_ticks(&self, scenario: &Scenario) -> u64 {
         (scenario.max_time_s / self.controller.control_period_s) as u64 + 500
     }
 }

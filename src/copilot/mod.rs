@@ -8,7 +8,11 @@ mod context;
 mod session;
 mod trip;
 
-pub use camera::{Camera, FrameSet, Situation};
+pub use camera::{Camera, Situation};
+
+pub use camera::FrameSet;
 pub use context::AppContext;
-pub use session::{Decision, Passenger, Session, SessionError};
-pub use trip::{SimulatedCar, TripError, TripResult, TripRunner, Vehicle};
+pub use session::SessionError;
+pub use session::{Decision, Passenger, Session};
+pub use trip::TripError;
+pub use trip::{SimulatedCar, TripResult, TripRunner, Vehicle};

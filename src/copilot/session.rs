@@ -104,7 +104,7 @@ impl Session {
     }
 
     /// Swaps the backend (a language model that finished loading).
-    pub fn set_model(&mut self, model: Arc<dyn PolicyModel>) {
+    pub(crate) fn set_model(&mut self, model: Arc<dyn PolicyModel>) {
         self.model = model;
     }
 
@@ -130,13 +130,17 @@ impl Session {
 
     /// The scene as the car understands it at `at`: the camera frame read by
     /// the analyser when there is one, else what the weather implies.
-    pub fn look(&self, at: &Situation) -> (SceneDescription, bool) {
+    pub(crate) fn look(&self, at: &Situation) -> (SceneDescription, bool) {
         self.camera.read(at)
     }
 
     /// H: this passenger's most similar past trips. A failing memory gives
     /// none and says why; it never stops a decision.
-    pub async fn recall(&self, text: &str, at: &Situation) -> (Vec<Retrieved>, Option<String>) {
+    pub(crate) async fn recall(
+        &self,
+        text: &str,
+        at: &Situation,
+    ) -> (Vec<Retrieved>, Option<String>) {
         let Some(store) = &self.memory else {
             return (vec![], None);
         };

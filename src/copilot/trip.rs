@@ -134,12 +134,12 @@ impl TripRunner {
         self
     }
 
-    pub fn with_telemetry(mut self, tx: watch::Sender<Telemetry>) -> TripRunner {
+    pub(crate) fn with_telemetry(mut self, tx: watch::Sender<Telemetry>) -> TripRunner {
         self.live = self.live.with_telemetry(tx);
         self
     }
 
-    pub fn with_commands(mut self, rx: std_mpsc::Receiver<LoopCommand>) -> TripRunner {
+    pub(crate) fn with_commands(mut self, rx: std_mpsc::Receiver<LoopCommand>) -> TripRunner {
         self.live = self.live.with_commands(rx);
         self
     }

@@ -50,7 +50,7 @@ impl Param {
         }
     }
 
-    pub fn from_name(name: &str) -> Option<Param> {
+    pub(crate) fn from_name(name: &str) -> Option<Param> {
         Param::ALL.into_iter().find(|p| p.name() == name)
     }
 }

@@ -34,7 +34,7 @@ impl Weather {
         }
     }
 
-    pub fn is_adverse(self) -> bool {
+    pub(crate) fn is_adverse(self) -> bool {
         self != Weather::Sunny
     }
 }

@@ -10,7 +10,7 @@ use super::ScoreWeights;
 /// The paper's piecewise-linear score of one parameter value: 100 inside the
 /// expected interval, falling linearly to 0 at the envelope's min (below the
 /// interval) or max (above it).
-pub fn param_alignment(range: &ParamRange, expected: Interval, x: f64) -> f64 {
+pub(crate) fn param_alignment(range: &ParamRange, expected: Interval, x: f64) -> f64 {
     if !x.is_finite() {
         return 0.0;
     }

@@ -16,7 +16,7 @@ pub fn variance(xs: &[f64]) -> f64 {
     xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n
 }
 
-pub fn mean_abs(xs: &[f64]) -> f64 {
+pub(crate) fn mean_abs(xs: &[f64]) -> f64 {
     if xs.is_empty() {
         return 0.0;
     }
@@ -24,7 +24,7 @@ pub fn mean_abs(xs: &[f64]) -> f64 {
 }
 
 /// Backward differences divided by the sample period.
-pub fn jerk(accel: &[f64], dt: f64) -> Vec<f64> {
+pub(crate) fn jerk(accel: &[f64], dt: f64) -> Vec<f64> {
     accel.windows(2).map(|w| (w[1] - w[0]) / dt).collect()
 }
 

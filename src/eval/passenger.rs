@@ -19,7 +19,7 @@ use crate::sim::Sample;
 /// `assets/eval/study.toml`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct StudyConfig {
+pub(crate) struct StudyConfig {
     pub feel_time_constant_s: f64,
     pub impatience_time_constant_s: f64,
     pub takeover_margin: f64,
@@ -31,7 +31,7 @@ pub struct StudyConfig {
 
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct PerStyle {
+pub(crate) struct PerStyle {
     pub conservative: f64,
     pub moderate: f64,
     pub aggressive: f64,
@@ -48,7 +48,7 @@ impl PerStyle {
 }
 
 #[derive(Debug, Clone, Copy, Deserialize)]
-pub struct RatingBounds {
+pub(crate) struct RatingBounds {
     #[serde(rename = "5")]
     pub five: f64,
     #[serde(rename = "4")]
@@ -268,7 +268,7 @@ impl Discomfort {
 
 /// A passenger riding one trip: feels each sample, decides whether to take
 /// over, and keeps the peaks for the rating.
-pub struct Rider {
+pub(crate) struct Rider {
     tolerance: Tolerance,
     speed_lag_mps: f64,
     tau: f64,

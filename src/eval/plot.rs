@@ -4,14 +4,14 @@
 use std::fmt::Write as _;
 
 /// One group of bars (e.g. a directness level) with one value per series.
-pub struct BarGroup {
+pub(crate) struct BarGroup {
     pub label: String,
     pub values: Vec<f64>,
 }
 
 /// `series` names the bars within each group; values share one y axis from 0
 /// to `y_max` (or the largest value).
-pub fn bar_chart_svg(
+pub(crate) fn bar_chart_svg(
     title: &str,
     y_label: &str,
     series: &[&str],

@@ -53,7 +53,7 @@ impl ScoreWeights {
         Ok(w)
     }
 
-    pub fn alignment_weight(&self, p: Param) -> f64 {
+    pub(crate) fn alignment_weight(&self, p: Param) -> f64 {
         self.alignment_weights.get(p.name()).copied().unwrap_or(0.0)
     }
 
@@ -71,7 +71,12 @@ impl ScoreWeights {
     }
 
     /// Score of one metric against the baseline's value, 0..=200 (baseline = 100).
-    pub fn metric_score(&self, m: Metric, value: &TripMetrics, baseline: &TripMetrics) -> f64 {
+    pub(crate) fn metric_score(
+        &self,
+        m: Metric,
+        value: &TripMetrics,
+        baseline: &TripMetrics,
+    ) -> f64 {
         let relative = |x: f64, b: f64, higher_better: bool| {
             let d = if higher_better { x - b } else { b - x };
             (100.0 + 100.0 * d / b.abs().max(self.scale(m))).clamp(0.0, 200.0)

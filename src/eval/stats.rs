@@ -16,7 +16,7 @@ pub struct Wilcoxon {
 /// Tests whether `after` tends to be larger than `before` (paired). Normal
 /// approximation with the tie correction and a continuity correction — what
 /// statistics packages use when ranks are tied, as integer ratings always are.
-pub fn wilcoxon_greater(before: &[f64], after: &[f64]) -> Wilcoxon {
+pub(crate) fn wilcoxon_greater(before: &[f64], after: &[f64]) -> Wilcoxon {
     let mut d: Vec<f64> = before
         .iter()
         .zip(after)
@@ -78,7 +78,7 @@ pub fn wilcoxon_greater(before: &[f64], after: &[f64]) -> Wilcoxon {
 
 /// Φ(x), via the complementary error function (Numerical Recipes' erfc,
 /// fractional error < 1.2e-7).
-pub fn normal_cdf(x: f64) -> f64 {
+pub(crate) fn normal_cdf(x: f64) -> f64 {
     0.5 * erfc(-x / std::f64::consts::SQRT_2)
 }
 

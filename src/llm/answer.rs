@@ -19,7 +19,7 @@ pub enum OutputMode {
 }
 
 #[derive(Debug, Error, PartialEq)]
-pub enum AnswerError {
+pub(crate) enum AnswerError {
     #[error("the model's answer is not the JSON asked for: {0}")]
     Json(String),
     #[error("the model's answer has a non-finite {0}")]
@@ -49,7 +49,7 @@ matrix ::= "{" ws "\"kp\":" ws num "," ws "\"ki\":" ws num "," ws "\"kd\":" ws n
 }
 
 /// How the answer should look, for the prompt (the grammar enforces it).
-pub fn answer_format(mode: OutputMode) -> &'static str {
+pub(crate) fn answer_format(mode: OutputMode) -> &'static str {
     match mode {
         OutputMode::Full => {
             r#"{"reasoning": "...", "scene_description": "...", "style": "conservative|moderate|aggressive", "matrix": {"kp": .., "ki": .., "kd": .., "w_lat": .., "w_heading": .., "w_steer": ..}}"#
@@ -79,7 +79,7 @@ struct RawAnswer {
 }
 
 #[derive(Debug, Clone, PartialEq)]
-pub struct Answer {
+pub(crate) struct Answer {
     pub reasoning: String,
     pub scene_description: Option<String>,
     pub style: Style,
@@ -89,7 +89,7 @@ pub struct Answer {
 /// Parses an answer. Extra keys are ignored; a missing or mistyped key, a
 /// truncated object, or a non-finite number is an error. In `Style` mode (or
 /// when the model wrote no matrix) the matrix is the style's placement.
-pub fn parse_answer(
+pub(crate) fn parse_answer(
     text: &str,
     mode: OutputMode,
     ranges: &Ranges,

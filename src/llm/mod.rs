@@ -6,8 +6,11 @@ mod policy;
 
 use std::sync::OnceLock;
 
-pub use answer::{Answer, AnswerError, OutputMode, answer_format, grammar, parse_answer};
-pub use policy::{LlmConfig, LlmError, LlmPolicy, StageTiming};
+pub use answer::{OutputMode, grammar};
+
+pub use policy::LlmError;
+pub use policy::StageTiming;
+pub use policy::{LlmConfig, LlmPolicy};
 
 use llama_cpp_2::llama_backend::LlamaBackend;
 

@@ -67,12 +67,12 @@ impl LlmConfig {
     }
 
     /// The adapter's path, resolved like the model's.
-    pub fn lora_path(&self) -> Option<PathBuf> {
+    pub(crate) fn lora_path(&self) -> Option<PathBuf> {
         self.lora.as_ref().map(|m| super::models_dir().join(m))
     }
 
     /// The projector's path, resolved like the model's.
-    pub fn mmproj_path(&self) -> Option<PathBuf> {
+    pub(crate) fn mmproj_path(&self) -> Option<PathBuf> {
         self.mmproj.as_ref().map(|m| super::models_dir().join(m))
     }
 }

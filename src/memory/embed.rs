@@ -121,7 +121,7 @@ impl Embedder for HashEmbedder {
 }
 
 /// L2-normalises in place; a zero vector (nothing to say) stays zero.
-pub fn normalise(v: &mut [f32]) {
+pub(crate) fn normalise(v: &mut [f32]) {
     let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
     if n > 0.0 {
         v.iter_mut().for_each(|x| *x /= n);

@@ -11,12 +11,13 @@ use std::path::PathBuf;
 
 use thiserror::Error;
 
-pub use embed::{EmbedError, Embedder, HashEmbedder, cosine, normalise, words};
+pub use embed::{EmbedError, Embedder, HashEmbedder, cosine, words};
+
 pub use minilm::MiniLmEmbedder;
-pub use profile::{MAX_NAME_LEN, Preset, Presets, Profile, validate_name};
-pub use store::{
-    MemoryEntry, MemoryStore, Outcome, Retrieved, SCHEMA_VERSION, StoreSettings, VECTOR_INDEX,
-};
+pub use profile::Preset;
+pub(crate) use profile::validate_name;
+pub use profile::{Presets, Profile};
+pub use store::{MemoryEntry, MemoryStore, Outcome, Retrieved, StoreSettings, VECTOR_INDEX};
 
 #[derive(Debug, Error)]
 pub enum MemoryError {

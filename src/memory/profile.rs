@@ -12,12 +12,12 @@ use crate::domain::ScenarioKind;
 use crate::policy::{ActionMatrix, Ranges, Style};
 
 /// The longest passenger name (it becomes a table name and a file name).
-pub const MAX_NAME_LEN: usize = 64;
+pub(crate) const MAX_NAME_LEN: usize = 64;
 
 /// Checks a passenger name before it reaches a path or a table: ASCII letters,
 /// digits, `-` and `_`, starting with a letter or digit, at most 64 long. So
 /// no separators, no `..`, nothing a filesystem or SQL filter would read twice.
-pub fn validate_name(name: &str) -> Result<&str, MemoryError> {
+pub(crate) fn validate_name(name: &str) -> Result<&str, MemoryError> {
     let bad = |why: &str| MemoryError::BadName {
         name: name.chars().take(80).collect(),
         why: why.to_string(),

@@ -23,7 +23,7 @@ use crate::assets::{self, AssetError};
 use crate::policy::{ActionMatrix, HistoryEntry};
 
 /// Bumped whenever the row layout changes; older tables are migrated or refused.
-pub const SCHEMA_VERSION: u32 = 1;
+pub(crate) const SCHEMA_VERSION: u32 = 1;
 const META_VERSION: &str = "drivetune.memory.schema_version";
 const META_EMBEDDER: &str = "drivetune.memory.embedder";
 const META_PASSENGER: &str = "drivetune.memory.passenger";

@@ -110,7 +110,7 @@ struct FeedbackWords {
 }
 
 #[derive(Debug, Clone, Deserialize)]
-pub struct WeatherShifts {
+pub(crate) struct WeatherShifts {
     pub sunny: f64,
     pub rain: f64,
     pub fog: f64,
@@ -132,7 +132,7 @@ impl WeatherShifts {
 }
 
 #[derive(Debug, Clone, Deserialize)]
-pub struct HistoryShift {
+pub(crate) struct HistoryShift {
     pub per_complaint: f64,
     pub complaint_rating: u8,
 }
@@ -174,7 +174,7 @@ impl Reading {
 
 /// Direction a post-trip comment asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Complaint {
+pub(crate) enum Complaint {
     TooAggressive,
     TooTimid,
 }
@@ -249,11 +249,11 @@ impl Lexicon {
         })
     }
 
-    pub fn weather_shifts(&self) -> &WeatherShifts {
+    pub(crate) fn weather_shifts(&self) -> &WeatherShifts {
         &self.file.weather
     }
 
-    pub fn history_shift(&self) -> &HistoryShift {
+    pub(crate) fn history_shift(&self) -> &HistoryShift {
         &self.file.history
     }
 
@@ -380,7 +380,7 @@ impl Lexicon {
     }
 
     /// What a post-trip comment complains about, if anything.
-    pub fn complaint(&self, text: &str) -> Option<Complaint> {
+    pub(crate) fn complaint(&self, text: &str) -> Option<Complaint> {
         let tokens = tokenize(text);
         let (mut aggressive, mut timid) = (0, 0);
         for i in 0..tokens.len() {

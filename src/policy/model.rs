@@ -22,7 +22,7 @@ pub struct HistoryEntry {
 }
 
 /// The longest instruction read; the rest is ignored and the decision says so.
-pub const MAX_INSTRUCTION_CHARS: usize = 2000;
+pub(crate) const MAX_INSTRUCTION_CHARS: usize = 2000;
 
 pub struct PolicyInput<'a> {
     /// I: what the passenger said or typed.

@@ -72,7 +72,7 @@ impl Placement {
     }
 
     /// Whether adverse weather leaves `p` where the words put it in `scenario`.
-    pub fn holds_against_weather(&self, scenario: Option<ScenarioKind>, p: Param) -> bool {
+    pub(crate) fn holds_against_weather(&self, scenario: Option<ScenarioKind>, p: Param) -> bool {
         scenario
             .and_then(|s| self.file.weather_holds.get(&s))
             .is_some_and(|names| names.iter().any(|n| n == p.name()))
@@ -80,7 +80,12 @@ impl Placement {
 
     /// Where `p` starts inside `style`'s interval in `scenario`; None where
     /// the file says nothing (the parameter stays where the words put it).
-    pub fn anchor(&self, style: Style, scenario: Option<ScenarioKind>, p: Param) -> Option<f64> {
+    pub(crate) fn anchor(
+        &self,
+        style: Style,
+        scenario: Option<ScenarioKind>,
+        p: Param,
+    ) -> Option<f64> {
         scenario
             .and_then(|s| self.file.scenario.get(&s))
             .and_then(|styles| styles.get(&style))

@@ -101,7 +101,7 @@ impl ParamRange {
 
     /// Position of `x` in the envelope oriented so that 0 is the most
     /// conservative end and 1 the most aggressive.
-    pub fn aggressiveness(&self, x: f64) -> f64 {
+    pub(crate) fn aggressiveness(&self, x: f64) -> f64 {
         let t = ((x - self.min) / (self.max - self.min)).clamp(0.0, 1.0);
         match self.aggressive_when {
             Direction::Higher => t,
@@ -230,7 +230,7 @@ impl Ranges {
     }
 
     /// As `style_matrix`, with each parameter at its own fraction `t(p)`.
-    pub fn style_matrix_with(
+    pub(crate) fn style_matrix_with(
         &self,
         style: Style,
         scenario: Option<ScenarioKind>,
@@ -247,7 +247,7 @@ impl Ranges {
     }
 
     /// Mean aggressiveness of a matrix over the six parameters, in [0, 1].
-    pub fn aggressiveness(&self, m: &ActionMatrix) -> f64 {
+    pub(crate) fn aggressiveness(&self, m: &ActionMatrix) -> f64 {
         Param::ALL
             .iter()
             .map(|&p| self.param(p).aggressiveness(m.get(p)))
@@ -256,7 +256,7 @@ impl Ranges {
     }
 
     /// How many of the six parameters lie inside the style's interval.
-    pub fn params_inside(
+    pub(crate) fn params_inside(
         &self,
         m: &ActionMatrix,
         style: Style,

@@ -132,7 +132,7 @@ fn softmax(z: [f64; 3]) -> [f64; 3] {
 
 /// Fits a softmax regression by full-batch Adam from zero weights: the same
 /// data in the same order gives the same weights.
-pub fn fit(xs: &[Vec<f64>], ys: &[usize], l2: f64, epochs: usize, lr: f64) -> Linear {
+pub(crate) fn fit(xs: &[Vec<f64>], ys: &[usize], l2: f64, epochs: usize, lr: f64) -> Linear {
     let inputs = xs.first().map_or(0, Vec::len);
     let mut model = Linear::zeros(inputs);
     if xs.is_empty() {
@@ -318,7 +318,7 @@ pub struct Example {
 
 /// What the stage made of one request.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Judgement {
+pub(crate) struct Judgement {
     /// The head alone, [conservative, moderate, aggressive].
     pub encoder: [f64; 3],
     /// Head and lexicon combined.
@@ -401,7 +401,7 @@ impl Understanding {
         &self.file
     }
 
-    pub fn judge(
+    pub(crate) fn judge(
         &self,
         text: &str,
         scenario: Option<ScenarioKind>,
@@ -517,7 +517,7 @@ pub fn train(
 }
 
 /// The training proper, from embeddings already computed.
-pub fn train_on_embeddings(
+pub(crate) fn train_on_embeddings(
     inputs: &TrainInputs<'_>,
     corpus: &[Example],
     embeddings: &[Vec<f32>],

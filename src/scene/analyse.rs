@@ -149,7 +149,7 @@ pub fn features(img: &RgbImage) -> Features {
 /// storm, fog, clear street) were read with these rules after the first
 /// version had read two of them wrong: they are a check the rules were
 /// revised against, not an independent test.
-pub fn classify(f: &Features) -> Weather {
+pub(crate) fn classify(f: &Features) -> Weather {
     if f.luma < 0.2 || f.dark > 0.5 {
         Weather::Night
     } else if f.contrast < super::reading::FOG_CONTRAST && f.saturation < 0.06 {

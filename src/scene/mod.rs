@@ -7,8 +7,11 @@ mod analyse;
 mod reading;
 pub mod synth;
 
-pub use analyse::{Features, SceneError, analyse, load_frame};
-pub use reading::SceneReading;
+pub use analyse::{analyse, load_frame};
+
+pub use analyse::SceneError;
+
+pub use analyse::Features;
 
 use serde::{Deserialize, Serialize};
 

@@ -34,7 +34,7 @@ struct Friction {
 
 /// The table of `assets/scene/reading.toml`.
 #[derive(Debug, Clone, Deserialize)]
-pub struct SceneReading {
+pub(crate) struct SceneReading {
     visibility_m: Visibility,
     fog: Fog,
     friction: Friction,

@@ -60,7 +60,7 @@ impl std::str::FromStr for NodeCommand {
 
 /// Someone in the car watching each step (a simulated passenger): sees the
 /// ground truth of the step and may take a control, as a driver would.
-pub type Observer = Box<dyn FnMut(&Sample) -> Option<NodeCommand> + Send>;
+pub(crate) type Observer = Box<dyn FnMut(&Sample) -> Option<NodeCommand> + Send>;
 
 /// How `run_lockstep` runs the node.
 #[derive(Default)]

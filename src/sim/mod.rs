@@ -12,16 +12,24 @@ mod weather;
 mod world;
 
 pub use crate::domain::Weather;
-pub use dbw_node::{
-    NodeCommand, NodeRunOptions, Observer, OverrideKind, SimVehicleNode, run_lockstep,
-};
-pub use path::{Path, PathPoint, Projection, wrap_angle as wrap};
+pub(crate) use dbw_node::Observer;
+pub use dbw_node::OverrideKind;
+pub use dbw_node::{NodeCommand, NodeRunOptions, SimVehicleNode, run_lockstep};
+pub use path::Path;
+pub use path::PathPoint;
+pub use path::Projection;
 pub use rng::Rng;
-pub use scenario::{LaneChange, LeadSpec, LeadVehicle, Scenario, ScenarioError, Segment};
+pub use scenario::LeadSpec;
+pub(crate) use scenario::LeadVehicle;
+pub use scenario::ScenarioError;
+pub use scenario::{LaneChange, Scenario, Segment};
 pub use trip::{TripLog, TripSetup, run_trip};
-pub use vehicle::{Actuators, VehicleParams, VehicleSim, VehicleState};
-pub use weather::{WeatherEffects, WeatherTable};
-pub use world::{
-    Perceived, Perception, ROUTE_END_MARGIN_M, Readings, Sample, TripEnd, Truth,
-    VISIBILITY_UNREAD_M, World,
-};
+pub use vehicle::VehicleParams;
+pub use vehicle::VehicleState;
+pub(crate) use vehicle::{Actuators, VehicleSim};
+pub use weather::WeatherEffects;
+pub use weather::WeatherTable;
+pub use world::Readings;
+pub use world::Sample;
+pub use world::TripEnd;
+pub(crate) use world::{Perceived, Perception, ROUTE_END_MARGIN_M};

@@ -28,7 +28,7 @@ pub struct Path {
     points: Vec<PathPoint>,
 }
 
-pub fn wrap_angle(a: f64) -> f64 {
+pub(crate) fn wrap_angle(a: f64) -> f64 {
     let mut a = (a + PI) % (2.0 * PI);
     if a < 0.0 {
         a += 2.0 * PI;
@@ -39,7 +39,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 impl Path {
     /// Builds a path through the given points (at least two, distinct),
     /// deriving arc length, heading and curvature numerically.
-    pub fn from_points(xy: &[(f64, f64)]) -> Path {
+    pub(crate) fn from_points(xy: &[(f64, f64)]) -> Path {
         let n = xy.len();
         let mut points: Vec<PathPoint> = Vec::with_capacity(n);
         let mut s = 0.0;

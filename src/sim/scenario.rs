@@ -168,13 +168,13 @@ impl Scenario {
     }
 
     /// Lateral offset of the ego's reference from lane 0 at road arc length s.
-    pub fn reference_offset(&self, s: f64) -> f64 {
+    pub(crate) fn reference_offset(&self, s: f64) -> f64 {
         lane_offset(s, &self.lane_changes, self.lane_width_m)
     }
 
     /// Where the car starts: rear axle at the beginning of the route, on the
     /// reference path, at the scenario's initial speed.
-    pub fn initial_state(&self, vehicle: &super::VehicleParams) -> super::VehicleState {
+    pub(crate) fn initial_state(&self, vehicle: &super::VehicleParams) -> super::VehicleState {
         let start = self.reference.at(vehicle.cg_to_rear_m());
         super::VehicleState {
             x: start.x,
@@ -254,7 +254,7 @@ fn lane_offset(s: f64, changes: &[LaneChange], width: f64) -> f64 {
 /// The lead vehicle: drives along lane `lane` of the road, accelerating at a
 /// constant rate to its target speed.
 #[derive(Debug, Clone)]
-pub struct LeadVehicle {
+pub(crate) struct LeadVehicle {
     pub spec: LeadSpec,
     /// Arc length of its centre along the road.
     pub s: f64,

@@ -62,12 +62,12 @@ impl VehicleParams {
         Ok(p)
     }
 
-    pub fn cg_to_rear_m(&self) -> f64 {
+    pub(crate) fn cg_to_rear_m(&self) -> f64 {
         self.wheelbase_m - self.cg_to_front_m
     }
 
     /// Two cars whose centres are closer than this across the road overlap.
-    pub fn overlap_width_m(&self) -> f64 {
+    pub(crate) fn overlap_width_m(&self) -> f64 {
         self.width_m + self.overlap_clearance_m
     }
 
@@ -109,13 +109,13 @@ pub struct VehicleState {
 
 /// Commands as the drive-by-wire system receives them.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Actuators {
+pub(crate) struct Actuators {
     pub accel: f64,
     pub steer: f64,
 }
 
 #[derive(Debug, Clone)]
-pub struct VehicleSim {
+pub(crate) struct VehicleSim {
     pub params: VehicleParams,
     pub state: VehicleState,
     friction: f64,
@@ -139,10 +139,6 @@ impl VehicleSim {
         }
     }
 
-    pub fn set_friction(&mut self, mu: f64) {
-        self.friction = mu;
-    }
-
     /// Hands a command to the drive-by-wire system; it takes effect after the
     /// actuator delays.
     pub fn command(&mut self, cmd: Actuators) {
@@ -150,7 +146,7 @@ impl VehicleSim {
     }
 
     /// Advances the simulation by `dt` in sub-steps of at most 2 ms.
-    pub fn advance(&mut self, dt: f64) {
+    pub(crate) fn advance(&mut self, dt: f64) {
         let n = (dt / 0.002).ceil().max(1.0) as usize;
         let h = dt / n as f64;
         for _ in 0..n {

@@ -51,7 +51,7 @@ pub enum TripEnd {
 
 /// Where the car truly is now, relative to the road and the lead.
 #[derive(Debug, Clone, Copy)]
-pub struct Truth {
+pub(crate) struct Truth {
     pub state: VehicleState,
     /// Rear-axle centre, the reference point of controllers and metrics.
     pub rear_axle: (f64, f64),
@@ -79,7 +79,7 @@ pub struct Readings {
 }
 
 /// The car, the lead and the weather's sensor noise, stepped together.
-pub struct World {
+pub(crate) struct World {
     scenario: Scenario,
     params: VehicleParams,
     effects: WeatherEffects,
@@ -133,7 +133,7 @@ impl World {
     }
 
     /// The car takes `cmd` and the world moves on by `dt`.
-    pub fn advance(&mut self, cmd: Actuators, dt: f64) {
+    pub(crate) fn advance(&mut self, cmd: Actuators, dt: f64) {
         self.car.command(cmd);
         self.car.advance(dt);
         if let Some(l) = self.lead.as_mut() {
@@ -145,7 +145,7 @@ impl World {
     /// Where the car is now. Controllers and metrics use the rear-axle centre
     /// as the vehicle's reference point, as Autoware does (base_link): the
     /// kinematic error model the MPC predicts with has no side slip there.
-    pub fn truth(&mut self) -> Truth {
+    pub(crate) fn truth(&mut self) -> Truth {
         let st = self.car.state;
         let lr = self.params.cg_to_rear_m();
         let (rx, ry) = (st.x - lr * st.psi.cos(), st.y - lr * st.psi.sin());
@@ -182,7 +182,7 @@ impl World {
     /// The sensors' view of `truth`, with the weather's noise; a lead beyond
     /// the visible range is not seen. (The draws come in a fixed order:
     /// speed, position x and y, heading, gap.)
-    pub fn sense(&mut self, truth: &Truth) -> Readings {
+    pub(crate) fn sense(&mut self, truth: &Truth) -> Readings {
         let fx = self.effects;
         let st = truth.state;
         let lr = self.params.cg_to_rear_m();
@@ -263,12 +263,12 @@ impl World {
 
 /// The route counts as done this far before its end, m (the controller
 /// stops commanding there; our choice, a fraction of a car's length).
-pub const ROUTE_END_MARGIN_M: f64 = 0.5;
+pub(crate) const ROUTE_END_MARGIN_M: f64 = 0.5;
 
 /// The car side's view of the world: sensor readings → the controller's
 /// observation. The in-process trip and the live loop on CAN both run this,
 /// so the lead rule and the road inputs are one piece of code.
-pub struct Perception<'a> {
+pub(crate) struct Perception<'a> {
     pub scenario: &'a Scenario,
     pub vehicle: &'a VehicleParams,
     pub planner: &'a PlannerSettings,
@@ -277,7 +277,7 @@ pub struct Perception<'a> {
 }
 
 /// What perception made of one period's readings.
-pub struct Perceived {
+pub(crate) struct Perceived {
     pub observation: Observation,
     pub on_reference: Projection,
     pub on_road: Projection,
@@ -285,12 +285,12 @@ pub struct Perceived {
 
 /// Visibility assumed before any scene is read: the clear-day perception
 /// range of assets/scene/reading.toml.
-pub const VISIBILITY_UNREAD_M: f64 = 200.0;
+pub(crate) const VISIBILITY_UNREAD_M: f64 = 200.0;
 
 impl Perception<'_> {
     /// Projects the INS position onto the map and builds the observation;
     /// `hint` is where the last projection landed (the next starts there).
-    pub fn observe(
+    pub(crate) fn observe(
         &self,
         readings: &Readings,
         ctrl: &MotionController,

@@ -6,7 +6,7 @@ use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use super::state::{AppState, RatingDialog, TripPhase, View};
 
 #[derive(Debug, Clone, PartialEq)]
-pub enum Action {
+pub(crate) enum Action {
     Submit(String),
     ToggleEngage,
     EmergencyStop,
@@ -22,7 +22,7 @@ pub enum Action {
 /// Longest typed instruction kept (the policy reads at most 2 000 characters).
 const MAX_INPUT: usize = 500;
 
-pub fn handle_key(s: &mut AppState, k: KeyEvent) -> Option<Action> {
+pub(crate) fn handle_key(s: &mut AppState, k: KeyEvent) -> Option<Action> {
     if k.kind == KeyEventKind::Release {
         return None;
     }

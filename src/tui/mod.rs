@@ -6,10 +6,12 @@ mod keys;
 mod state;
 mod view;
 
-pub use app::{AppConfig, TuiError, matrix_shown, run};
-pub use keys::{Action, handle_key};
-pub use state::{
-    AppState, CHART_WINDOW_S, Charts, MatrixShown, ParamShown, RatingDialog, Series, TripPhase,
-    View,
-};
-pub use view::{KEYS, MIN_HEIGHT, MIN_WIDTH, draw};
+pub use app::{AppConfig, matrix_shown, run};
+
+pub use app::TuiError;
+pub use state::Charts;
+pub use state::MatrixShown;
+pub use state::ParamShown;
+pub use state::Series;
+pub use state::{AppState, RatingDialog, TripPhase, View};
+pub use view::draw;

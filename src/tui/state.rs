@@ -69,7 +69,7 @@ pub struct Series {
 
 /// How much history the live charts keep, s (our choice: one scenario's
 /// worth of a turn, enough to see a manoeuvre whole).
-pub const CHART_WINDOW_S: f64 = 20.0;
+pub(crate) const CHART_WINDOW_S: f64 = 20.0;
 
 impl Series {
     pub fn push(&mut self, t: f64, v: f64) {

@@ -14,11 +14,11 @@ use super::state::{AppState, RatingDialog, Series, TripPhase, View};
 use crate::policy::Style;
 
 /// The smallest screen the full layout needs; below it a one-line notice.
-pub const MIN_WIDTH: u16 = 60;
-pub const MIN_HEIGHT: u16 = 16;
+pub(crate) const MIN_WIDTH: u16 = 60;
+pub(crate) const MIN_HEIGHT: u16 = 16;
 
 /// Every key, for the `?` screen and the README.
-pub const KEYS: [(&str, &str); 12] = [
+pub(crate) const KEYS: [(&str, &str); 12] = [
     ("type + Enter", "say what you want (typed instruction)"),
     ("Ctrl-T", "push-to-talk: start / stop recording"),
     ("Tab", "next view: passenger, safety monitor, memory"),

@@ -19,9 +19,9 @@ use crate::policy::Envelope;
 use crate::sim::{Perceived, Perception, ROUTE_END_MARGIN_M, Readings, Scenario, VehicleParams};
 
 /// Feedback periods without a valid frame before the controlled stop.
-pub const WATCHDOG_PERIODS: u64 = 3;
+pub(crate) const WATCHDOG_PERIODS: u64 = 3;
 /// Deceleration of the controlled stop, m/s^2 (our choice: firm, well inside the -5 limit).
-pub const STOP_DECEL: f64 = -2.5;
+pub(crate) const STOP_DECEL: f64 = -2.5;
 /// The longest the loop keeps commanding a stop without feedback, s (our
 /// choice: a stop from 130 km/h at 2.5 m/s^2 takes 14.4 s; past that the DBW
 /// node's own command timeout has long taken over).
@@ -102,7 +102,7 @@ pub struct Telemetry {
 
 /// What the safety driver can ask of a running loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LoopCommand {
+pub(crate) enum LoopCommand {
     /// Hand the car back to the driver now (recorded as a takeover).
     Disengage,
     /// Brake as hard as the safety limits allow, steering held.
@@ -197,13 +197,13 @@ impl LiveLoop {
     }
 
     /// Publish a `Telemetry` snapshot every tick.
-    pub fn with_telemetry(mut self, tx: watch::Sender<Telemetry>) -> LiveLoop {
+    pub(crate) fn with_telemetry(mut self, tx: watch::Sender<Telemetry>) -> LiveLoop {
         self.telemetry = Some(tx);
         self
     }
 
     /// Take safety-driver commands between ticks.
-    pub fn with_commands(mut self, rx: std::sync::mpsc::Receiver<LoopCommand>) -> LiveLoop {
+    pub(crate) fn with_commands(mut self, rx: std::sync::mpsc::Receiver<LoopCommand>) -> LiveLoop {
         self.commands = Some(rx);
         self
     }

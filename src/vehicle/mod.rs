@@ -4,8 +4,8 @@
 mod live;
 mod safety;
 
-pub use live::{
-    LiveLoop, LiveReport, LoopCommand, LoopEnd, Pacing, STOP_DECEL, Takeover, Telemetry,
-    WATCHDOG_PERIODS,
-};
-pub use safety::{SafetyError, SafetyLayer, SafetyLimits};
+pub use live::{LiveLoop, LiveReport, LoopEnd, Pacing, Takeover, Telemetry};
+
+pub(crate) use live::{LoopCommand, WATCHDOG_PERIODS};
+pub use safety::SafetyError;
+pub use safety::{SafetyLayer, SafetyLimits};

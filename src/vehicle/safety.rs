@@ -90,7 +90,7 @@ impl SafetyLayer {
     }
 
     /// The acceleration last commanded (after the limits), m/s^2.
-    pub fn last_accel(&self) -> f64 {
+    pub(crate) fn last_accel(&self) -> f64 {
         self.last_accel
     }
 
@@ -128,7 +128,7 @@ impl SafetyLayer {
 
     /// While not engaged the controller still says it is alive (ENABLE_REQ and
     /// DISABLE_REQ both 0), so the DBW node and a UDP peer learn of it.
-    pub fn heartbeat(&mut self) -> Result<CanFrame, SafetyError> {
+    pub(crate) fn heartbeat(&mut self) -> Result<CanFrame, SafetyError> {
         let f = self.frame("DBW_ENABLE", &[])?;
         self.counter = (self.counter + 1) % 16;
         Ok(f)
