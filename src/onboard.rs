@@ -1,15 +1,19 @@
 //! What runs on board: the built-in model with its learned reader when the
 //! sentence encoder's file is there, the lexicon alone (and why) when not.
 //! Every entry point that decides for a passenger builds its model here, so
-//! the screen, `ask` and the evaluations read requests the same way.
+//! the screen, `ask` and the evaluations read requests the same way; the
+//! language model, when asked for, opens here too.
 
+use std::fmt;
 use std::path::Path;
+use std::str::FromStr;
 use std::sync::Arc;
 
 use crate::assets::AssetError;
+use crate::llm::{LlmConfig, LlmError, LlmPolicy, OutputMode};
 use crate::memory::MiniLmEmbedder;
 use crate::policy::understanding::HeadFile;
-use crate::policy::{BuiltinModel, Understanding, UnderstandingError};
+use crate::policy::{BuiltinModel, Ranges, Understanding, UnderstandingError};
 
 /// The learned understanding stage: the shipped head on the encoder at `path`.
 pub fn open_understanding(path: &Path) -> Result<Understanding, UnderstandingError> {
@@ -53,4 +57,70 @@ pub fn builtin_model_with(choice: ReaderChoice) -> Result<BuiltinModel, AssetErr
         ReaderChoice::Auto => builtin_model(),
         ReaderChoice::Lexicon => BuiltinModel::shipped(),
     }
+}
+
+/// Which model decides for the passenger: the built-in one, or the language
+/// model of assets/llm/model.toml in one of its two answer modes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    Builtin,
+    /// `llm` writes a style (the matrix placed from its ranges), `llm-full`
+    /// writes the six numbers too.
+    Llm(OutputMode),
+}
+
+impl Backend {
+    pub const ALL: [Backend; 3] = [
+        Backend::Builtin,
+        Backend::Llm(OutputMode::Style),
+        Backend::Llm(OutputMode::Full),
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Builtin => "builtin",
+            Backend::Llm(OutputMode::Style) => "llm",
+            Backend::Llm(OutputMode::Full) => "llm-full",
+        }
+    }
+}
+
+impl fmt::Display for Backend {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A name that is no backend.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown model '{0}' (expected builtin, llm or llm-full)")]
+pub struct UnknownBackend(pub String);
+
+impl FromStr for Backend {
+    type Err = UnknownBackend;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Backend::ALL
+            .into_iter()
+            .find(|b| b.name() == s.trim())
+            .ok_or_else(|| UnknownBackend(s.trim().to_string()))
+    }
+}
+
+/// The language model of assets/llm/model.toml in `mode`, with its decision
+/// budget replaced when one is given.
+pub fn open_language_model(
+    mode: OutputMode,
+    ranges: Ranges,
+    budget_ms: Option<u64>,
+) -> Result<LlmPolicy, LlmError> {
+    let mut cfg = LlmConfig::shipped().map_err(|e| LlmError::Load {
+        path: crate::assets::LLM.0.to_string(),
+        why: e.to_string(),
+    })?;
+    cfg.mode = mode;
+    if let Some(b) = budget_ms {
+        cfg.budget_ms = b;
+    }
+    let path = cfg.model_path();
+    LlmPolicy::open(&path, cfg, ranges)
 }

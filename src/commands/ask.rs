@@ -11,6 +11,7 @@ use clap::Args;
 use drivetune::copilot::{Camera, Decision, Passenger, Session, Situation};
 use drivetune::eval::DriveContext;
 use drivetune::memory::{Presets, Profile};
+use drivetune::onboard::{Backend, open_language_model};
 use drivetune::policy::PolicyModel;
 use drivetune::scene::load_frame;
 
@@ -44,8 +45,8 @@ pub(crate) struct AskArgs {
     remember: bool,
     /// The policy backend: the built-in model, or the language model of assets/llm/model.toml
     /// choosing the style (`llm`) or writing the six numbers (`llm-full`).
-    #[arg(long, default_value = "builtin", value_parser = ["builtin", "llm", "llm-full"])]
-    model: String,
+    #[arg(long, default_value = "builtin")]
+    model: Backend,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -70,11 +71,14 @@ pub(crate) fn run(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result
         args.scenario,
         args.weather.as_deref().map(parse_weather).transpose()?,
     );
-    let llm = super::eval::load_llm(&args.model, &ctx, None)?;
-    let is_llm = llm.is_some();
-    let model: Arc<dyn PolicyModel> = match llm {
-        Some(l) => Arc::new(l),
-        None => Arc::new(builtin),
+    let is_llm = args.model != Backend::Builtin;
+    let model: Arc<dyn PolicyModel> = match args.model {
+        Backend::Builtin => Arc::new(builtin),
+        Backend::Llm(mode) => Arc::new(open_language_model(
+            mode,
+            ctx.envelope.ranges().clone(),
+            None,
+        )?),
     };
     let rt = tokio::runtime::Runtime::new()?;
     let store = rt.block_on(memory.open(data_dir))?;

@@ -10,6 +10,7 @@ use clap::Args;
 
 use drivetune::copilot::{Camera, Passenger, Session, Situation};
 use drivetune::eval::{DriveContext, DriveOptions, Instruction, ModelPolicy, run_drive};
+use drivetune::onboard::Backend;
 use drivetune::policy::Style;
 use drivetune::sim::Weather;
 
@@ -40,8 +41,8 @@ pub(crate) struct CopilotArgs {
     sim: bool,
     /// The policy backend: the built-in model, or the language model of assets/llm/model.toml
     /// (loaded in the background) choosing the style (`llm`) or writing the numbers (`llm-full`).
-    #[arg(long, default_value = "builtin", value_parser = ["builtin", "llm", "llm-full"])]
-    model: String,
+    #[arg(long, default_value = "builtin")]
+    model: Backend,
     /// No colours (also when NO_COLOR is set).
     #[arg(long)]
     no_color: bool,
@@ -74,7 +75,7 @@ pub(crate) fn run(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> R
         color: !args.no_color && std::env::var_os("NO_COLOR").is_none(),
         frame_rate_hz: 30.0,
         k: 3,
-        model: args.model.clone(),
+        model: args.model,
         speech: !args.no_speech,
     };
     let rt = tokio::runtime::Runtime::new()?;

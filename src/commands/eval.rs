@@ -13,6 +13,7 @@ use drivetune::eval::{
     DriveContext, DriveOptions, DrivePolicy, FixedPolicy, ModelPolicy, nearest_style,
     read_instructions, run_alignment, run_drive,
 };
+use drivetune::onboard::{Backend, open_language_model};
 use drivetune::policy::{ActionMatrix, PolicyModel};
 use drivetune::sim::Weather;
 
@@ -37,7 +38,7 @@ pub(crate) struct AlignmentArgs {
     instructions: PathBuf,
     /// `builtin`, `baseline`, `llm`, `llm-full` or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
     #[arg(long, default_value = "builtin")]
-    policy: String,
+    policy: PolicyArg,
     /// For `llm`/`llm-full`: the decision budget in ms instead of the model config's (to measure
     /// what the model decides, not how often it is late).
     #[arg(long)]
@@ -54,7 +55,7 @@ pub(crate) struct AlignmentArgs {
 pub(crate) struct DriveArgs {
     /// `baseline` (the default matrix), `builtin` (the built-in model), `llm` / `llm-full` (the language model of assets/llm/model.toml) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
     #[arg(long, default_value = "baseline")]
-    policy: String,
+    policy: PolicyArg,
     /// Scenarios to drive (acceleration, lane_change, left_turn); repeat or comma-separate. Default: all.
     #[arg(long, value_delimiter = ',')]
     scenario: Vec<ScenarioKind>,
@@ -93,70 +94,82 @@ pub(crate) fn threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// `baseline`, `builtin` or a literal matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
-/// `llm` (style mode) or `llm-full` (the model writes the numbers): the
-/// language-model backend with the model named in assets/llm/model.toml.
-pub(crate) fn load_llm(
-    name: &str,
-    ctx: &DriveContext,
-    budget_ms: Option<u64>,
-) -> Result<Option<drivetune::llm::LlmPolicy>> {
-    use drivetune::llm::{LlmConfig, LlmPolicy, OutputMode};
-    let mode = match name {
-        "llm" => OutputMode::Style,
-        "llm-full" => OutputMode::Full,
-        _ => return Ok(None),
-    };
-    let mut cfg = LlmConfig::shipped()?;
-    cfg.mode = mode;
-    if let Some(b) = budget_ms {
-        cfg.budget_ms = b;
+/// What `--policy` names: the default matrix, a model deciding for the
+/// passenger, or a literal matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+#[derive(Debug, Clone)]
+pub(crate) enum PolicyArg {
+    Baseline,
+    Model(Backend),
+    Matrix(String, ActionMatrix),
+}
+
+impl std::str::FromStr for PolicyArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let s = s.trim();
+        if s == "baseline" {
+            return Ok(PolicyArg::Baseline);
+        }
+        if let Ok(b) = s.parse::<Backend>() {
+            return Ok(PolicyArg::Model(b));
+        }
+        s.parse::<ActionMatrix>()
+            .map(|m| PolicyArg::Matrix(s.to_string(), m))
+            .map_err(|e| {
+                format!(
+                    "'{s}' is neither baseline, builtin, llm, llm-full nor a matrix kp,ki,kd,w_lat,w_heading,w_steer ({e})"
+                )
+            })
     }
-    let path = cfg.model_path();
-    Ok(Some(LlmPolicy::open(
-        &path,
-        cfg,
-        ctx.envelope.ranges().clone(),
-    )?))
+}
+
+/// The model `backend` names: the built-in one with the reader asked for,
+/// or the language model (its decision budget replaced when one is given).
+pub(crate) fn open_model(
+    backend: Backend,
+    ctx: &DriveContext,
+    reader: &str,
+    llm_budget_ms: Option<u64>,
+) -> Result<Arc<dyn PolicyModel>> {
+    Ok(match backend {
+        Backend::Builtin => Arc::new(drivetune::onboard::builtin_model_with(reader_choice(
+            reader,
+        ))?),
+        Backend::Llm(mode) => Arc::new(open_language_model(
+            mode,
+            ctx.envelope.ranges().clone(),
+            llm_budget_ms,
+        )?),
+    })
 }
 
 /// The policy under evaluation: a fixed matrix (checked by the envelope), or
 /// a backend deciding through a co-pilot session.
 pub(crate) fn policy_by_name(
-    name: &str,
+    policy: &PolicyArg,
     ctx: &DriveContext,
     reader: &str,
     llm_budget_ms: Option<u64>,
 ) -> Result<Box<dyn DrivePolicy>> {
-    if let Some(model) = load_llm(name, ctx, llm_budget_ms)? {
-        return Ok(Box::new(ModelPolicy::new(Arc::new(model), &ctx.envelope)));
-    }
-    Ok(match name {
-        "baseline" => Box::new(FixedPolicy::new(
+    Ok(match policy {
+        PolicyArg::Baseline => Box::new(FixedPolicy::new(
             "baseline",
             ctx.envelope.ranges().default_matrix(),
             &ctx.envelope,
         )),
-        "builtin" => {
-            let model: Arc<dyn PolicyModel> = Arc::new(drivetune::onboard::builtin_model_with(
-                reader_choice(reader),
-            )?);
-            Box::new(ModelPolicy::new(model, &ctx.envelope))
-        }
-        other => {
-            let matrix: ActionMatrix = other.parse().with_context(|| {
-                format!(
-                    "--policy '{other}' is neither 'baseline', 'builtin', 'llm', 'llm-full' nor a matrix kp,ki,kd,w_lat,w_heading,w_steer"
-                )
-            })?;
-            if !ctx.envelope.contains(&matrix) {
+        PolicyArg::Model(backend) => Box::new(ModelPolicy::new(
+            open_model(*backend, ctx, reader, llm_budget_ms)?,
+            &ctx.envelope,
+        )),
+        PolicyArg::Matrix(text, matrix) => {
+            if !ctx.envelope.contains(matrix) {
                 eprintln!(
                     "note: the given matrix leaves the safety envelope; the envelope clamps it before driving"
                 );
             }
             Box::new(FixedPolicy::new(
-                &format!("matrix[{other}]"),
-                matrix,
+                &format!("matrix[{text}]"),
+                *matrix,
                 &ctx.envelope,
             ))
         }

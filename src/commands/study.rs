@@ -9,6 +9,7 @@ use std::sync::Arc;
 use anyhow::{Result, bail};
 use clap::Args;
 
+use super::eval::{PolicyArg, open_model};
 use drivetune::eval::{DriveContext, SimulatedPassenger, StudyOptions, StudySystem, run_study};
 use drivetune::policy::PolicyModel;
 
@@ -19,8 +20,8 @@ pub struct StudyArgs {
     passengers: PathBuf,
     /// The system under test, driven beside the baseline: `builtin`, `llm`, `llm-full`,
     /// or `baseline` (the baseline alone).
-    #[arg(long, default_value = "builtin", value_parser = ["baseline", "builtin", "llm", "llm-full"])]
-    policy: String,
+    #[arg(long, default_value = "builtin")]
+    policy: PolicyArg,
     /// `on` also drives the system with each passenger's growing memory (the ablation).
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     memory: String,
@@ -51,13 +52,12 @@ impl StudyArgs {
 pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -> Result<()> {
     let passengers = SimulatedPassenger::load_dir(&args.passengers)?;
     let ctx = DriveContext::shipped()?;
-    let model: Option<Arc<dyn PolicyModel>> = match args.policy.as_str() {
-        "baseline" => None,
-        "builtin" => Some(Arc::new(drivetune::onboard::builtin_model()?)),
-        _ => match super::eval::load_llm(&args.policy, &ctx, None)? {
-            Some(m) => Some(Arc::new(m)),
-            None => bail!("policy {} did not load", args.policy),
-        },
+    let (model, name): (Option<Arc<dyn PolicyModel>>, &str) = match &args.policy {
+        PolicyArg::Baseline => (None, "baseline"),
+        PolicyArg::Model(b) => (Some(open_model(*b, &ctx, "auto", None)?), b.name()),
+        PolicyArg::Matrix(..) => {
+            bail!("the study drives a model beside the baseline, not a matrix")
+        }
     };
     let system = model.map(|model| StudySystem {
         model,
@@ -92,12 +92,7 @@ pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -
             }
         })),
     };
-    let name = if system.is_some() {
-        args.policy.clone()
-    } else {
-        "baseline".into()
-    };
-    let report = run_study(&passengers, system.as_ref(), &name, &opts)?;
+    let report = run_study(&passengers, system.as_ref(), name, &opts)?;
     let written = report.write(&out)?;
     if args.json {
         let summary = serde_json::json!({

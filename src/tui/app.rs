@@ -23,6 +23,7 @@ use crate::copilot::{
 };
 use crate::domain::ScenarioKind;
 use crate::memory::{Embedder, MemoryEntry, MemoryStore, Outcome, Presets, Profile};
+use crate::onboard::{Backend, open_language_model};
 use crate::policy::{ActionMatrix, Param, PolicyModel, Ranges, Style};
 use crate::sim::{Scenario, Weather};
 use crate::vehicle::{LiveReport, LoopCommand, LoopEnd, Telemetry};
@@ -55,7 +56,7 @@ pub struct AppConfig {
     /// Retrieved history entries per decision.
     pub k: usize,
     /// `builtin`, or `llm` / `llm-full` (the language model of assets/llm/model.toml).
-    pub model: String,
+    pub model: Backend,
     /// Push-to-talk: open the microphone and start the speech process.
     pub speech: bool,
 }
@@ -476,10 +477,8 @@ impl App {
     /// A language model loads once, in the background; the built-in model
     /// decides until it is ready (and if it cannot load).
     fn load_language_model(&mut self) {
-        let mode = match self.cfg.model.as_str() {
-            "llm" => crate::llm::OutputMode::Style,
-            "llm-full" => crate::llm::OutputMode::Full,
-            _ => return,
+        let Backend::Llm(mode) = self.cfg.model else {
+            return;
         };
         self.s.status = format!(
             "loading the language model ({}); the built-in model decides meanwhile",
@@ -487,13 +486,8 @@ impl App {
         );
         let (tx, ranges) = (self.events.clone(), self.ctx.envelope.ranges().clone());
         tokio::task::spawn_blocking(move || {
-            let r = crate::llm::LlmConfig::shipped()
+            let r = open_language_model(mode, ranges, None)
                 .map_err(|e| e.to_string())
-                .and_then(|mut c| {
-                    c.mode = mode;
-                    let path = c.model_path();
-                    crate::llm::LlmPolicy::open(&path, c, ranges).map_err(|e| e.to_string())
-                })
                 .map(|p| Arc::new(p) as Arc<dyn PolicyModel>);
             let _ = tx.send(Event2::ModelLoaded(r));
         });
