@@ -61,7 +61,11 @@ fn real_time_trip_under_load(seconds: f64) {
     let mut live = LiveLoop::new(
         Box::new(car),
         dbc.clone(),
-        SafetyLayer::new(dbc, SafetyLimits::shipped().unwrap()),
+        SafetyLayer::new(
+            dbc,
+            SafetyLimits::shipped().unwrap(),
+            VehicleParams::shipped().unwrap().chassis(),
+        ),
         &ControllerConfig::shipped().unwrap(),
         Envelope::shipped().unwrap(),
         sc,
@@ -91,11 +95,15 @@ fn live(c: &mut Criterion) {
     } else {
         1.0
     });
-    let mut s = SafetyLayer::new(Dbc::shipped().unwrap(), SafetyLimits::shipped().unwrap());
+    let mut s = SafetyLayer::new(
+        Dbc::shipped().unwrap(),
+        SafetyLimits::shipped().unwrap(),
+        VehicleParams::shipped().unwrap().chassis(),
+    );
     s.on_status(true, 0.0);
     s.engage().unwrap();
     c.bench_function("safety_layer_commands", |b| {
-        b.iter(|| black_box(s.commands(0.5, 0.01, 0.02, true).unwrap()))
+        b.iter(|| black_box(s.commands(0.5, 0.01, 0.0, 0.02, true).unwrap()))
     });
 }
 

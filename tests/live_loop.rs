@@ -79,7 +79,11 @@ fn drive(
         }
     });
     let (_tx, rx) = tokio::sync::watch::channel(Ranges::shipped().unwrap().default_matrix());
-    let safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped().unwrap());
+    let safety = SafetyLayer::new(
+        dbc.clone(),
+        SafetyLimits::shipped().unwrap(),
+        VehicleParams::shipped().unwrap().chassis(),
+    );
     let live = LiveLoop::new(
         Box::new(car_end),
         dbc,
@@ -361,7 +365,11 @@ fn follows_commands_only_when_engaged_and_reports_overrides() {
     let fx = WeatherTable::shipped().unwrap().get(Weather::Sunny);
     let mut node = SimVehicleNode::new(dbc.clone(), sc, fx, VehicleParams::shipped().unwrap(), 1);
     node.override_at(3.0);
-    let mut safety = SafetyLayer::new(dbc.clone(), SafetyLimits::shipped().unwrap());
+    let mut safety = SafetyLayer::new(
+        dbc.clone(),
+        SafetyLimits::shipped().unwrap(),
+        VehicleParams::shipped().unwrap().chassis(),
+    );
     let mut rx = RxChecker::new(dbc.clone());
     // Not engaged: commands are ignored, the car stays put.
     safety.on_status(true, 0.0);
@@ -377,7 +385,7 @@ fn follows_commands_only_when_engaged_and_reports_overrides() {
     node.handle(&safety.engage().unwrap());
     assert!(node.engaged());
     for _ in 0..100 {
-        for f in safety.commands(1.5, 0.0, 0.02, true).unwrap() {
+        for f in safety.commands(1.5, 0.0, 0.0, 0.02, true).unwrap() {
             node.handle(&f);
         }
         node.step(0.02).unwrap();

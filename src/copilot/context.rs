@@ -55,7 +55,7 @@ impl AppContext {
         LiveLoop::new(
             link,
             dbc.clone(),
-            SafetyLayer::new(dbc, limits),
+            SafetyLayer::new(dbc, limits, self.vehicle.chassis()),
             &self.controller,
             self.envelope.clone(),
             scenario.clone(),

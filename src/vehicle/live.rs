@@ -295,7 +295,9 @@ impl LiveLoop {
                 let due = start + self.wall_period.mul_f64(i as f64);
                 std::thread::sleep(due.saturating_duration_since(Instant::now()));
             }
-            match self.safety.commands(decel, steer, dt, true) {
+            // The speed last known: the stop only slows the car, so the
+            // steering limits of that speed are the tightest it meets.
+            match self.safety.commands(decel, steer, speed, dt, true) {
                 Ok(frames) => self.send(&frames, t0 + i as f64 * dt, report),
                 Err(e) => {
                     tracing::warn!("stop command refused: {e}");
@@ -515,10 +517,14 @@ impl LiveLoop {
         }
         let cmd = self.ctrl.step(&obs, &matrix);
         let envelope_ok = self.envelope.contains(&matrix);
-        match self
-            .safety
-            .commands(cmd.accel, cmd.steer, self.ctrl.period_s(), envelope_ok)
-        {
+        let speed = tick.fb.sensed.speed_mps;
+        match self.safety.commands(
+            cmd.accel,
+            cmd.steer,
+            speed,
+            self.ctrl.period_s(),
+            envelope_ok,
+        ) {
             Ok(frames) => self.send(&frames, t, report),
             Err(e) => tracing::warn!("commands refused: {e}"),
         }

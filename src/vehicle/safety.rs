@@ -8,6 +8,7 @@ use thiserror::Error;
 
 use crate::assets::{self, AssetError};
 use crate::can::{CanFrame, Dbc, DbcError, encode_counted};
+use crate::control::Chassis;
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct SafetyLimits {
@@ -16,6 +17,8 @@ pub struct SafetyLimits {
     pub accel_rate_max: f64,
     pub steer_max: f64,
     pub steer_rate_max: f64,
+    /// Lateral acceleration the steering may ask for at any speed, m/s².
+    pub lateral_accel_max: f64,
     /// Driver torque that counts as steering (an override), Nm.
     pub driver_torque_override_nm: f64,
     /// How long a trip waits for the vehicle to be ready, s.
@@ -30,6 +33,7 @@ impl SafetyLimits {
             && l.accel_rate_max > 0.0
             && l.steer_max > 0.0
             && l.steer_rate_max > 0.0
+            && l.lateral_accel_max > 0.0
             && l.driver_torque_override_nm > 0.0
             && l.ready_wait_s > 0.0;
         if !ok {
@@ -65,6 +69,7 @@ impl From<DbcError> for SafetyError {
 pub struct SafetyLayer {
     dbc: Dbc,
     limits: SafetyLimits,
+    chassis: Chassis,
     counter: u8,
     ready: bool,
     engaged: bool,
@@ -73,10 +78,13 @@ pub struct SafetyLayer {
 }
 
 impl SafetyLayer {
-    pub fn new(dbc: Dbc, limits: SafetyLimits) -> SafetyLayer {
+    /// The layer for a car of this geometry (the speed-dependent steering
+    /// limits go through its wheelbase and understeer gradient).
+    pub fn new(dbc: Dbc, limits: SafetyLimits, chassis: Chassis) -> SafetyLayer {
         SafetyLayer {
             dbc,
             limits,
+            chassis,
             counter: 0,
             ready: false,
             engaged: false,
@@ -87,6 +95,23 @@ impl SafetyLayer {
 
     pub fn limits(&self) -> &SafetyLimits {
         &self.limits
+    }
+
+    /// The road-wheel angle and rate allowed at `speed` (m/s): the angle
+    /// whose steady-state lateral acceleration stays within the limit,
+    /// δ = atan(L a / v²) + K a (the kinematic curvature plus the
+    /// understeer), and never more than the actuator's own angle; the rate is
+    /// the actuator's at every speed (see README, "Safety layer").
+    pub fn steer_limits_at(&self, speed: f64) -> (f64, f64) {
+        let l = &self.limits;
+        let v2 = speed * speed;
+        if v2 < 1e-6 {
+            return (l.steer_max, l.steer_rate_max);
+        }
+        let k = self.chassis.understeer_gradient.max(0.0);
+        let a = l.lateral_accel_max;
+        let angle = (self.chassis.wheelbase_m * a / v2).atan() + k * a;
+        (angle.min(l.steer_max), l.steer_rate_max)
     }
 
     /// The acceleration last commanded (after the limits), m/s^2.
@@ -149,6 +174,7 @@ impl SafetyLayer {
         &mut self,
         accel: f64,
         steer: f64,
+        speed: f64,
         dt: f64,
         envelope_ok: bool,
     ) -> Result<Vec<CanFrame>, SafetyError> {
@@ -164,16 +190,25 @@ impl SafetyLayer {
         if !steer.is_finite() {
             return Err(SafetyError::NonFinite("steering"));
         }
+        if !speed.is_finite() {
+            return Err(SafetyError::NonFinite("speed"));
+        }
         let l = self.limits.clone();
         let dt = dt.clamp(1e-3, 1.0);
         let a = accel.clamp(l.accel_min, l.accel_max).clamp(
             self.last_accel - l.accel_rate_max * dt,
             self.last_accel + l.accel_rate_max * dt,
         );
-        let s = steer.clamp(-l.steer_max, l.steer_max).clamp(
-            self.last_steer - l.steer_rate_max * dt,
-            self.last_steer + l.steer_rate_max * dt,
-        );
+        // The rate first, then the angle: where the speed has grown past
+        // what the last angle allows, the angle limit wins (a lateral
+        // acceleration over the limit is the worse of the two).
+        let (steer_max, steer_rate) = self.steer_limits_at(speed);
+        let s = steer
+            .clamp(
+                self.last_steer - steer_rate * dt,
+                self.last_steer + steer_rate * dt,
+            )
+            .clamp(-steer_max, steer_max);
         self.last_accel = a;
         self.last_steer = s;
         let (throttle, brake) = if a >= 0.0 { (a, 0.0) } else { (0.0, -a) };
@@ -208,7 +243,11 @@ mod tests {
     use crate::can::{FrameCheck, FrameFault, RxChecker};
 
     fn layer() -> SafetyLayer {
-        SafetyLayer::new(Dbc::shipped().unwrap(), SafetyLimits::shipped().unwrap())
+        SafetyLayer::new(
+            Dbc::shipped().unwrap(),
+            SafetyLimits::shipped().unwrap(),
+            crate::sim::VehicleParams::shipped().unwrap().chassis(),
+        )
     }
 
     fn decoded(f: &CanFrame) -> BTreeMap<String, f64> {
@@ -220,7 +259,7 @@ mod tests {
         let mut s = layer();
         assert_eq!(s.engage().unwrap_err(), SafetyError::NotReady);
         assert_eq!(
-            s.commands(1.0, 0.0, 0.02, true).unwrap_err(),
+            s.commands(1.0, 0.0, 0.0, 0.02, true).unwrap_err(),
             SafetyError::NotEngaged
         );
         s.on_status(true, 0.0);
@@ -237,7 +276,7 @@ mod tests {
         s.on_status(true, 0.0);
         s.engage().unwrap();
         // A wild request: 50 m/s^2 and 2 rad of steering in one 20 ms period.
-        let frames = s.commands(50.0, 2.0, 0.02, true).unwrap();
+        let frames = s.commands(50.0, 2.0, 0.0, 0.02, true).unwrap();
         let a = decoded(&frames[0])["ACCEL_CMD"];
         let st = decoded(&frames[2])["STEER_ANGLE_CMD"];
         assert!(
@@ -249,16 +288,16 @@ mod tests {
             "steer rate-limited to 0.4 rad/s * 0.02 s: {st}"
         );
         for _ in 0..500 {
-            s.commands(50.0, 2.0, 0.02, true).unwrap();
+            s.commands(50.0, 2.0, 0.0, 0.02, true).unwrap();
         }
-        let frames = s.commands(50.0, 2.0, 0.02, true).unwrap();
+        let frames = s.commands(50.0, 2.0, 0.0, 0.02, true).unwrap();
         assert!((decoded(&frames[0])["ACCEL_CMD"] - 3.0).abs() < 1e-3);
         assert!((decoded(&frames[2])["STEER_ANGLE_CMD"] - 0.45).abs() < 1e-3);
         // Braking goes out as a positive deceleration on BRAKE_CMD.
         for _ in 0..500 {
-            s.commands(-9.0, 0.0, 0.02, true).unwrap();
+            s.commands(-9.0, 0.0, 0.0, 0.02, true).unwrap();
         }
-        let frames = s.commands(-9.0, 0.0, 0.02, true).unwrap();
+        let frames = s.commands(-9.0, 0.0, 0.0, 0.02, true).unwrap();
         assert_eq!(decoded(&frames[0])["ACCEL_CMD"], 0.0);
         assert!((decoded(&frames[1])["BRAKE_DECEL_CMD"] - 5.0).abs() < 1e-3);
     }
@@ -269,15 +308,15 @@ mod tests {
         s.on_status(true, 0.0);
         s.engage().unwrap();
         assert_eq!(
-            s.commands(f64::NAN, 0.0, 0.02, true).unwrap_err(),
+            s.commands(f64::NAN, 0.0, 0.0, 0.02, true).unwrap_err(),
             SafetyError::NonFinite("acceleration")
         );
         assert_eq!(
-            s.commands(0.0, f64::INFINITY, 0.02, true).unwrap_err(),
+            s.commands(0.0, f64::INFINITY, 0.0, 0.02, true).unwrap_err(),
             SafetyError::NonFinite("steering")
         );
         assert_eq!(
-            s.commands(0.0, 0.0, 0.02, false).unwrap_err(),
+            s.commands(0.0, 0.0, 0.0, 0.02, false).unwrap_err(),
             SafetyError::EnvelopeViolated
         );
     }
@@ -290,7 +329,7 @@ mod tests {
         let mut rx = RxChecker::new(Dbc::shipped().unwrap());
         let mut counters = vec![];
         for _ in 0..20 {
-            let frames = s.commands(0.5, 0.01, 0.02, true).unwrap();
+            let frames = s.commands(0.5, 0.01, 0.0, 0.02, true).unwrap();
             counters.push(decoded(&frames[2])["COUNTER"] as u8);
             for f in &frames {
                 assert!(matches!(rx.check(f), FrameCheck::Accepted(_)), "{f:?}");
@@ -307,14 +346,14 @@ mod tests {
         s.on_status(true, 0.0);
         s.engage().unwrap();
         let mut rx = RxChecker::new(Dbc::shipped().unwrap());
-        let good = s.commands(0.5, 0.0, 0.02, true).unwrap().remove(0);
+        let good = s.commands(0.5, 0.0, 0.0, 0.02, true).unwrap().remove(0);
         assert!(matches!(rx.check(&good), FrameCheck::Accepted(_)));
         // The same frame again: its counter did not move.
         assert_eq!(
             rx.check(&good),
             FrameCheck::Dropped(FrameFault::StaleCounter)
         );
-        let mut corrupt = s.commands(0.5, 0.0, 0.02, true).unwrap().remove(0);
+        let mut corrupt = s.commands(0.5, 0.0, 0.0, 0.02, true).unwrap().remove(0);
         corrupt.data[0] ^= 0x01;
         assert_eq!(
             rx.check(&corrupt),
@@ -339,5 +378,68 @@ mod tests {
             FrameCheck::Dropped(FrameFault::UnknownId)
         );
         assert_eq!(rx.faults.values().sum::<u64>(), 4);
+    }
+
+    #[test]
+    fn steering_narrows_with_speed_to_the_lateral_limits() {
+        let s = layer();
+        let (a0, r0) = s.steer_limits_at(0.0);
+        assert_eq!(
+            (a0, r0),
+            (0.45, 0.4),
+            "at a standstill the actuator's own limits"
+        );
+        // The paper's left turn: 30 km/h in a 23.89 m curve needs about
+        // 0.12 rad (2.9 m/s^2); the limit leaves room for it.
+        let (a30, _) = s.steer_limits_at(30.0 / 3.6);
+        assert!(a30 > 0.13 && a30 < 0.16, "{a30}");
+        // At 100 km/h: 3.59 m/s^2 is about 0.02 rad of road-wheel angle.
+        let (a100, r100) = s.steer_limits_at(100.0 / 3.6);
+        assert!(a100 < 0.021, "{a100}");
+        assert_eq!(r100, 0.4, "the rate stays the actuator's");
+        let mut last = (f64::INFINITY, f64::INFINITY);
+        for v in 0..=40 {
+            let (a, r) = s.steer_limits_at(v as f64);
+            assert!(
+                a <= last.0 && r <= last.1,
+                "limits never widen with speed ({v} m/s)"
+            );
+            last = (a, r);
+        }
+    }
+
+    proptest::proptest! {
+        /// Whatever is asked, at any speed: every frame's command lies inside
+        /// the speed's limits, and moves by no more than the rate limits allow
+        /// (plus what the angle limit itself moved as the speed changed).
+        #[test]
+        fn no_frame_leaves_the_speed_dependent_envelope(
+            asks in proptest::collection::vec((-50.0f64..50.0, -3.0f64..3.0, -0.3f64..0.3), 1..200),
+            v0 in 0.0f64..40.0,
+        ) {
+            let mut s = layer();
+            s.on_status(true, 0.0);
+            s.engage().unwrap();
+            let l = s.limits().clone();
+            let dbc = Dbc::shipped().unwrap();
+            let decoded = |f: &CanFrame| dbc.decode(f).unwrap().1;
+            let dt = 0.02;
+            let (mut v, mut last_a, mut last_s) = (v0, 0.0, 0.0);
+            let mut last_max = s.steer_limits_at(v).0;
+            for (accel, steer, dv) in asks {
+                v = (v + dv).clamp(0.0, 40.0);
+                let frames = s.commands(accel, steer, v, dt, true).unwrap();
+                let a = decoded(&frames[0])["ACCEL_CMD"] - decoded(&frames[1])["BRAKE_DECEL_CMD"];
+                let st = decoded(&frames[2])["STEER_ANGLE_CMD"];
+                let (max, rate) = s.steer_limits_at(v);
+                // Tolerances: the DBC's resolution (0.001 m/s^2, 0.0001 rad).
+                proptest::prop_assert!(a >= l.accel_min - 1e-3 && a <= l.accel_max + 1e-3, "{a}");
+                proptest::prop_assert!((a - last_a).abs() <= l.accel_rate_max * dt + 2e-3);
+                proptest::prop_assert!(st.abs() <= max + 1e-4, "{st} at {v} m/s (max {max})");
+                let moved = (last_max - max).max(0.0);
+                proptest::prop_assert!((st - last_s).abs() <= rate * dt + moved + 2e-4);
+                (last_a, last_s, last_max) = (a, st, max);
+            }
+        }
     }
 }
