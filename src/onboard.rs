@@ -13,7 +13,7 @@ use crate::assets::AssetError;
 use crate::llm::{LlmConfig, LlmError, LlmPolicy, OutputMode};
 use crate::memory::MiniLmEmbedder;
 use crate::policy::understanding::HeadFile;
-use crate::policy::{BuiltinModel, Ranges, Understanding, UnderstandingError};
+use crate::policy::{BuiltinModel, Ranges, Understanding, UnderstandingError, system_message};
 
 /// The learned understanding stage: the shipped head on the encoder at `path`.
 pub fn open_understanding(path: &Path) -> Result<Understanding, UnderstandingError> {
@@ -122,5 +122,17 @@ pub fn open_language_model(
         cfg.budget_ms = b;
     }
     let path = cfg.model_path();
-    LlmPolicy::open(&path, cfg, ranges)
+    let shared = system_message(&ranges, "", None, "");
+    let policy = LlmPolicy::open(&path, cfg, ranges)?;
+    // The system message's long common part goes into the cache now, so the
+    // first decision is not spent prefilling it (and does not run out of its
+    // budget doing so).
+    let started = std::time::Instant::now();
+    let tokens = policy.prefill(&shared)?;
+    tracing::info!(
+        tokens,
+        ms = started.elapsed().as_secs_f64() * 1e3,
+        "language model: system message prefilled"
+    );
+    Ok(policy)
 }

@@ -208,3 +208,91 @@ fn a_lora_adapter_changes_the_answers_and_a_mismatched_one_is_refused() {
         }
     }
 }
+
+/// An evaluation labelled with a language model says which decisions the
+/// model made and which its fallback made: with no time at all every one
+/// falls back (and says why), with time the model decides itself.
+#[test]
+fn evaluations_count_the_decisions_a_fallback_made() {
+    use std::sync::Arc;
+
+    use drivetune::eval::{
+        DriveContext, ModelPolicy, nearest_style, parse_instructions, run_alignment,
+    };
+    let Some(text) = common::fetched_model("tiny-vlm.gguf", "tiny-vlm") else {
+        return;
+    };
+    let ctx = DriveContext::shipped().unwrap();
+    let set = parse_instructions(
+        "three.jsonl",
+        concat!(
+            "{\"text\":\"I'm late, hurry\",\"scenario\":\"acceleration\",\"style\":\"aggressive\",\"level\":1}\n",
+            "{\"text\":\"Take the turn gently\",\"scenario\":\"left_turn\",\"style\":\"conservative\",\"level\":1}\n",
+        ),
+    )
+    .unwrap();
+    let style_of =
+        |i: &drivetune::eval::Instruction, m: &_| Some(nearest_style(&ctx.envelope, i.scenario, m));
+    for (budget_ms, expect_fallbacks) in [(0, 2), (60_000, 0)] {
+        let mut cfg = LlmConfig::shipped().unwrap();
+        cfg.model = "tiny-vlm.gguf".into();
+        cfg.mode = OutputMode::Style;
+        cfg.fallback_to_builtin = true;
+        cfg.budget_ms = budget_ms;
+        cfg.max_answer_tokens = 600;
+        let p = LlmPolicy::open(&text, cfg, Ranges::shipped().unwrap()).expect("tiny VLM loads");
+        let policy = ModelPolicy::new(Arc::new(p), &ctx.envelope);
+        let r = run_alignment(&policy, &style_of, &ctx.envelope, &ctx.weights, &set);
+        assert_eq!(
+            r.summary.fallbacks, expect_fallbacks,
+            "budget {budget_ms} ms"
+        );
+        for i in &r.items {
+            match &i.fallback {
+                Some(why) => assert!(why.contains("budget"), "{why}"),
+                None => assert_eq!(expect_fallbacks, 0),
+            }
+        }
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["summary"]["fallbacks"], expect_fallbacks);
+    }
+}
+
+/// A one-shot `ask --model llm`: the system message is prefilled at load, so
+/// the decision itself decodes only the trip's own tail (not ~900 tokens)
+/// and, when it still runs out of its budget, says so in the JSON.
+#[test]
+fn a_one_shot_ask_prefills_at_load_and_reports_any_fallback() {
+    let cfg = LlmConfig::shipped().unwrap();
+    if common::fetched_model(&cfg.model, "smollm2").is_none() {
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_drivetune"))
+        .arg("--data-dir")
+        .arg(data.path())
+        .args(["ask", "My knee hurts, go easy", "--scenario", "left_turn"])
+        .args(["--model", "llm", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let tokens = v["stages_ms"]["prompt_tokens"].as_u64().unwrap();
+    assert!(
+        tokens > 0 && tokens < 400,
+        "prefilled {tokens} tokens in the decision"
+    );
+    let reasoning = v["reasoning"].as_str().unwrap();
+    let fell_back = reasoning.contains("The language model failed");
+    assert_eq!(v.get("fallback").is_some(), fell_back, "{v}");
+    if !fell_back {
+        assert!(
+            v["latency"].as_f64().unwrap() <= cfg.budget_ms as f64 + 50.0,
+            "{v}"
+        );
+    }
+}

@@ -265,6 +265,10 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
             s.style_hit_rate,
             s.style_accuracy
         );
+        outln!(
+            "{}",
+            fallback_line(report.summary.fallbacks, report.items.len())
+        );
         for i in report.items.iter().filter(|i| !i.style_hit) {
             outln!(
                 "miss: [{}] \"{}\" expected {}, got {:?}",
@@ -274,8 +278,24 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
                 i.style
             );
         }
+        for i in report.items.iter().filter(|i| i.fallback.is_some()) {
+            outln!(
+                "fallback: \"{}\": {}",
+                i.text,
+                i.fallback.as_deref().unwrap_or("")
+            );
+        }
     }
     Ok(())
+}
+
+/// How many decisions the policy's own model made, and how many a fallback.
+fn fallback_line(fallbacks: usize, n: usize) -> String {
+    format!(
+        "decided by the policy's own model: {} of {n}; by a fallback: {fallbacks} ({:.1} %)",
+        n - fallbacks.min(n),
+        100.0 * fallbacks as f64 / n.max(1) as f64
+    )
 }
 
 pub(crate) fn run(cmd: EvalCommand, data_dir: &std::path::Path) -> Result<()> {

@@ -46,21 +46,23 @@ impl DrivePolicy for ModelPolicy {
         let text = instruction.map_or("", |i| i.text.as_str());
         let baseline = self.session.envelope().ranges().default_matrix();
         let at = Situation::new(Some(scenario), Some(weather));
-        let (matrix, clamps) = if text.trim().is_empty() {
-            (baseline, 0)
+        let (matrix, clamps, fallback) = if text.trim().is_empty() {
+            (baseline, 0, None)
         } else {
             match self.session.decide_with(text, &at, &baseline, vec![]) {
-                Ok(d) => (d.policy.matrix, d.policy.clamps.len()),
+                Ok(d) => (d.policy.matrix, d.policy.clamps.len(), d.policy.fallback),
                 // A failing model leaves the baseline matrix in force.
                 Err(e) => {
                     tracing::warn!("policy failed during eval: {e}");
-                    (baseline, 0)
+                    let why = format!("{e}; the matrix in force stayed");
+                    (baseline, 0, Some(why))
                 }
             }
         };
         Decided {
             matrix,
             clamps,
+            fallback,
             latency: Some(started.elapsed()),
             stages: self.session.model().last_stages(),
         }
@@ -81,6 +83,9 @@ pub struct AlignmentItem {
     /// Per-stage latency of a language model (prompt, prefill, decode, parse), ms.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stages_ms: Option<serde_json::Value>,
+    /// Why the policy's own model did not decide this item, when it did not.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -98,6 +103,8 @@ pub struct AlignmentSummary {
     pub style_hit_rate: f64,
     pub style_accuracy: f64,
     pub by_level: BTreeMap<String, LevelSummary>,
+    /// Items a fallback decided instead of the policy's own model.
+    pub fallbacks: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -153,6 +160,7 @@ pub fn run_alignment(
                 style_hit: style_hit(envelope.ranges(), &m, ins.style, Some(ins.scenario)),
                 latency_ms: d.latency.unwrap_or(Duration::ZERO).as_secs_f64() * 1e3,
                 stages_ms: d.stages.clone(),
+                fallback: d.fallback.clone(),
             }
         })
         .collect();
@@ -172,6 +180,7 @@ pub fn run_alignment(
             style_hit_rate: s.style_hit_rate,
             style_accuracy: s.style_accuracy,
             by_level,
+            fallbacks: items.iter().filter(|i| i.fallback.is_some()).count(),
         },
         items,
     }

@@ -29,6 +29,10 @@ pub struct Decided {
     pub stages: Option<serde_json::Value>,
     /// How many parameters the safety envelope had to adjust.
     pub clamps: usize,
+    /// Why the policy's own model did not decide, when it did not (a
+    /// language model's built-in fallback, or a failure that left the
+    /// matrix in force).
+    pub fallback: Option<String>,
 }
 
 /// Anything that turns an instruction and a context into a matrix. The
@@ -73,6 +77,7 @@ impl DrivePolicy for FixedPolicy {
             latency: None,
             stages: None,
             clamps: self.clamps,
+            fallback: None,
         }
     }
 }
@@ -130,6 +135,9 @@ pub struct TripRecord {
     /// Where a language model's decision time went (prompt, prefill, decode, parse).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stages_ms: Option<serde_json::Value>,
+    /// Why the policy's own model did not decide this trip's matrix, when it did not.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -155,6 +163,8 @@ pub struct DriveReport {
     pub rows: Vec<TableRow>,
     pub by_weather: Vec<TableRow>,
     pub trips: Vec<TripRecord>,
+    /// Trips of the policy whose matrix a fallback decided.
+    pub fallbacks: usize,
 }
 
 type TripKey = (usize, Weather, [u64; 6]);
@@ -291,6 +301,7 @@ pub fn run_drive(
             }
         }
     }
+    let fallbacks = trips.iter().filter(|t| t.fallback.is_some()).count();
     Ok(DriveReport {
         policy: policy_name,
         seed: opts.seed,
@@ -298,6 +309,7 @@ pub fn run_drive(
         rows,
         by_weather,
         trips,
+        fallbacks,
     })
 }
 
@@ -342,6 +354,7 @@ fn trip_record(
         command_alignment: ca,
         style_hit: hit,
         stages_ms: decided.and_then(|d| d.stages.clone()),
+        fallback: decided.and_then(|d| d.fallback.clone()),
     }
 }
 
@@ -537,6 +550,17 @@ impl DriveReport {
             s,
             "## Closed-loop evaluation — policy `{}` (seed {})\n",
             self.policy, self.seed
+        );
+        let own = self
+            .trips
+            .iter()
+            .filter(|t| t.policy == self.policy)
+            .count();
+        let _ = writeln!(
+            s,
+            "Matrices decided by the policy's own model: {} of {own} trips; by a fallback: {}.\n",
+            own - self.fallbacks.min(own),
+            self.fallbacks
         );
         head(&mut s, "scenario");
         for r in &self.rows {

@@ -106,6 +106,40 @@ struct Session {
     cached: Vec<LlamaToken>,
 }
 
+impl Session {
+    /// Decodes `tokens` into the context, reusing the longest prefix the cache
+    /// already holds (at least one token is decoded, for its logits); returns
+    /// the batch (logits on its last token) and how many tokens were reused.
+    /// The cache's record is cleared: the caller sets it once the tokens are
+    /// known to be in.
+    fn feed(
+        &mut self,
+        tokens: &[LlamaToken],
+        room: usize,
+    ) -> Result<(LlamaBatch<'static>, usize), String> {
+        let common = self
+            .cached
+            .iter()
+            .zip(tokens)
+            .take_while(|(a, b)| a == b)
+            .count()
+            .min(tokens.len() - 1);
+        self.ctx
+            .clear_kv_cache_seq(Some(0), Some(common as u32), None)
+            .map_err(|e| e.to_string())?;
+        self.cached.clear();
+        let mut batch = LlamaBatch::new(room, 1);
+        let last = tokens.len() - 1;
+        for (i, t) in tokens.iter().enumerate().skip(common) {
+            batch
+                .add(*t, i as i32, &[0], i == last)
+                .map_err(|e| e.to_string())?;
+        }
+        self.ctx.decode(&mut batch).map_err(|e| e.to_string())?;
+        Ok((batch, common))
+    }
+}
+
 pub struct LlmPolicy {
     /// Loaded once and kept for the life of the process (the cached context
     /// borrows it).
@@ -300,33 +334,12 @@ impl LlmPolicy {
         if let (Some(vision), Some(frame)) = (&self.vision, frame) {
             return self.generate_with_image(session, vision, frame, prompt, started, timing);
         }
-        // Reuse the longest common prefix (at least one token is decoded, for its logits).
-        let common = session
-            .cached
-            .iter()
-            .zip(&tokens)
-            .take_while(|(a, b)| a == b)
-            .count()
-            .min(tokens.len() - 1);
-        session
-            .ctx
-            .clear_kv_cache_seq(Some(0), Some(common as u32), None)
-            .map_err(|e| e.to_string())?;
-        session.cached.clear();
-        let ctx = &mut session.ctx;
-        let mut batch = LlamaBatch::new(room, 1);
-        let last = tokens.len() - 1;
-        for (i, t) in tokens.iter().enumerate().skip(common) {
-            batch
-                .add(*t, i as i32, &[0], i == last)
-                .map_err(|e| e.to_string())?;
-        }
-        ctx.decode(&mut batch).map_err(|e| e.to_string())?;
+        let (mut batch, common) = session.feed(&tokens, room)?;
         timing.prompt_tokens = tokens.len() - common;
         timing.prefill_ms = ms(started.elapsed());
         let last_logits = batch.n_tokens() - 1;
         let out = self.decode_answer(
-            ctx,
+            &mut session.ctx,
             &mut batch,
             tokens.len() as i32,
             last_logits,
@@ -338,6 +351,54 @@ impl LlmPolicy {
             session.cached = tokens;
         }
         out
+    }
+
+    /// Prefills the prompt every decision under `system_message` begins
+    /// with (S, the answer format, the chat template's head), so that the
+    /// first decision after loading decodes only what differs from it — the
+    /// trip, the scene and the passenger's words — instead of ~900 tokens.
+    /// Returns how many tokens went into the cache.
+    pub fn prefill(&self, system_message: &str) -> Result<usize, LlmError> {
+        let fail = |why: String| LlmError::Load {
+            path: self.path.clone(),
+            why: format!("prefilling the system message: {why}"),
+        };
+        let input = PolicyInput {
+            instruction: "",
+            system_message,
+            frame: None,
+            scene_hint: None,
+            history: &[],
+            scenario: None,
+        };
+        let prompt = self.prompt(&input, &input.scene()).map_err(fail)?;
+        let tokens = self.model.vocab().tokenize(prompt.as_bytes(), false, true);
+        let room = self.cfg.context_tokens as usize;
+        if tokens.is_empty() || tokens.len() + self.cfg.max_answer_tokens > room {
+            return Err(fail(format!(
+                "{} tokens for a context of {room}",
+                tokens.len()
+            )));
+        }
+        let threads = if self.cfg.threads > 0 {
+            self.cfg.threads
+        } else {
+            super::default_threads()
+        };
+        let backend = super::backend().map_err(fail)?;
+        let mut guard = self
+            .session
+            .lock()
+            .map_err(|_| fail("the model session is poisoned".into()))?;
+        if guard.is_none() {
+            *guard = Some(self.open_session(backend, threads).map_err(fail)?);
+        }
+        let session = guard
+            .as_mut()
+            .ok_or_else(|| fail("no model session".into()))?;
+        session.feed(&tokens, room).map_err(fail)?;
+        session.cached = tokens;
+        Ok(session.cached.len())
     }
 
     /// A fresh llama context for the decisions (with the LoRA adapter set).
@@ -482,6 +543,7 @@ impl LlmPolicy {
             scene,
             reasoning: answer.reasoning,
             style: answer.style,
+            fallback: None,
         })
     }
 }
@@ -532,6 +594,7 @@ impl PolicyModel for LlmPolicy {
                             "(The language model failed: {why}. The built-in model decided.) {}",
                             p.reasoning
                         );
+                        p.fallback = Some(why);
                         Ok(p)
                     }
                     None => Err(PolicyError::Model(why)),

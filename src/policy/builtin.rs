@@ -313,6 +313,7 @@ impl PolicyModel for BuiltinModel {
             scene,
             reasoning,
             style,
+            fallback: None,
         })
     }
 }

@@ -59,6 +59,9 @@ pub struct Proposal {
     pub scene: SceneDescription,
     pub reasoning: String,
     pub style: Style,
+    /// Why the backend's own answer was not used, when another model
+    /// decided in its place (a language model's built-in fallback).
+    pub fallback: Option<String>,
 }
 
 /// A decision as the rest of the system sees it.
@@ -71,6 +74,9 @@ pub struct PolicyDecision {
     #[serde(serialize_with = "as_ms")]
     pub latency: Duration,
     pub clamps: Vec<Clamp>,
+    /// Why the backend's own answer was not used, when a fallback decided.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<String>,
 }
 
 fn as_ms<S: serde::Serializer>(d: &Duration, s: S) -> Result<S::Ok, S::Error> {
@@ -126,5 +132,6 @@ pub fn decide(
         style: p.style,
         latency: started.elapsed(),
         clamps: checked.clamps,
+        fallback: p.fallback,
     })
 }
