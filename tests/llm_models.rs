@@ -267,20 +267,11 @@ fn a_one_shot_ask_prefills_at_load_and_reports_any_fallback() {
     if common::fetched_model(&cfg.model, "smollm2").is_none() {
         return;
     }
-    let data = tempfile::tempdir().unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_drivetune"))
-        .arg("--data-dir")
-        .arg(data.path())
-        .args(["ask", "My knee hurts, go easy", "--scenario", "left_turn"])
-        .args(["--model", "llm", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let v = common::json_output(
+        common::drivetune("llm-ask")
+            .args(["ask", "My knee hurts, go easy", "--scenario", "left_turn"])
+            .args(["--model", "llm", "--json"]),
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let tokens = v["stages_ms"]["prompt_tokens"].as_u64().unwrap();
     assert!(
         tokens > 0 && tokens < 400,
