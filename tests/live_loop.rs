@@ -52,6 +52,7 @@ fn drive(
     scenario: &str,
     override_at: Option<f64>,
     silent_after: Option<f64>,
+    frozen_counters_at: Option<f64>,
 ) -> (LiveReport, NodeRun) {
     let sc = Scenario::by_name(scenario).unwrap();
     let vp = VehicleParams::shipped().unwrap();
@@ -61,6 +62,9 @@ fn drive(
     let mut node = SimVehicleNode::new(dbc.clone(), sc.clone(), weather, vp.clone(), 42);
     if let Some(t) = override_at {
         node.override_at(t);
+    }
+    if let Some(t) = frozen_counters_at {
+        node.freeze_counters_at(t);
     }
     let node_thread = thread::spawn(move || {
         let mut link = node_end;
@@ -109,10 +113,29 @@ fn live_loop_flows() {
     left_turn_over_can_matches_the_in_process_simulation();
     driver_override_disengages_within_one_tick_and_is_recorded();
     lost_feedback_stops_the_car_within_three_periods();
+    a_stuck_counter_revokes_control_with_a_controlled_stop();
+}
+
+fn a_stuck_counter_revokes_control_with_a_controlled_stop() {
+    let (report, _node) = drive("acceleration", None, None, Some(3.0));
+    assert_eq!(report.end, LoopEnd::IntegrityStop, "{report:?}");
+    // Five wrong counters on one message take five periods after 3 s (the
+    // ticks also count the engage handshake).
+    let stopped_at = report.ticks as f64 * 0.02;
+    assert!(stopped_at > 3.0 && stopped_at < 3.4, "{stopped_at}");
+    assert!(report.stop_commands > 0, "the stop is commanded");
+    assert!(
+        report
+            .dropped_frames
+            .get("StaleCounter")
+            .copied()
+            .unwrap_or(0)
+            >= 5
+    );
 }
 
 fn left_turn_over_can_matches_the_in_process_simulation() {
-    let (report, node) = drive("left_turn", None, None);
+    let (report, node) = drive("left_turn", None, None, None);
     assert_eq!(report.end, LoopEnd::RouteDone, "{report:?}");
     assert!(
         report.dropped_frames.is_empty(),
@@ -139,7 +162,7 @@ fn left_turn_over_can_matches_the_in_process_simulation() {
 }
 
 fn driver_override_disengages_within_one_tick_and_is_recorded() {
-    let (report, node) = drive("left_turn", Some(4.0), None);
+    let (report, node) = drive("left_turn", Some(4.0), None, None);
     assert_eq!(report.end, LoopEnd::Takeover, "{report:?}");
     let t = &report.takeovers[0];
     assert_eq!(t.reason, "driver brake pedal");
@@ -154,7 +177,7 @@ fn driver_override_disengages_within_one_tick_and_is_recorded() {
 }
 
 fn lost_feedback_stops_the_car_within_three_periods() {
-    let (report, _node) = drive("acceleration", None, Some(3.0));
+    let (report, _node) = drive("acceleration", None, Some(3.0), None);
     assert_eq!(report.end, LoopEnd::WatchdogStop, "{report:?}");
     assert!(
         report.watchdog_periods.unwrap() <= 3,

@@ -62,6 +62,11 @@ pub struct RxChecker {
     dbc: Dbc,
     last_counter: BTreeMap<u32, u8>,
     pub faults: BTreeMap<FrameFault, u64>,
+    /// Per message ID: wrong counters less good ones, floored at 0 (as
+    /// openpilot's panda keeps it).
+    wrong_counters: BTreeMap<u32, u32>,
+    /// Wrong counters on one message that revoke control; None: never.
+    counter_budget: Option<u32>,
 }
 
 impl RxChecker {
@@ -70,7 +75,25 @@ impl RxChecker {
             dbc,
             last_counter: BTreeMap::new(),
             faults: BTreeMap::new(),
+            wrong_counters: BTreeMap::new(),
+            counter_budget: None,
         }
+    }
+
+    /// Control is revoked once one message has had this many more wrong
+    /// counters than good ones.
+    pub fn with_counter_budget(mut self, budget: u32) -> RxChecker {
+        self.counter_budget = Some(budget.max(1));
+        self
+    }
+
+    /// The message whose wrong counters have spent the budget, if one has.
+    pub fn counter_budget_spent(&self) -> Option<u32> {
+        let budget = self.counter_budget?;
+        self.wrong_counters
+            .iter()
+            .find(|(_, n)| **n >= budget)
+            .map(|(id, _)| *id)
     }
 
     pub fn check(&mut self, frame: &CanFrame) -> FrameCheck {
@@ -94,11 +117,48 @@ impl RxChecker {
         }
         if let Some(&c) = values.get("COUNTER") {
             let c = c as u8;
+            let wrong = self.wrong_counters.entry(frame.id).or_default();
             if self.last_counter.get(&frame.id) == Some(&c) {
+                *wrong += 1;
                 return FrameCheck::Dropped(FrameFault::StaleCounter);
             }
+            *wrong = wrong.saturating_sub(1);
             self.last_counter.insert(frame.id, c);
         }
         FrameCheck::Accepted(values)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn speed_frame(dbc: &Dbc, counter: u8) -> CanFrame {
+        encode_counted(dbc, "VEHICLE_SPEED", &[("VEHICLE_SPEED", 10.0)], counter).unwrap()
+    }
+
+    #[test]
+    fn a_stuck_counter_spends_the_budget_and_sporadic_ones_do_not() {
+        let dbc = Dbc::shipped().unwrap();
+        let mut rx = RxChecker::new(dbc.clone()).with_counter_budget(5);
+        let stuck = speed_frame(&dbc, 3);
+        assert!(matches!(rx.check(&stuck), FrameCheck::Accepted(_)));
+        for n in 1..=5 {
+            assert_eq!(rx.counter_budget_spent(), None, "after {} wrong", n - 1);
+            assert_eq!(
+                rx.check(&stuck),
+                FrameCheck::Dropped(FrameFault::StaleCounter)
+            );
+        }
+        assert_eq!(rx.counter_budget_spent(), Some(stuck.id));
+        // A good frame, then a repeat of it, over and over: one wrong for
+        // every good one never adds up.
+        let mut rx = RxChecker::new(dbc.clone()).with_counter_budget(5);
+        for k in 0..200u32 {
+            let f = speed_frame(&dbc, (k % 16) as u8);
+            assert!(matches!(rx.check(&f), FrameCheck::Accepted(_)));
+            assert_eq!(rx.check(&f), FrameCheck::Dropped(FrameFault::StaleCounter));
+        }
+        assert_eq!(rx.counter_budget_spent(), None);
     }
 }

@@ -91,6 +91,8 @@ pub struct SimVehicleNode {
     pressed: Option<OverrideKind>,
     /// Send one frame of every fault kind with each step (the loop must drop them).
     inject_faults: bool,
+    /// From this scenario time the rolling counter stops moving (a stuck sender).
+    frozen_counters_at: Option<f64>,
     /// Scenario time at which the driver first took a control, s.
     pub override_began: Option<f64>,
     /// Road arc length of the rear axle, m.
@@ -121,6 +123,7 @@ impl SimVehicleNode {
             override_at: None,
             pressed: None,
             inject_faults: false,
+            frozen_counters_at: None,
             override_began: None,
             s: 0.0,
             max_lateral_error: 0.0,
@@ -172,6 +175,12 @@ impl SimVehicleNode {
     /// (stale) counter, a wrong length and an unknown ID.
     pub fn inject_faults(&mut self) {
         self.inject_faults = true;
+    }
+
+    /// From scenario time `t` on, every counted frame repeats the last
+    /// counter, as a sender whose counter is stuck would.
+    pub fn freeze_counters_at(&mut self, t: f64) {
+        self.frozen_counters_at = Some(t);
     }
 
     pub fn engaged(&self) -> bool {
@@ -248,7 +257,9 @@ impl SimVehicleNode {
             frames.extend(faulty);
             frames.extend(status);
         }
-        self.counter = (self.counter + 1) % 16;
+        if self.frozen_counters_at.is_none_or(|t| self.time() < t) {
+            self.counter = (self.counter + 1) % 16;
+        }
         Ok(frames)
     }
 

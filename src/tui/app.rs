@@ -295,6 +295,7 @@ fn end_reason(r: &LiveReport) -> String {
             r.takeovers.last().map_or("driver", |t| t.reason.as_str())
         ),
         LoopEnd::WatchdogStop => "controlled stop: vehicle feedback lost".into(),
+        LoopEnd::IntegrityStop => "controlled stop: too many wrong message counters".into(),
         LoopEnd::EmergencyStop => "emergency stop".into(),
         LoopEnd::NeverReady => "the vehicle never reported ready".into(),
         LoopEnd::MaxTicks => "time limit".into(),

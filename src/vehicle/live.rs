@@ -51,6 +51,8 @@ pub enum LoopEnd {
     RouteDone,
     Takeover,
     WatchdogStop,
+    /// One message's rolling counter went wrong too often: a controlled stop.
+    IntegrityStop,
     EmergencyStop,
     NeverReady,
     MaxTicks,
@@ -171,7 +173,8 @@ impl LiveLoop {
             commands: None,
             road: None,
             planner: controller.planner.clone(),
-            rx: RxChecker::new(dbc.clone()),
+            rx: RxChecker::new(dbc.clone())
+                .with_counter_budget(safety.limits().wrong_counter_budget),
             dbc,
             safety,
             ctrl: MotionController::new(controller, &vehicle.chassis()),
@@ -485,6 +488,17 @@ impl LiveLoop {
                 report,
             );
             return Some(LoopEnd::WatchdogStop);
+        }
+        if let Some(id) = self.rx.counter_budget_spent() {
+            tracing::warn!("message {id:#x}: too many wrong counters; controlled stop");
+            self.controlled_stop(
+                STOP_DECEL,
+                fb.sensed.speed_mps,
+                fb.sensed.steer_rad,
+                t,
+                report,
+            );
+            return Some(LoopEnd::IntegrityStop);
         }
         None
     }

@@ -19,6 +19,8 @@ pub struct SafetyLimits {
     pub steer_rate_max: f64,
     /// Lateral acceleration the steering may ask for at any speed, m/s².
     pub lateral_accel_max: f64,
+    /// Wrong counters on one message that revoke control.
+    pub wrong_counter_budget: u32,
     /// Driver torque that counts as steering (an override), Nm.
     pub driver_torque_override_nm: f64,
     /// How long a trip waits for the vehicle to be ready, s.
@@ -34,6 +36,7 @@ impl SafetyLimits {
             && l.steer_max > 0.0
             && l.steer_rate_max > 0.0
             && l.lateral_accel_max > 0.0
+            && l.wrong_counter_budget > 0
             && l.driver_torque_override_nm > 0.0
             && l.ready_wait_s > 0.0;
         if !ok {
