@@ -335,22 +335,22 @@ impl LlmPolicy {
             return self.generate_with_image(session, vision, frame, prompt, started, timing);
         }
         let (mut batch, common) = session.feed(&tokens, room)?;
-        timing.prompt_tokens = tokens.len() - common;
+        // The prompt's tokens are in the cache now, whatever becomes of the
+        // answer: a decision that runs out of its budget must not leave the
+        // next one to prefill everything again (which would overrun it too).
+        let n_tokens = tokens.len();
+        session.cached = tokens;
+        timing.prompt_tokens = n_tokens - common;
         timing.prefill_ms = ms(started.elapsed());
         let last_logits = batch.n_tokens() - 1;
-        let out = self.decode_answer(
+        self.decode_answer(
             &mut session.ctx,
             &mut batch,
-            tokens.len() as i32,
+            n_tokens as i32,
             last_logits,
             started,
             timing,
-        );
-        // The prompt's tokens stay in the cache for the next decision.
-        if out.is_ok() {
-            session.cached = tokens;
-        }
-        out
+        )
     }
 
     /// Prefills the prompt every decision under `system_message` begins
