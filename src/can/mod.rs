@@ -8,19 +8,8 @@ mod integrity;
 mod replay;
 pub mod transport;
 
-pub use candump::{format_line, parse_line};
-
-pub use candump::CandumpError;
-
-pub use candump::LoggedFrame;
-pub use dbc::CanFrame;
-pub use dbc::Dbc;
-pub use dbc::DbcError;
-pub use dbc::MessageDef;
-pub use dbc::SignalDef;
-pub use integrity::FrameFault;
+pub use candump::{CandumpError, LoggedFrame, format_line, parse_line};
+pub use dbc::{CanFrame, Dbc, DbcError, MessageDef, SignalDef};
 pub(crate) use integrity::encode_counted;
-pub use integrity::{FrameCheck, RxChecker, checksum};
-pub use replay::ReplayError;
-pub use replay::ReplayStats;
-pub use replay::replay;
+pub use integrity::{FrameCheck, FrameFault, RxChecker, checksum};
+pub use replay::{ReplayError, ReplayStats, replay};

@@ -14,20 +14,15 @@ mod planner;
 use serde::Deserialize;
 
 pub use estimator::EstimatorSettings;
-
 pub(crate) use estimator::{LateralEstimator, LateralMeasurement};
 pub(crate) use lead_tracker::LeadTracker;
 pub use lead_tracker::LeadTrackerSettings;
-pub use motion::RoadEstimate;
-pub use motion::{Command, MotionController, Observation};
-pub use mpc::MpcError;
-pub use mpc::MpcSolution;
-pub use mpc::{CondensedQp, LateralError, LateralMpc};
+pub use motion::{Command, MotionController, Observation, RoadEstimate};
+pub use mpc::{CondensedQp, LateralError, LateralMpc, MpcError, MpcSolution};
 pub use pid::PidSettings;
 pub(crate) use pid::SpeedPid;
-pub use planner::LeadObservation;
-pub use planner::PlannerSettings;
 pub(crate) use planner::SpeedPlanner;
+pub use planner::{LeadObservation, PlannerSettings};
 
 use crate::assets::{self, AssetError};
 

@@ -8,11 +8,7 @@ mod context;
 mod session;
 mod trip;
 
-pub use camera::{Camera, Situation};
-
-pub use camera::FrameSet;
+pub use camera::{Camera, FrameSet, Situation};
 pub use context::AppContext;
-pub use session::SessionError;
-pub use session::{Decision, Passenger, Session};
-pub use trip::TripError;
-pub use trip::{SimulatedCar, TripResult, TripRunner, Vehicle};
+pub use session::{Decision, Passenger, Session, SessionError};
+pub use trip::{SimulatedCar, TripError, TripResult, TripRunner, Vehicle};

@@ -7,10 +7,7 @@ mod scenario;
 mod style;
 mod weather;
 
-pub use matrix::{ActionMatrix, Param};
-
-pub use matrix::ParseMatrixError;
-pub use scenario::ScenarioKind;
-pub use scenario::UnknownScenario;
+pub use matrix::{ActionMatrix, Param, ParseMatrixError};
+pub use scenario::{ScenarioKind, UnknownScenario};
 pub use style::Style;
 pub use weather::Weather;

@@ -7,10 +7,7 @@ mod policy;
 use std::sync::OnceLock;
 
 pub use answer::{OutputMode, grammar};
-
-pub use policy::LlmError;
-pub use policy::StageTiming;
-pub use policy::{LlmConfig, LlmPolicy};
+pub use policy::{LlmConfig, LlmError, LlmPolicy, StageTiming};
 
 use llama_cpp_2::llama_backend::LlamaBackend;
 

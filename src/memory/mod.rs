@@ -12,11 +12,9 @@ use std::path::PathBuf;
 use thiserror::Error;
 
 pub use embed::{EmbedError, Embedder, HashEmbedder, cosine, words};
-
 pub use minilm::MiniLmEmbedder;
-pub use profile::Preset;
 pub(crate) use profile::validate_name;
-pub use profile::{Presets, Profile};
+pub use profile::{Preset, Presets, Profile};
 pub use store::{MemoryEntry, MemoryStore, Outcome, Retrieved, StoreSettings, VECTOR_INDEX};
 
 #[derive(Debug, Error)]

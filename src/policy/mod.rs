@@ -11,21 +11,14 @@ mod prompt;
 mod ranges;
 pub mod understanding;
 
-pub use crate::domain::{ActionMatrix, Param, Style};
-
-pub use crate::domain::ParseMatrixError;
+pub use crate::domain::{ActionMatrix, Param, ParseMatrixError, Style};
 pub use builtin::BuiltinModel;
-pub use envelope::EnvelopeOutcome;
-pub use envelope::{Clamp, ClampReason, Envelope};
+pub use envelope::{Clamp, ClampReason, Envelope, EnvelopeOutcome};
 pub(crate) use model::MAX_INSTRUCTION_CHARS;
-pub use model::PolicyError;
-pub use model::Proposal;
-pub use model::{HistoryEntry, PolicyDecision, PolicyInput, PolicyModel, decide};
+pub use model::{
+    HistoryEntry, PolicyDecision, PolicyError, PolicyInput, PolicyModel, Proposal, decide,
+};
 pub use placement::Placement;
 pub use prompt::system_message;
-pub use ranges::Direction;
-pub use ranges::Interval;
-pub use ranges::ParamRange;
-pub use ranges::Ranges;
-pub use understanding::UnderstandingError;
-pub use understanding::{SentenceEncoder, Understanding};
+pub use ranges::{Direction, Interval, ParamRange, Ranges};
+pub use understanding::{SentenceEncoder, Understanding, UnderstandingError};

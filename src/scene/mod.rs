@@ -7,11 +7,7 @@ mod analyse;
 mod reading;
 pub mod synth;
 
-pub use analyse::{analyse, load_frame};
-
-pub use analyse::SceneError;
-
-pub use analyse::Features;
+pub use analyse::{Features, SceneError, analyse, load_frame};
 
 use serde::{Deserialize, Serialize};
 

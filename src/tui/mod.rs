@@ -6,12 +6,6 @@ mod keys;
 mod state;
 mod view;
 
-pub use app::{AppConfig, matrix_shown, run};
-
-pub use app::TuiError;
-pub use state::Charts;
-pub use state::MatrixShown;
-pub use state::ParamShown;
-pub use state::Series;
-pub use state::{AppState, RatingDialog, TripPhase, View};
+pub use app::{AppConfig, TuiError, matrix_shown, run};
+pub use state::{AppState, Charts, MatrixShown, ParamShown, RatingDialog, Series, TripPhase, View};
 pub use view::draw;

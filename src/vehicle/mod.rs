@@ -5,7 +5,5 @@ mod live;
 mod safety;
 
 pub use live::{LiveLoop, LiveReport, LoopEnd, Pacing, Takeover, Telemetry};
-
 pub(crate) use live::{LoopCommand, WATCHDOG_PERIODS};
-pub use safety::SafetyError;
-pub use safety::{SafetyLayer, SafetyLimits};
+pub use safety::{SafetyError, SafetyLayer, SafetyLimits};
