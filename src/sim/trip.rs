@@ -54,8 +54,10 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
     let mut hint = (0, 0);
     let mut end = TripEnd::Timeout;
     let mut solve_max = Duration::ZERO;
+    // Where the car is at the end of one period is where the next starts:
+    // projected once per period.
+    let mut truth = world.truth();
     for _ in 0..steps {
-        let truth = world.truth();
         let readings = world.sense(&truth);
         let seen = perception.observe(&readings, &ctrl, &mut hint);
         let cmd = ctrl.step(&seen.observation, &setup.matrix);
@@ -65,7 +67,7 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
             steer: cmd.steer,
         };
         world.advance(actuators, dt);
-        let truth = world.truth();
+        truth = world.truth();
         samples.push(world.sample(&truth, actuators, cmd.v_ref));
         if let Some(e) = world.outcome(&truth) {
             end = e;
