@@ -110,17 +110,18 @@ impl Session {
     /// Decodes `tokens` into the context, reusing the longest prefix the cache
     /// already holds (at least one token is decoded, for its logits); returns
     /// the batch (logits on its last token) and how many tokens were reused.
-    /// The cache's record is cleared: the caller sets it once the tokens are
-    /// known to be in.
+    /// Once decoded the tokens are the cache's record, whatever becomes of
+    /// an answer: a decision that runs out of its budget must not leave the
+    /// next one to prefill everything again (which would overrun it too).
     fn feed(
         &mut self,
-        tokens: &[LlamaToken],
+        tokens: Vec<LlamaToken>,
         room: usize,
     ) -> Result<(LlamaBatch<'static>, usize), String> {
         let common = self
             .cached
             .iter()
-            .zip(tokens)
+            .zip(&tokens)
             .take_while(|(a, b)| a == b)
             .count()
             .min(tokens.len() - 1);
@@ -136,6 +137,7 @@ impl Session {
                 .map_err(|e| e.to_string())?;
         }
         self.ctx.decode(&mut batch).map_err(|e| e.to_string())?;
+        self.cached = tokens;
         Ok((batch, common))
     }
 }
@@ -308,38 +310,15 @@ impl LlmPolicy {
         frame: Option<&image::RgbImage>,
         timing: &mut StageTiming,
     ) -> Result<String, String> {
-        let backend = super::backend()?;
         let started = Instant::now();
-        let threads = if self.cfg.threads > 0 {
-            self.cfg.threads
-        } else {
-            super::default_threads()
-        };
-        let tokens = self.model.vocab().tokenize(prompt.as_bytes(), false, true);
-        let room = self.cfg.context_tokens as usize;
-        if tokens.is_empty() || tokens.len() + self.cfg.max_answer_tokens > room {
-            return Err(format!(
-                "the prompt is {} tokens; the context holds {room}",
-                tokens.len()
-            ));
-        }
-        let mut guard = self
-            .session
-            .lock()
-            .map_err(|_| "the model session is poisoned".to_string())?;
-        if guard.is_none() {
-            *guard = Some(self.open_session(backend, threads)?);
-        }
+        let tokens = self.prompt_tokens(prompt)?;
+        let mut guard = self.session()?;
         let session = guard.as_mut().ok_or("no model session")?;
         if let (Some(vision), Some(frame)) = (&self.vision, frame) {
             return self.generate_with_image(session, vision, frame, prompt, started, timing);
         }
-        let (mut batch, common) = session.feed(&tokens, room)?;
-        // The prompt's tokens are in the cache now, whatever becomes of the
-        // answer: a decision that runs out of its budget must not leave the
-        // next one to prefill everything again (which would overrun it too).
         let n_tokens = tokens.len();
-        session.cached = tokens;
+        let (mut batch, common) = session.feed(tokens, self.cfg.context_tokens as usize)?;
         timing.prompt_tokens = n_tokens - common;
         timing.prefill_ms = ms(started.elapsed());
         let last_logits = batch.n_tokens() - 1;
@@ -372,33 +351,48 @@ impl LlmPolicy {
             scenario: None,
         };
         let prompt = self.prompt(&input, &input.scene()).map_err(fail)?;
-        let tokens = self.model.vocab().tokenize(prompt.as_bytes(), false, true);
-        let room = self.cfg.context_tokens as usize;
-        if tokens.is_empty() || tokens.len() + self.cfg.max_answer_tokens > room {
-            return Err(fail(format!(
-                "{} tokens for a context of {room}",
-                tokens.len()
-            )));
-        }
-        let threads = if self.cfg.threads > 0 {
-            self.cfg.threads
-        } else {
-            super::default_threads()
-        };
-        let backend = super::backend().map_err(fail)?;
-        let mut guard = self
-            .session
-            .lock()
-            .map_err(|_| fail("the model session is poisoned".into()))?;
-        if guard.is_none() {
-            *guard = Some(self.open_session(backend, threads).map_err(fail)?);
-        }
+        let tokens = self.prompt_tokens(&prompt).map_err(fail)?;
+        let n_tokens = tokens.len();
+        let mut guard = self.session().map_err(fail)?;
         let session = guard
             .as_mut()
             .ok_or_else(|| fail("no model session".into()))?;
-        session.feed(&tokens, room).map_err(fail)?;
-        session.cached = tokens;
-        Ok(session.cached.len())
+        session
+            .feed(tokens, self.cfg.context_tokens as usize)
+            .map_err(fail)?;
+        Ok(n_tokens)
+    }
+
+    /// The prompt's tokens, refused when they and the longest answer do not
+    /// fit the context.
+    fn prompt_tokens(&self, prompt: &str) -> Result<Vec<LlamaToken>, String> {
+        let tokens = self.model.vocab().tokenize(prompt.as_bytes(), false, true);
+        let room = self.cfg.context_tokens as usize;
+        if tokens.is_empty() || tokens.len() + self.cfg.max_answer_tokens > room {
+            return Err(format!(
+                "the prompt is {} tokens; the context holds {room}",
+                tokens.len()
+            ));
+        }
+        Ok(tokens)
+    }
+
+    /// The model's session, opened on first use (one context, kept with its
+    /// cache between decisions).
+    fn session(&self) -> Result<std::sync::MutexGuard<'_, Option<Session>>, String> {
+        let mut guard = self
+            .session
+            .lock()
+            .map_err(|_| "the model session is poisoned".to_string())?;
+        if guard.is_none() {
+            let threads = if self.cfg.threads > 0 {
+                self.cfg.threads
+            } else {
+                super::default_threads()
+            };
+            *guard = Some(self.open_session(super::backend()?, threads)?);
+        }
+        Ok(guard)
     }
 
     /// A fresh llama context for the decisions (with the LoRA adapter set).
