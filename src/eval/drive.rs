@@ -369,9 +369,11 @@ fn drive_all(
     // Every car, baseline or policy, plans with what its camera shows: one
     // reading per scenario × weather, shared by all its trips.
     let camera = Camera::simulated();
-    let roads: HashMap<(usize, Weather), RoadEstimate> = keys
-        .iter()
-        .map(|&(si, w, _)| {
+    let contexts: std::collections::BTreeSet<(usize, Weather)> =
+        keys.iter().map(|&(si, w, _)| (si, w)).collect();
+    let roads: HashMap<(usize, Weather), RoadEstimate> = contexts
+        .into_iter()
+        .map(|(si, w)| {
             let at = Situation::new(Some(ctx.scenarios[si].kind), Some(w));
             ((si, w), camera.road(&at))
         })
