@@ -372,40 +372,19 @@ mod tests {
             Some(ScenarioKind::Acceleration),
         );
         assert_eq!(hurry.style, Style::Aggressive);
-        let m = hurry.matrix;
-        assert!(
+        let at = |p: Param| {
             frac(
-                &m,
-                Param::Kp,
+                &hurry.matrix,
+                p,
                 Style::Aggressive,
-                Some(ScenarioKind::Acceleration)
-            ) < 0.3
-        );
-        assert!(
-            frac(
-                &m,
-                Param::Kd,
-                Style::Aggressive,
-                Some(ScenarioKind::Acceleration)
-            ) > 0.7
-        );
-        assert!(
-            frac(
-                &m,
-                Param::WLat,
-                Style::Aggressive,
-                Some(ScenarioKind::Acceleration)
-            ) < 0.3
-        );
+                Some(ScenarioKind::Acceleration),
+            )
+        };
+        assert!(at(Param::Kp) < 0.3, "{}", at(Param::Kp));
+        assert!(at(Param::Kd) > 0.7, "{}", at(Param::Kd));
+        assert!(at(Param::WLat) < 0.3, "{}", at(Param::WLat));
         // W_s: aggressive is its low end, so nearest moderate is the top of the band.
-        assert!(
-            frac(
-                &m,
-                Param::WSteer,
-                Style::Aggressive,
-                Some(ScenarioKind::Acceleration)
-            ) > 0.7
-        );
+        assert!(at(Param::WSteer) > 0.7, "{}", at(Param::WSteer));
         let gentle = ask_in(
             "please take the curve gently",
             Weather::Sunny,
