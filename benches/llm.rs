@@ -1,5 +1,6 @@
 //! One decision by SmolLM2-135M-Instruct (the language-model backend) on this
-//! machine's cores, in both output modes: a request in the scenario of the
+//! machine's cores, in all three output modes (`compact`: the fine-tuned
+//! adapter; `style` and `full`: the base model zero-shot): a request in the scenario of the
 //! previous one (the cached prompt prefix is reused, as in a trip) and one in
 //! another scenario (the scenario's part of S is prefilled again). Prints the
 //! process's peak memory. Needs `python3 scripts/fetch_models.py smollm2`;
@@ -36,9 +37,12 @@ fn bench(c: &mut Criterion) {
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(30));
-    for mode in [OutputMode::Style, OutputMode::Full] {
+    for mode in [OutputMode::Compact, OutputMode::Style, OutputMode::Full] {
         let mut cfg = LlmConfig::shipped().unwrap();
         cfg.mode = mode;
+        if mode == OutputMode::Compact {
+            cfg.lora = cfg.tuned_lora.clone();
+        }
         cfg.fallback_to_builtin = false;
         cfg.budget_ms = 60_000;
         let path = cfg.model_path();

@@ -72,6 +72,11 @@ pub(crate) const PRESETS: (&str, &str) = (
 );
 pub(crate) const STUDY: (&str, &str) =
     ("eval/study.toml", include_str!("../assets/eval/study.toml"));
+/// The short prompt of the fine-tuned language model (the compact answer).
+pub(crate) const COMPACT_PROMPT: (&str, &str) = (
+    "prompts/compact.md",
+    include_str!("../assets/prompts/compact.md"),
+);
 pub(crate) const LLM: (&str, &str) = ("llm/model.toml", include_str!("../assets/llm/model.toml"));
 
 pub(crate) const SCENARIOS: [(&str, &str); 3] = [

@@ -86,6 +86,9 @@ enum TrainCommand {
     /// The learned reader's head on the sentence encoder, from assets/instructions/train.jsonl
     /// (deterministic; writes assets/policy/understanding_head.json).
     Understanding(commands::understanding::TrainArgs),
+    /// The on-board language model's fine-tuning examples (token ids) for
+    /// scripts/train_lm.py, which writes the LoRA adapter.
+    Lm(commands::lm::LmArgs),
 }
 
 fn data_dir(flag: Option<PathBuf>) -> PathBuf {
@@ -124,6 +127,7 @@ fn main() -> Result<()> {
         Some(Command::Train(TrainCommand::Understanding(args))) => {
             commands::understanding::train_understanding(args)
         }
+        Some(Command::Train(TrainCommand::Lm(args))) => commands::lm::export(args),
         Some(Command::Ask(args)) => commands::ask::run(args, &cli.memory, &dir),
         Some(Command::Memory(cmd)) => commands::memory::run(cmd, &cli.memory, &dir),
         Some(Command::Dataset(cmd)) => commands::scene::dataset(cmd),

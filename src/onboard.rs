@@ -64,14 +64,17 @@ pub fn builtin_model_with(choice: ReaderChoice) -> Result<BuiltinModel, AssetErr
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
     Builtin,
-    /// `llm` writes a style (the matrix placed from its ranges), `llm-full`
-    /// writes the six numbers too.
+    /// `llm`: the fine-tuned adapter's compact answer (style and six
+    /// numbers); `llm-style`: the base model zero-shot picks a style (the
+    /// matrix placed from its ranges); `llm-full`: zero-shot, the JSON answer
+    /// with the six numbers.
     Llm(OutputMode),
 }
 
 impl Backend {
-    pub const ALL: [Backend; 3] = [
+    pub const ALL: [Backend; 4] = [
         Backend::Builtin,
+        Backend::Llm(OutputMode::Compact),
         Backend::Llm(OutputMode::Style),
         Backend::Llm(OutputMode::Full),
     ];
@@ -79,7 +82,8 @@ impl Backend {
     pub fn name(self) -> &'static str {
         match self {
             Backend::Builtin => "builtin",
-            Backend::Llm(OutputMode::Style) => "llm",
+            Backend::Llm(OutputMode::Compact) => "llm",
+            Backend::Llm(OutputMode::Style) => "llm-style",
             Backend::Llm(OutputMode::Full) => "llm-full",
         }
     }
@@ -93,7 +97,7 @@ impl fmt::Display for Backend {
 
 /// A name that is no backend.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown model '{0}' (expected builtin, llm or llm-full)")]
+#[error("unknown model '{0}' (expected builtin, llm, llm-style or llm-full)")]
 pub struct UnknownBackend(pub String);
 
 impl FromStr for Backend {
@@ -118,6 +122,11 @@ pub fn open_language_model(
         why: e.to_string(),
     })?;
     cfg.mode = mode;
+    // The compact answer is what the fine-tuned adapter learned; the JSON
+    // modes are the base model zero-shot, unless the config names an adapter.
+    if mode == OutputMode::Compact && cfg.lora.is_none() {
+        cfg.lora = cfg.tuned_lora.clone();
+    }
     if let Some(b) = budget_ms {
         cfg.budget_ms = b;
     }

@@ -86,7 +86,7 @@ fn bad_arguments_are_clear_errors() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("neither baseline, builtin, llm, llm-full nor a matrix"),
+        err.contains("neither baseline, builtin, llm, llm-style, llm-full nor a matrix"),
         "{err}"
     );
     let out = drivetune("cli")

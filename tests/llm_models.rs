@@ -287,3 +287,86 @@ fn a_one_shot_ask_prefills_at_load_and_reports_any_fallback() {
         );
     }
 }
+
+/// The project's fine-tune (`tuned_lora` of assets/llm/model.toml, trained
+/// by scripts/train_lm.py on train.jsonl): it loads, answers every dev-set
+/// request it never saw in the compact format and inside the envelope, reads
+/// most of them as labelled, answers differently from the base model, and a
+/// corrupted copy is refused with its path.
+#[test]
+fn the_fine_tuned_adapter_reads_unseen_requests_and_a_corrupt_one_is_refused() {
+    let shipped = LlmConfig::shipped().unwrap();
+    let Some(base) = common::fetched_model(&shipped.model, "smollm2") else {
+        return;
+    };
+    let adapter = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("assets/llm")
+        .join(
+            shipped
+                .tuned_lora
+                .as_deref()
+                .expect("a tuned adapter is configured"),
+        );
+    let open = |lora: Option<String>| {
+        let mut cfg = LlmConfig::shipped().unwrap();
+        cfg.mode = OutputMode::Compact;
+        cfg.fallback_to_builtin = false;
+        cfg.budget_ms = 60_000;
+        cfg.lora = lora;
+        LlmPolicy::open(&base, cfg, Ranges::shipped().unwrap())
+    };
+    let tuned = open(Some(adapter.display().to_string())).expect("the adapter loads");
+    let plain = open(None).expect("the base model loads");
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/instructions/dev.jsonl");
+    let all = read_instructions(&path).unwrap();
+    // Twelve lines spread over the dev set (not trained on): all levels and scenarios.
+    let sample: Vec<_> = all.iter().step_by(all.len().div_ceil(12)).collect();
+    let env = Envelope::shipped().unwrap();
+    let (mut hits, mut differ) = (0, 0);
+    for ins in &sample {
+        let scene = SceneDescription::from_weather(Weather::Rain);
+        let input = PolicyInput {
+            instruction: &ins.text,
+            system_message: "",
+            frame: None,
+            scene_hint: Some(scene),
+            history: &[],
+            scenario: Some(ins.scenario),
+        };
+        let d = decide(&tuned, &env, &env.ranges().default_matrix(), &input)
+            .unwrap_or_else(|e| panic!("'{}': {e}", ins.text));
+        assert!(env.contains(&d.matrix), "{}: {:?}", ins.text, d.matrix);
+        assert!(d.fallback.is_none());
+        hits += usize::from(d.style == ins.style);
+        let p = decide(&plain, &env, &env.ranges().default_matrix(), &input);
+        differ += usize::from(p.map_or(true, |p| p.matrix != d.matrix));
+        eprintln!(
+            "{} ({:?}): {} -> {}",
+            ins.text, ins.style, d.style, d.reasoning
+        );
+    }
+    eprintln!(
+        "style hits {hits}/{}, answers unlike the base model's {differ}",
+        sample.len()
+    );
+    assert!(
+        hits * 4 >= sample.len() * 3,
+        "style hits {hits}/{}",
+        sample.len()
+    );
+    assert!(
+        differ * 2 >= sample.len(),
+        "the adapter changed {differ} answers"
+    );
+
+    // A truncated copy: refused, and the message names the file.
+    let dir = tempfile::tempdir().unwrap();
+    let broken = dir.path().join("broken-lora.gguf");
+    let bytes = std::fs::read(&adapter).unwrap();
+    std::fs::write(&broken, &bytes[..bytes.len() / 2]).unwrap();
+    match open(Some(broken.display().to_string())) {
+        Err(e) => assert!(e.to_string().contains("broken-lora.gguf"), "{e}"),
+        Ok(_) => panic!("a truncated adapter was accepted"),
+    }
+}

@@ -44,7 +44,7 @@ pub(crate) struct AskArgs {
     #[arg(long)]
     remember: bool,
     /// The policy backend: the built-in model, or the language model of assets/llm/model.toml
-    /// choosing the style (`llm`) or writing the six numbers (`llm-full`).
+    /// fine-tuned (`llm`: the style and six numbers), or its base model zero-shot choosing the style (`llm-style`) or writing the six numbers (`llm-full`).
     #[arg(long, default_value = "builtin")]
     model: Backend,
     /// Print one JSON object.

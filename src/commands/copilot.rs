@@ -40,7 +40,7 @@ pub(crate) struct CopilotArgs {
     #[arg(long)]
     sim: bool,
     /// The policy backend: the built-in model, or the language model of assets/llm/model.toml
-    /// (loaded in the background) choosing the style (`llm`) or writing the numbers (`llm-full`).
+    /// (loaded in the background) fine-tuned (`llm`), or zero-shot choosing the style (`llm-style`) or writing the numbers (`llm-full`).
     #[arg(long, default_value = "builtin")]
     model: Backend,
     /// No colours (also when NO_COLOR is set).

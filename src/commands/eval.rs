@@ -33,13 +33,14 @@ pub(crate) enum EvalCommand {
 
 #[derive(Args)]
 pub(crate) struct AlignmentArgs {
-    /// JSONL instruction file.
-    #[arg(long, value_name = "FILE")]
-    instructions: PathBuf,
-    /// `builtin`, `baseline`, `llm`, `llm-full` or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+    /// JSONL instruction files; comma-separate or repeat. With more than one
+    /// file or policy the output is one comparison table.
+    #[arg(long, value_name = "FILE", value_delimiter = ',', required = true)]
+    instructions: Vec<PathBuf>,
+    /// `builtin`, `baseline`, `llm` (fine-tuned), `llm-style`, `llm-full` (zero-shot) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`; repeat the flag to compare several.
     #[arg(long, default_value = "builtin")]
-    policy: PolicyArg,
-    /// For `llm`/`llm-full`: the decision budget in ms instead of the model config's (to measure
+    policy: Vec<PolicyArg>,
+    /// For `llm`/`llm-style`/`llm-full`: the decision budget in ms instead of the model config's (to measure
     /// what the model decides, not how often it is late).
     #[arg(long)]
     llm_budget_ms: Option<u64>,
@@ -53,7 +54,7 @@ pub(crate) struct AlignmentArgs {
 
 #[derive(Args)]
 pub(crate) struct DriveArgs {
-    /// `baseline` (the default matrix), `builtin` (the built-in model), `llm` / `llm-full` (the language model of assets/llm/model.toml) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
+    /// `baseline` (the default matrix), `builtin` (the built-in model), `llm` (the fine-tuned language model of assets/llm/model.toml), `llm-style` / `llm-full` (its base model zero-shot) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`.
     #[arg(long, default_value = "baseline")]
     policy: PolicyArg,
     /// Scenarios to drive (acceleration, lane_change, left_turn); repeat or comma-separate. Default: all.
@@ -74,7 +75,7 @@ pub(crate) struct DriveArgs {
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// With `--policy llm|llm-full`: the decision budget, ms (default: assets/llm/model.toml).
+    /// With `--policy llm|llm-style|llm-full`: the decision budget, ms (default: assets/llm/model.toml).
     #[arg(long, value_name = "MS")]
     llm_budget_ms: Option<u64>,
     /// With `builtin`: `auto` reads requests with the lexicon and the learned reader when the
@@ -117,7 +118,7 @@ impl std::str::FromStr for PolicyArg {
             .map(|m| PolicyArg::Matrix(s.to_string(), m))
             .map_err(|e| {
                 format!(
-                    "'{s}' is neither baseline, builtin, llm, llm-full nor a matrix kp,ki,kd,w_lat,w_heading,w_steer ({e})"
+                    "'{s}' is neither baseline, builtin, llm, llm-style, llm-full nor a matrix kp,ki,kd,w_lat,w_heading,w_steer ({e})"
                 )
             })
     }
@@ -228,65 +229,112 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
 
 fn eval_alignment(args: AlignmentArgs) -> Result<()> {
     let ctx = DriveContext::shipped()?;
-    let instructions = read_instructions(&args.instructions)?;
-    if instructions.is_empty() {
-        bail!("{} holds no instructions", args.instructions.display());
+    let mut sets = vec![];
+    for file in &args.instructions {
+        let instructions = read_instructions(file)?;
+        if instructions.is_empty() {
+            bail!("{} holds no instructions", file.display());
+        }
+        sets.push((file, instructions));
     }
-    let policy = policy_by_name(&args.policy, &ctx, &args.reader, args.llm_budget_ms)?;
     let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {
         Some(nearest_style(&ctx.envelope, ins.scenario, m))
     };
-    let report = run_alignment(
-        policy.as_ref(),
-        &style_of,
-        &ctx.envelope,
-        &ctx.weights,
-        &instructions,
-    );
-    if args.json {
-        outln!("{}", serde_json::to_string(&report)?);
+    let mut runs = vec![];
+    for arg in &args.policy {
+        let policy = policy_by_name(arg, &ctx, &args.reader, args.llm_budget_ms)?;
+        for (file, instructions) in &sets {
+            let started = std::time::Instant::now();
+            let report = run_alignment(
+                policy.as_ref(),
+                &style_of,
+                &ctx.envelope,
+                &ctx.weights,
+                instructions,
+            );
+            let per_decision = started.elapsed().as_secs_f64() / instructions.len() as f64;
+            runs.push((file.display().to_string(), report, per_decision));
+        }
+    }
+    if let [(_, report, _)] = runs.as_slice() {
+        if args.json {
+            outln!("{}", serde_json::to_string(report)?);
+        } else {
+            print_alignment(report);
+        }
+    } else if args.json {
+        let all: Vec<_> = runs
+            .iter()
+            .map(|(set, report, s)| serde_json::json!({"set": set, "seconds_per_decision": s, "report": report}))
+            .collect();
+        outln!("{}", serde_json::to_string(&all)?);
     } else {
-        outln!("| level | n | command alignment | style hit % | style accuracy % |");
-        outln!("|---|--:|--:|--:|--:|");
-        for (level, s) in &report.summary.by_level {
+        outln!(
+            "| policy | set | n | command alignment | style hit % (level 1 / 2 / 3) | all | fallbacks | s / decision |"
+        );
+        outln!("|---|---|--:|--:|--:|--:|--:|--:|");
+        for (set, r, per_decision) in &runs {
+            let levels: Vec<String> = r
+                .summary
+                .by_level
+                .values()
+                .map(|l| format!("{:.1}", l.style_hit_rate))
+                .collect();
             outln!(
-                "| {level} | {} | {:.1} | {:.1} | {:.1} |",
-                s.n,
-                s.mean_command_alignment,
-                s.style_hit_rate,
-                s.style_accuracy
+                "| {} | {set} | {} | {:.1} | {} | {:.1} | {} | {per_decision:.3} |",
+                r.policy,
+                r.summary.n,
+                r.summary.mean_command_alignment,
+                levels.join(" / "),
+                r.summary.style_hit_rate,
+                r.summary.fallbacks,
             );
         }
-        let s = &report.summary;
+    }
+    Ok(())
+}
+
+/// One policy on one set: by level, the fallbacks, every miss.
+fn print_alignment(report: &drivetune::eval::AlignmentReport) {
+    outln!("| level | n | command alignment | style hit % | style accuracy % |");
+    outln!("|---|--:|--:|--:|--:|");
+    for (level, s) in &report.summary.by_level {
         outln!(
-            "| all | {} | {:.1} | {:.1} | {:.1} |",
+            "| {level} | {} | {:.1} | {:.1} | {:.1} |",
             s.n,
             s.mean_command_alignment,
             s.style_hit_rate,
             s.style_accuracy
         );
-        outln!(
-            "{}",
-            fallback_line(report.summary.fallbacks, report.items.len())
-        );
-        for i in report.items.iter().filter(|i| !i.style_hit) {
-            outln!(
-                "miss: [{}] \"{}\" expected {}, got {:?}",
-                i.level,
-                i.text,
-                i.style_expected,
-                i.style
-            );
-        }
-        for i in report.items.iter().filter(|i| i.fallback.is_some()) {
-            outln!(
-                "fallback: \"{}\": {}",
-                i.text,
-                i.fallback.as_deref().unwrap_or("")
-            );
-        }
     }
-    Ok(())
+    let s = &report.summary;
+    outln!(
+        "| all | {} | {:.1} | {:.1} | {:.1} |",
+        s.n,
+        s.mean_command_alignment,
+        s.style_hit_rate,
+        s.style_accuracy
+    );
+    outln!(
+        "{}",
+        fallback_line(report.summary.fallbacks, report.items.len())
+    );
+    for i in report.items.iter().filter(|i| !i.style_hit) {
+        outln!(
+            "miss: [{}] \"{}\" expected {}, got {:?}",
+            i.level,
+            i.text,
+            i.style_expected,
+            i.style
+        );
+    }
+    for i in report.items.iter().filter(|i| i.fallback.is_some()) {
+        outln!(
+            "fallback: \"{}\": {}",
+            i.text,
+            i.fallback.as_deref().unwrap_or("")
+        );
+    }
 }
 
 /// How many decisions the policy's own model made, and how many a fallback.

@@ -9,6 +9,7 @@ pub mod ask;
 pub mod can;
 pub mod copilot;
 pub mod eval;
+pub mod lm;
 pub mod memory;
 pub mod scene;
 pub mod speech;

@@ -18,7 +18,7 @@ pub struct StudyArgs {
     /// A folder of passenger files (*.toml); the shipped seven are in profiles/study/.
     #[arg(long, value_name = "DIR", default_value = "profiles/study")]
     passengers: PathBuf,
-    /// The system under test, driven beside the baseline: `builtin`, `llm`, `llm-full`,
+    /// The system under test, driven beside the baseline: `builtin`, `llm`, `llm-style`, `llm-full`,
     /// or `baseline` (the baseline alone).
     #[arg(long, default_value = "builtin")]
     policy: PolicyArg,

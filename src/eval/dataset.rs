@@ -8,7 +8,7 @@ use serde_json::{Value, json};
 use super::Instruction;
 use crate::domain::{ScenarioKind, Weather};
 use crate::llm::OutputMode;
-use crate::policy::{Envelope, PolicyInput, PolicyModel, decide, system_message};
+use crate::policy::{ActionMatrix, Envelope, PolicyInput, PolicyModel, decide, system_message};
 use crate::scene::SceneDescription;
 
 /// One shipped frame: its path (as the training tool will see it) and what it shows.
@@ -71,31 +71,9 @@ pub fn examples(
                 Some(f.scenario),
                 &scene.text,
             );
-            let input = PolicyInput {
-                instruction: &ins.text,
-                system_message: &sys,
-                frame: None,
-                scene_hint: Some(scene.clone()),
-                history: &[],
-                scenario: Some(f.scenario),
-            };
-            let Ok(d) = decide(
-                teacher,
-                envelope,
-                &envelope.ranges().default_matrix(),
-                &input,
-            ) else {
+            let Some((matrix, reasoning)) = labelled_answer(teacher, envelope, ins, f.weather)
+            else {
                 continue;
-            };
-            let (matrix, reasoning) = if d.style == ins.style {
-                (d.matrix, d.reasoning)
-            } else {
-                (
-                    envelope
-                        .ranges()
-                        .style_matrix(ins.style, Some(f.scenario), 0.5),
-                    format!("The passenger's words call for a {} ride.", ins.style),
-                )
             };
             let answer = match mode {
                 OutputMode::Full => json!({
@@ -103,6 +81,7 @@ pub fn examples(
                     "style": ins.style, "matrix": matrix,
                 }),
                 OutputMode::Style => json!({"reasoning": reasoning, "style": ins.style}),
+                OutputMode::Compact => json!(crate::llm::compact_answer(ins.style, &matrix)),
             };
             out.push(json!({
                 "messages": [
@@ -120,6 +99,50 @@ pub fn examples(
         }
     }
     out
+}
+
+/// What the data teaches for one instruction in one weather: the teacher's
+/// decision (the built-in model, through the envelope) where it agrees with
+/// the instruction's label, else the label's style placed at the middle of
+/// its bands, so the data teaches the labels. `None` when the teacher fails.
+pub fn labelled_answer(
+    teacher: &dyn PolicyModel,
+    envelope: &Envelope,
+    ins: &Instruction,
+    weather: Weather,
+) -> Option<(ActionMatrix, String)> {
+    let scene = SceneDescription::from_weather(weather);
+    let sys = system_message(
+        envelope.ranges(),
+        "passenger",
+        Some(ins.scenario),
+        &scene.text,
+    );
+    let input = PolicyInput {
+        instruction: &ins.text,
+        system_message: &sys,
+        frame: None,
+        scene_hint: Some(scene),
+        history: &[],
+        scenario: Some(ins.scenario),
+    };
+    let d = decide(
+        teacher,
+        envelope,
+        &envelope.ranges().default_matrix(),
+        &input,
+    )
+    .ok()?;
+    Some(if d.style == ins.style {
+        (d.matrix, d.reasoning)
+    } else {
+        (
+            envelope
+                .ranges()
+                .style_matrix(ins.style, Some(ins.scenario), 0.5),
+            format!("The passenger's words call for a {} ride.", ins.style),
+        )
+    })
 }
 
 #[cfg(test)]

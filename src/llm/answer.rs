@@ -16,6 +16,9 @@ pub enum OutputMode {
     Full,
     /// reasoning and style only; the matrix is placed from the style's ranges.
     Style,
+    /// The fine-tuned model's one line: the style and the six numbers, after
+    /// a short prompt (see `compact`).
+    Compact,
 }
 
 #[derive(Debug, Error, PartialEq)]
@@ -29,6 +32,9 @@ pub(crate) enum AnswerError {
 /// GBNF for the answer. Strings are bounded (a long reasoning costs decode
 /// time the car does not have) and numbers are plain decimals.
 pub fn grammar(mode: OutputMode) -> String {
+    if mode == OutputMode::Compact {
+        return super::compact::GRAMMAR.to_string();
+    }
     let common = r#"
 string ::= "\"" char{0,160} "\""
 char ::= [^"\\\x00-\x1f] | "\\" ["\\/bfnrt]
@@ -41,7 +47,7 @@ ws ::= " "?
             r#"root ::= "{" ws "\"reasoning\":" ws string "," ws "\"scene_description\":" ws string "," ws "\"style\":" ws style "," ws "\"matrix\":" ws matrix ws "}"
 matrix ::= "{" ws "\"kp\":" ws num "," ws "\"ki\":" ws num "," ws "\"kd\":" ws num "," ws "\"w_lat\":" ws num "," ws "\"w_heading\":" ws num "," ws "\"w_steer\":" ws num ws "}""#
         }
-        OutputMode::Style => {
+        OutputMode::Style | OutputMode::Compact => {
             r#"root ::= "{" ws "\"reasoning\":" ws string "," ws "\"style\":" ws style ws "}""#
         }
     };
@@ -55,6 +61,7 @@ pub(crate) fn answer_format(mode: OutputMode) -> &'static str {
             r#"{"reasoning": "...", "scene_description": "...", "style": "conservative|moderate|aggressive", "matrix": {"kp": .., "ki": .., "kd": .., "w_lat": .., "w_heading": .., "w_steer": ..}}"#
         }
         OutputMode::Style => r#"{"reasoning": "...", "style": "conservative|moderate|aggressive"}"#,
+        OutputMode::Compact => "style kp ki kd w_lat w_heading w_steer",
     }
 }
 
@@ -95,6 +102,15 @@ pub(crate) fn parse_answer(
     ranges: &Ranges,
     scenario: Option<ScenarioKind>,
 ) -> Result<Answer, AnswerError> {
+    if mode == OutputMode::Compact {
+        let (style, matrix) = super::compact::parse(text)?;
+        return Ok(Answer {
+            reasoning: format!("The fine-tuned model reads this as a {style} ride."),
+            scene_description: None,
+            style,
+            matrix,
+        });
+    }
     let raw: RawAnswer =
         serde_json::from_str(text.trim()).map_err(|e| AnswerError::Json(e.to_string()))?;
     let placed = ranges.style_matrix(raw.style, scenario, 0.5);
@@ -118,7 +134,7 @@ pub(crate) fn parse_answer(
         (OutputMode::Full, None) => {
             return Err(AnswerError::Json("missing field `matrix`".into()));
         }
-        (OutputMode::Style, _) => placed,
+        (OutputMode::Style | OutputMode::Compact, _) => placed,
     };
     Ok(Answer {
         reasoning: raw.reasoning,

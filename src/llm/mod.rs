@@ -2,11 +2,13 @@
 //! our tracing log file instead of the terminal the screen draws on.
 
 mod answer;
+mod compact;
 mod policy;
 
 use std::sync::OnceLock;
 
 pub use answer::{OutputMode, grammar};
+pub use compact::answer_text as compact_answer;
 pub use policy::{LlmConfig, LlmError, LlmPolicy, StageTiming};
 
 use llama_cpp_2::llama_backend::LlamaBackend;

@@ -19,6 +19,8 @@ use llama_cpp_2::mtmd::{
 };
 use llama_cpp_2::sampling::LlamaSampler;
 use llama_cpp_2::token::LlamaToken;
+use llama_cpp_2::token::data::LlamaTokenData;
+use llama_cpp_2::token::data_array::LlamaTokenDataArray;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -50,6 +52,27 @@ pub struct LlmConfig {
     pub lora: Option<String>,
     #[serde(default = "one")]
     pub lora_scale: f32,
+    /// The adapter the compact answer mode (`--model llm`) runs with when
+    /// `lora` names none: the project's fine-tune (scripts/train_lm.py),
+    /// shipped in assets/llm/.
+    #[serde(default)]
+    pub tuned_lora: Option<String>,
+}
+
+/// Where the project's own adapters are shipped (the checkout's assets; a
+/// file of the same name in the models folder wins).
+const SHIPPED_ADAPTERS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/llm");
+
+/// `name` in the models folder, else among the shipped adapters, else (to
+/// be reported missing) in the models folder.
+fn adapter_path(name: &str) -> PathBuf {
+    let in_models = super::models_dir().join(name);
+    let shipped = Path::new(SHIPPED_ADAPTERS).join(name);
+    if !in_models.is_file() && shipped.is_file() {
+        shipped
+    } else {
+        in_models
+    }
 }
 
 fn one() -> f32 {
@@ -66,9 +89,9 @@ impl LlmConfig {
         super::models_dir().join(&self.model)
     }
 
-    /// The adapter's path, resolved like the model's.
+    /// The adapter's path: the models folder, else the shipped adapters.
     pub(crate) fn lora_path(&self) -> Option<PathBuf> {
-        self.lora.as_ref().map(|m| super::models_dir().join(m))
+        self.lora.as_deref().map(adapter_path)
     }
 
     /// The projector's path, resolved like the model's.
@@ -253,6 +276,15 @@ impl LlmPolicy {
 
     /// The chat: S (+ the answer format), then the scene, H and I.
     fn prompt(&self, input: &PolicyInput<'_>, scene: &SceneDescription) -> Result<String, String> {
+        let instruction: String = input
+            .instruction
+            .chars()
+            .take(crate::policy::MAX_INSTRUCTION_CHARS)
+            .collect();
+        if self.cfg.mode == OutputMode::Compact {
+            let user = super::compact::user(input, scene, &instruction);
+            return self.chat(super::compact::system().to_string(), user);
+        }
         let mut user = if self.sees(input) {
             format!("Camera: {}\n", mtmd_default_marker())
         } else {
@@ -273,17 +305,17 @@ impl LlmPolicy {
                 ));
             }
         }
-        let instruction: String = input
-            .instruction
-            .chars()
-            .take(crate::policy::MAX_INSTRUCTION_CHARS)
-            .collect();
         user.push_str(&format!("Passenger: \"{instruction}\""));
         let system = format!(
             "{}\n\nAnswer with one JSON object only: {}",
             input.system_message,
             answer_format(self.cfg.mode)
         );
+        self.chat(system, user)
+    }
+
+    /// System and user turn through the model's chat template.
+    fn chat(&self, system: String, user: String) -> Result<String, String> {
         let chat = [
             LlamaChatMessage::new("system".into(), system.clone()).map_err(|e| e.to_string())?,
             LlamaChatMessage::new("user".into(), user.clone()).map_err(|e| e.to_string())?,
@@ -361,6 +393,53 @@ impl LlmPolicy {
             .feed(tokens, self.cfg.context_tokens as usize)
             .map_err(fail)?;
         Ok(n_tokens)
+    }
+
+    /// One training example in this model's own tokens: the prompt exactly
+    /// as a decision would send it, and `answer` followed by the end of turn
+    /// (the fine-tuning script learns from token ids, so it needs no
+    /// tokenizer of its own and cannot tokenise differently).
+    pub fn example_tokens(
+        &self,
+        input: &PolicyInput<'_>,
+        answer: &str,
+    ) -> Result<(Vec<i32>, Vec<i32>), String> {
+        let prompt = self.prompt(input, &input.scene())?;
+        let ids = |t: Vec<LlamaToken>| t.into_iter().map(|t| t.0).collect::<Vec<i32>>();
+        let prompt = ids(self.prompt_tokens(&prompt)?);
+        let mut answer = ids(self.model.vocab().tokenize(answer.as_bytes(), false, false));
+        answer.push(self.model.vocab().eos().0);
+        Ok((prompt, answer))
+    }
+
+    /// llama.cpp's greedy continuation of `prompt` (no grammar), `n` tokens:
+    /// what the fine-tuning script's own forward pass must reproduce.
+    pub fn greedy_tokens(&self, prompt: &[i32], n: usize) -> Result<Vec<i32>, String> {
+        let tokens: Vec<LlamaToken> = prompt.iter().map(|t| LlamaToken(*t)).collect();
+        let mut guard = self.session()?;
+        let session = guard.as_mut().ok_or("no model session")?;
+        let n_prompt = tokens.len();
+        let (mut batch, _) = session.feed(tokens, self.cfg.context_tokens as usize)?;
+        let mut sampler = LlamaSampler::greedy();
+        let mut at = batch.n_tokens() - 1;
+        let mut out = vec![];
+        for pos in (n_prompt..).take(n) {
+            let tok = sampler.sample(&session.ctx, at);
+            out.push(tok.0);
+            batch.clear();
+            batch
+                .add(tok, pos as i32, &[0], true)
+                .map_err(|e| e.to_string())?;
+            session.ctx.decode(&mut batch).map_err(|e| e.to_string())?;
+            at = batch.n_tokens() - 1;
+        }
+        // The cache now holds tokens its record does not: start afresh.
+        session.cached.clear();
+        session
+            .ctx
+            .clear_kv_cache_seq(Some(0), None, None)
+            .map_err(|e| e.to_string())?;
+        Ok(out)
     }
 
     /// The prompt's tokens, refused when they and the longest answer do not
@@ -484,18 +563,31 @@ impl LlmPolicy {
     ) -> Result<String, String> {
         let budget = Duration::from_millis(self.cfg.budget_ms);
         let gbnf = grammar(self.cfg.mode);
-        let mut sampler = LlamaSampler::chain_simple([
-            LlamaSampler::grammar(self.model, &gbnf, "root").map_err(|e| e.to_string())?,
-            // Small models loop ("I'm going to go fast, I'm going to go fast, ...").
-            LlamaSampler::penalties(self.model.vocab().n_tokens(), 64, 1.3, 0.0, 0.0),
-            LlamaSampler::temp(self.cfg.temperature),
-            LlamaSampler::dist(self.cfg.seed),
-        ]);
+        let compact = self.cfg.mode == OutputMode::Compact;
+        let grammar_only = || LlamaSampler::grammar(self.model, &gbnf, "root");
+        let mut sampler = if compact {
+            // Greedy under the grammar (see `greedy_in_grammar`); no
+            // repetition penalty: the answer's digits repeat by nature
+            // ("0.10 0.10"), and a penalty would change the numbers.
+            grammar_only().map_err(|e| e.to_string())?
+        } else {
+            LlamaSampler::chain_simple([
+                grammar_only().map_err(|e| e.to_string())?,
+                // Small models loop ("I'm going to go fast, I'm going to go fast, ...").
+                LlamaSampler::penalties(self.model.vocab().n_tokens(), 64, 1.3, 0.0, 0.0),
+                LlamaSampler::temp(self.cfg.temperature),
+                LlamaSampler::dist(self.cfg.seed),
+            ])
+        };
         let decode_began = Instant::now();
         let mut out = Vec::new();
         let mut at = logits_at;
         for pos in (n_past..).take(self.cfg.max_answer_tokens) {
-            let tok = sampler.sample(ctx, at);
+            let tok = if compact {
+                self.greedy_in_grammar(ctx, at, &mut sampler)
+            } else {
+                sampler.sample(ctx, at)
+            };
             if self.model.vocab().is_eog(tok) {
                 break;
             }
@@ -515,6 +607,44 @@ impl LlmPolicy {
         }
         timing.decode_ms = ms(decode_began.elapsed());
         String::from_utf8(out).map_err(|_| "the answer is not UTF-8".to_string())
+    }
+
+    /// The compact answer's next token: the model's most likely one when
+    /// the grammar allows it — checked on that one candidate, not on the
+    /// 49 k of the vocabulary, which costs more than the model's own step
+    /// for a 135 M model — else the most likely one the grammar allows.
+    /// Greedy, because the answer is a decision, not prose.
+    fn greedy_in_grammar(
+        &self,
+        ctx: &LlamaContext<'static>,
+        at: i32,
+        grammar: &mut LlamaSampler,
+    ) -> LlamaToken {
+        let logits = ctx.get_logits_ith(at);
+        let best = logits
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map_or(0, |(i, _)| i);
+        let best = LlamaToken(best as i32);
+        let mut one = LlamaTokenDataArray::new(
+            vec![LlamaTokenData::new(best, logits[best.0 as usize], 0.0)],
+            false,
+        );
+        grammar.apply(&mut one);
+        let tok = if one.data[0].logit().is_finite() {
+            best
+        } else {
+            let mut all = ctx.token_data_array_ith(at);
+            grammar.apply(&mut all);
+            all.data
+                .iter()
+                .filter(|d| d.logit().is_finite())
+                .max_by(|a, b| a.logit().total_cmp(&b.logit()))
+                .map_or(self.model.vocab().eos(), |d| d.id())
+        };
+        grammar.accept(tok);
+        tok
     }
 
     fn try_propose(

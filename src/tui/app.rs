@@ -55,7 +55,7 @@ pub struct AppConfig {
     pub frame_rate_hz: f64,
     /// Retrieved history entries per decision.
     pub k: usize,
-    /// `builtin`, or `llm` / `llm-full` (the language model of assets/llm/model.toml).
+    /// `builtin`, or `llm` / `llm-style` / `llm-full` (the language model of assets/llm/model.toml).
     pub model: Backend,
     /// Push-to-talk: open the microphone and start the speech process.
     pub speech: bool,
