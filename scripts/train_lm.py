@@ -2,11 +2,12 @@
 """Fine-tunes SmolLM2-135M-Instruct with LoRA on the project's instruction
 corpus and writes the adapter as a llama.cpp LoRA GGUF.
 
-Why this route (measured in session 13, see README "The fine-tuned language
-model"): llama-cpp-sys-2 exposes llama.cpp's optimiser only for full-weight
-training, whose result (a 135 M-parameter GGUF) is too large to commit and too
-slow to rebuild in CI; a LoRA adapter is ~2 MB. The base weights are read from
-the shipped GGUF itself and dequantised (Q4_1 / Q8_0 -> f32), so the adapter is
+Why this route (README, "The fine-tuned model"): llama.cpp's own optimiser
+(llama_opt_*, in llama-cpp-sys-2's bindings) trains the model's own tensors
+in f32 — a full-weight fine-tune whose result (135 M parameters) is too large
+to commit and too slow to rebuild in CI — while a LoRA adapter is ~5 MB.
+The base weights are read from the
+shipped GGUF itself and dequantised (Q4_1 / Q8_0 -> f32), so the adapter is
 trained on exactly the weights llama.cpp adds it to. The forward pass is the
 llama architecture written out here (RMSNorm, RoPE in llama.cpp's "normal"
 pair order, grouped-query attention, SwiGLU, tied embeddings), so nothing but
@@ -16,15 +17,21 @@ The training examples come from `drivetune train lm --export FILE`: the
 prompt and answer token ids exactly as the car tokenises them, so the prompt
 format lives in one place (src/llm/compact.rs).
 
+    apt-get install python3-torch libopenblas0-pthread   # OpenBLAS: 40x reference BLAS
+    pip install --target target/pylib gguf==0.19.0 tqdm
     drivetune train lm --export target/lm/train.jsonl
-    python3 scripts/train_lm.py target/lm/train.jsonl models/smollm2-drivetune-lora.gguf
+    PYTHONPATH=target/pylib /usr/bin/python3 scripts/train_lm.py \
+        target/lm/train.jsonl assets/llm/smollm2-drivetune-lora.gguf
 
-Deterministic: fixed seed, one thread order, the examples in file order
-shuffled by the seed. The adapter records the training data's sha256, the
-base model's sha256 and the settings in its GGUF metadata.
+The defaults are the shipped adapter's settings (29 min, peak RSS 5.3 GB on
+2 cores). Fixed seed and example order; bit-for-bit equality of two runs was
+not checked (OpenBLAS's threads may sum in another order). The adapter
+records the training data's sha256 (file and token ids), the base model's
+sha256, the settings, the time and the peak memory in its GGUF metadata.
 """
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -38,6 +45,18 @@ import torch
 import gguf
 
 from fetch_models import sha256  # scripts/ is on the path of a script run from it
+
+
+def examples_sha256(examples):
+    """The training data's identity: sha256 of one line per example, its
+    prompt's and answer's token ids ("1,9690,...|2172,...\n"); the same as
+    `drivetune train lm --export` prints, so a test can tell whether the
+    shipped adapter was trained on what the corpus and prompt now give."""
+    h = hashlib.sha256()
+    for e in examples:
+        line = ",".join(map(str, e["prompt"])) + "|" + ",".join(map(str, e["answer"])) + "\n"
+        h.update(line.encode())
+    return h.hexdigest()
 
 
 def field(reader, key):
@@ -297,8 +316,8 @@ def main():
     ap.add_argument("examples", help="JSONL from `drivetune train lm --export`")
     ap.add_argument("out", help="the adapter GGUF to write")
     ap.add_argument("--base", default="models/SmolLM2-135M-Instruct.Q4_1.gguf")
-    ap.add_argument("--rank", type=int, default=8)
-    ap.add_argument("--alpha", type=float, default=16.0)
+    ap.add_argument("--rank", type=int, default=16)
+    ap.add_argument("--alpha", type=float, default=32.0)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--epochs", type=float, default=1.0)
     ap.add_argument("--batch", type=int, default=16)
@@ -372,6 +391,7 @@ def main():
     meta = {
         "base_sha256": sha256(args.base),
         "data_sha256": sha256(args.examples),
+        "examples_sha256": examples_sha256(examples),
         "settings": json.dumps(
             {k: getattr(args, k) for k in ["rank", "alpha", "lr", "epochs", "batch", "seed", "first_layer", "style_weight"]}
             | {"targets": targets}

@@ -370,3 +370,53 @@ fn the_fine_tuned_adapter_reads_unseen_requests_and_a_corrupt_one_is_refused() {
         Ok(_) => panic!("a truncated adapter was accepted"),
     }
 }
+
+/// The shipped adapter was trained on what the corpus and the compact prompt
+/// give today, on this base model: the export's identity (prompt and answer
+/// token ids) and the base file's sha256 equal what scripts/train_lm.py
+/// recorded in the adapter. A change to the prompt, the corpus or the
+/// teacher without retraining fails here.
+#[test]
+fn the_shipped_adapter_was_trained_on_todays_corpus_and_prompt() {
+    use sha2::{Digest, Sha256};
+    let cfg = LlmConfig::shipped().unwrap();
+    let Some(base) = common::fetched_model(&cfg.model, "smollm2") else {
+        return;
+    };
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let adapter = root
+        .join("assets/llm")
+        .join(cfg.tuned_lora.as_deref().unwrap());
+    let recorded = |key: &str| {
+        let out = std::process::Command::new("python3")
+            .args([
+                "-c",
+                "import sys, gguf; f = gguf.GGUFReader(sys.argv[1]).fields[sys.argv[2]]; \
+                 print(bytes(f.parts[f.data[0]]).decode())",
+            ])
+            .arg(&adapter)
+            .arg(key)
+            .output()
+            .expect("python3 runs (scripts/setup.sh installs gguf)");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap().trim().to_string()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = common::stdout_of(
+        common::drivetune("lm-export")
+            .current_dir(root)
+            .args(["train", "lm", "--greedy", "0", "--export"])
+            .arg(dir.path().join("train.jsonl")),
+    );
+    let identity = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("examples sha256 "))
+        .expect("the export prints its identity");
+    assert_eq!(identity, recorded("drivetune.examples_sha256"));
+    let base_sha = format!("{:x}", Sha256::digest(std::fs::read(base).unwrap()));
+    assert_eq!(base_sha, recorded("drivetune.base_sha256"));
+}

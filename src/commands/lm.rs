@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use serde_json::json;
+use sha2::{Digest, Sha256};
 
 use drivetune::domain::Weather;
 use drivetune::eval::dataset::labelled_answer;
@@ -43,6 +44,7 @@ pub fn export(args: LmArgs) -> Result<()> {
     let path = cfg.model_path();
     let llm = LlmPolicy::open(&path, cfg, envelope.ranges().clone())?;
     let mut text = String::new();
+    let mut identity = Sha256::new();
     let mut n = 0usize;
     for file in &args.instructions {
         for ins in read_instructions(file)? {
@@ -63,6 +65,7 @@ pub fn export(args: LmArgs) -> Result<()> {
             let (prompt, answer_ids) = llm
                 .example_tokens(&input, &answer)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", ins.text))?;
+            identity.update(format!("{}|{}\n", joined(&prompt), joined(&answer_ids)));
             let mut line = json!({
                 "prompt": prompt, "answer": answer_ids, "text": answer,
                 "instruction": ins.text, "scenario": ins.scenario, "style": ins.style,
@@ -86,5 +89,11 @@ pub fn export(args: LmArgs) -> Result<()> {
     std::fs::write(&args.export, text)
         .with_context(|| format!("cannot write {}", args.export.display()))?;
     outln!("{n} examples -> {}", args.export.display());
+    // What scripts/train_lm.py records as `drivetune.examples_sha256`.
+    outln!("examples sha256 {:x}", identity.finalize());
     Ok(())
+}
+
+fn joined(ids: &[i32]) -> String {
+    ids.iter().map(i32::to_string).collect::<Vec<_>>().join(",")
 }

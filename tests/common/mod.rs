@@ -14,13 +14,18 @@ pub fn drivetune(tag: &str) -> Command {
 
 /// Runs a command that must succeed and print one JSON object.
 pub fn json_output(cmd: &mut Command) -> serde_json::Value {
+    serde_json::from_str(&stdout_of(cmd)).expect("stdout is one JSON object")
+}
+
+/// Runs a command that must succeed; its standard output.
+pub fn stdout_of(cmd: &mut Command) -> String {
     let out = cmd.output().unwrap();
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
+    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 /// Says a test is skipped because `what` is missing — except where CI sets
