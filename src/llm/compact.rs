@@ -113,7 +113,8 @@ mod tests {
         let (s, back) = parse(&text).unwrap();
         assert_eq!(s, Style::Aggressive);
         for p in Param::ALL {
-            assert!((back.get(p) - m.get(p)).abs() <= 0.005, "{p:?}");
+            // two decimals: at most half a hundredth off (and float error)
+            assert!((back.get(p) - m.get(p)).abs() <= 0.005 + 1e-9, "{p:?}");
         }
         for bad in [
             "",
