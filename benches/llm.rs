@@ -39,10 +39,7 @@ fn bench(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(30));
     for mode in [OutputMode::Compact, OutputMode::Style, OutputMode::Full] {
         let mut cfg = LlmConfig::shipped().unwrap();
-        cfg.mode = mode;
-        if mode == OutputMode::Compact {
-            cfg.lora = cfg.tuned_lora.clone();
-        }
+        cfg.use_mode(mode);
         cfg.fallback_to_builtin = false;
         cfg.budget_ms = 60_000;
         let path = cfg.model_path();

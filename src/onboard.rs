@@ -121,12 +121,7 @@ pub fn open_language_model(
         path: crate::assets::LLM.0.to_string(),
         why: e.to_string(),
     })?;
-    cfg.mode = mode;
-    // The compact answer is what the fine-tuned adapter learned; the JSON
-    // modes are the base model zero-shot, unless the config names an adapter.
-    if mode == OutputMode::Compact && cfg.lora.is_none() {
-        cfg.lora = cfg.tuned_lora.clone();
-    }
+    cfg.use_mode(mode);
     if let Some(b) = budget_ms {
         cfg.budget_ms = b;
     }

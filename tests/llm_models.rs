@@ -299,14 +299,9 @@ fn the_fine_tuned_adapter_reads_unseen_requests_and_a_corrupt_one_is_refused() {
     let Some(base) = common::fetched_model(&shipped.model, "smollm2") else {
         return;
     };
-    let adapter = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("assets/llm")
-        .join(
-            shipped
-                .tuned_lora
-                .as_deref()
-                .expect("a tuned adapter is configured"),
-        );
+    let adapter = shipped
+        .tuned_lora_path()
+        .expect("a tuned adapter is configured");
     let open = |lora: Option<String>| {
         let mut cfg = LlmConfig::shipped().unwrap();
         cfg.mode = OutputMode::Compact;
@@ -384,9 +379,9 @@ fn the_shipped_adapter_was_trained_on_todays_corpus_and_prompt() {
         return;
     };
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let adapter = root
-        .join("assets/llm")
-        .join(cfg.tuned_lora.as_deref().unwrap());
+    let adapter = cfg
+        .tuned_lora_path()
+        .expect("a tuned adapter is configured");
     let recorded = |key: &str| {
         let out = std::process::Command::new("python3")
             .args([

@@ -32,9 +32,6 @@ pub(crate) enum AnswerError {
 /// GBNF for the answer. Strings are bounded (a long reasoning costs decode
 /// time the car does not have) and numbers are plain decimals.
 pub fn grammar(mode: OutputMode) -> String {
-    if mode == OutputMode::Compact {
-        return super::compact::GRAMMAR.to_string();
-    }
     let common = r#"
 string ::= "\"" char{0,160} "\""
 char ::= [^"\\\x00-\x1f] | "\\" ["\\/bfnrt]
@@ -47,9 +44,11 @@ ws ::= " "?
             r#"root ::= "{" ws "\"reasoning\":" ws string "," ws "\"scene_description\":" ws string "," ws "\"style\":" ws style "," ws "\"matrix\":" ws matrix ws "}"
 matrix ::= "{" ws "\"kp\":" ws num "," ws "\"ki\":" ws num "," ws "\"kd\":" ws num "," ws "\"w_lat\":" ws num "," ws "\"w_heading\":" ws num "," ws "\"w_steer\":" ws num ws "}""#
         }
-        OutputMode::Style | OutputMode::Compact => {
+        OutputMode::Style => {
             r#"root ::= "{" ws "\"reasoning\":" ws string "," ws "\"style\":" ws style ws "}""#
         }
+        // Not JSON: its own grammar, none of the strings above.
+        OutputMode::Compact => return super::compact::GRAMMAR.to_string(),
     };
     format!("{root}{common}")
 }
@@ -102,20 +101,24 @@ pub(crate) fn parse_answer(
     ranges: &Ranges,
     scenario: Option<ScenarioKind>,
 ) -> Result<Answer, AnswerError> {
-    if mode == OutputMode::Compact {
-        let (style, matrix) = super::compact::parse(text)?;
-        return Ok(Answer {
-            reasoning: format!("The fine-tuned model reads this as a {style} ride."),
-            scene_description: None,
-            style,
-            matrix,
-        });
-    }
+    let wants_matrix = match mode {
+        OutputMode::Full => true,
+        OutputMode::Style => false,
+        OutputMode::Compact => {
+            let (style, matrix) = super::compact::parse(text)?;
+            return Ok(Answer {
+                reasoning: format!("The fine-tuned model reads this as a {style} ride."),
+                scene_description: None,
+                style,
+                matrix,
+            });
+        }
+    };
     let raw: RawAnswer =
         serde_json::from_str(text.trim()).map_err(|e| AnswerError::Json(e.to_string()))?;
     let placed = ranges.style_matrix(raw.style, scenario, 0.5);
-    let matrix = match (mode, raw.matrix) {
-        (OutputMode::Full, Some(m)) => {
+    let matrix = match (wants_matrix, raw.matrix) {
+        (true, Some(m)) => {
             let m = ActionMatrix {
                 kp: m.kp,
                 ki: m.ki,
@@ -131,10 +134,10 @@ pub(crate) fn parse_answer(
             }
             m
         }
-        (OutputMode::Full, None) => {
+        (true, None) => {
             return Err(AnswerError::Json("missing field `matrix`".into()));
         }
-        (OutputMode::Style | OutputMode::Compact, _) => placed,
+        (false, _) => placed,
     };
     Ok(Answer {
         reasoning: raw.reasoning,

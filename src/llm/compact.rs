@@ -74,29 +74,21 @@ pub(crate) fn parse(text: &str) -> Result<(Style, ActionMatrix), AnswerError> {
         .ok_or_else(|| bad("empty"))?
         .parse()
         .map_err(|e: String| bad(&e))?;
-    let mut m = ActionMatrix {
-        kp: 0.0,
-        ki: 0.0,
-        kd: 0.0,
-        w_lat: 0.0,
-        w_heading: 0.0,
-        w_steer: 0.0,
-    };
-    for p in Param::ALL {
-        let v: f64 = words
+    let mut values = [0.0_f64; 6];
+    for (slot, p) in values.iter_mut().zip(Param::ALL) {
+        *slot = words
             .next()
             .ok_or_else(|| bad(&format!("no {}", p.name())))?
             .parse()
             .map_err(|_| bad(&format!("{} is not a number", p.name())))?;
-        if !v.is_finite() {
+        if !slot.is_finite() {
             return Err(AnswerError::NonFinite(p.name()));
         }
-        m.set(p, v);
     }
     if words.next().is_some() {
         return Err(bad("more than a style and six numbers"));
     }
-    Ok((style, m))
+    Ok((style, ActionMatrix::from_fn(|p| values[p as usize])))
 }
 
 #[cfg(test)]

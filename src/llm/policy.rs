@@ -89,6 +89,21 @@ impl LlmConfig {
         super::models_dir().join(&self.model)
     }
 
+    /// Switches to answering in `mode`. The compact answer is what the
+    /// project's fine-tune learned, so it runs with that adapter unless
+    /// `lora` names another; the JSON modes are the base model zero-shot.
+    pub fn use_mode(&mut self, mode: OutputMode) {
+        self.mode = mode;
+        if mode == OutputMode::Compact && self.lora.is_none() {
+            self.lora = self.tuned_lora.clone();
+        }
+    }
+
+    /// The shipped fine-tune's path, resolved like any adapter.
+    pub fn tuned_lora_path(&self) -> Option<PathBuf> {
+        self.tuned_lora.as_deref().map(adapter_path)
+    }
+
     /// The adapter's path: the models folder, else the shipped adapters.
     pub(crate) fn lora_path(&self) -> Option<PathBuf> {
         self.lora.as_deref().map(adapter_path)
