@@ -45,6 +45,7 @@ import torch
 import gguf
 
 from fetch_models import sha256  # scripts/ is on the path of a script run from it
+from lora_gguf import pairs_of, write_lora
 
 
 def examples_sha256(examples):
@@ -290,25 +291,7 @@ def agreement(base, examples):
 
 
 def write_adapter(path, base, lora, alpha, meta):
-    w = gguf.GGUFWriter(path, "llama")
-    w.add_string("general.type", "adapter")
-    w.add_string("adapter.type", "lora")
-    w.add_float32("adapter.lora.alpha", float(alpha))
-    for k, v in meta.items():
-        w.add_string(f"drivetune.{k}", str(v))
-    for key in lora.a:
-        layer, target = key.split("_", 1)
-        name = f"blk.{layer}.{target}.weight"
-        # ggml order: lora_a is ne = [in, r], lora_b is ne = [r, out]; numpy
-        # shapes are the reverse, which is torch's (r, in) and (out, r).
-        a = lora.a[key].detach().numpy().astype(np.float16)
-        b = lora.b[key].detach().numpy().astype(np.float16)
-        w.add_tensor(name + ".lora_a", a)
-        w.add_tensor(name + ".lora_b", b)
-    w.write_header_to_file()
-    w.write_kv_data_to_file()
-    w.write_tensors_to_file()
-    w.close()
+    write_lora(path, "llama", pairs_of(lora.a, lora.b, np.float16), alpha, meta)
 
 
 def main():

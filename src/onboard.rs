@@ -5,15 +5,149 @@
 //! language model, when asked for, opens here too.
 
 use std::fmt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Arc;
+
+use sha2::{Digest, Sha256};
 
 use crate::assets::AssetError;
 use crate::llm::{LlmConfig, LlmError, LlmPolicy, OutputMode};
 use crate::memory::MiniLmEmbedder;
-use crate::policy::understanding::HeadFile;
+use crate::policy::understanding::{EncoderOutOfFold, Example, HeadFile, TrainConfig, fold_of};
 use crate::policy::{BuiltinModel, Ranges, Understanding, UnderstandingError, system_message};
+
+/// Where the shipped fine-tunes of the encoder live.
+const SHIPPED_ENCODER_ADAPTERS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/policy");
+
+/// The encoder's adapter named in the understanding config: the models
+/// folder first (a user's own fine-tune), else the shipped one.
+pub fn encoder_adapter_path(name: &str) -> PathBuf {
+    let in_models = crate::llm::models_dir().join(name);
+    if in_models.is_file() {
+        in_models
+    } else {
+        Path::new(SHIPPED_ENCODER_ADAPTERS).join(name)
+    }
+}
+
+/// The MiniLM encoder at `path`, with the adapter `config` names: the
+/// encoder the understanding head reads.
+pub fn open_understanding_encoder(
+    path: &Path,
+    config: &TrainConfig,
+) -> Result<MiniLmEmbedder, UnderstandingError> {
+    let enc = |e: crate::memory::EmbedError| UnderstandingError::Encoder(e.to_string());
+    let encoder = MiniLmEmbedder::open(path).map_err(enc)?;
+    match &config.encoder_lora {
+        None => Ok(encoder),
+        Some(name) => encoder
+            .with_adapter(&encoder_adapter_path(name))
+            .map_err(enc),
+    }
+}
+
+fn sha256_file(path: &Path) -> Result<String, UnderstandingError> {
+    let bytes = std::fs::read(path).map_err(|e| UnderstandingError::Head {
+        path: path.display().to_string(),
+        why: e.to_string(),
+    })?;
+    Ok(format!("{:x}", Sha256::digest(&bytes)))
+}
+
+/// One JSON line per corpus line, in corpus order: the encoder's token ids,
+/// the style's index (`Style::ALL`), the level and the line's fold — what
+/// `scripts/train_encoder.py` fine-tunes on.
+pub fn token_export(encoder: &MiniLmEmbedder, corpus: &[Example], folds: usize) -> String {
+    let mut out = String::new();
+    for (i, e) in corpus.iter().enumerate() {
+        let line = serde_json::json!({
+            "ids": encoder.tokens(&e.text),
+            "style": e.style.index(),
+            "level": e.level,
+            "fold": fold_of(e, i, folds),
+        });
+        out.push_str(&line.to_string());
+        out.push('\n');
+    }
+    out
+}
+
+/// The encoder a training run embeds the corpus with, and what ties it to
+/// the head: the base file's sha256 and, for a fine-tuned encoder, the
+/// adapter's sha256 and its out-of-fold probabilities — refused unless they
+/// were made from this corpus's tokens, by this adapter, and llama.cpp
+/// embeds the corpus's first line as the training script did.
+pub struct TrainingEncoder {
+    pub encoder: MiniLmEmbedder,
+    pub encoder_sha256: String,
+    pub adapter_sha256: Option<String>,
+    pub out_of_fold: Option<EncoderOutOfFold>,
+}
+
+pub fn training_encoder(
+    base: &Path,
+    config: &TrainConfig,
+    corpus: &[Example],
+) -> Result<TrainingEncoder, UnderstandingError> {
+    let encoder_sha256 = sha256_file(base)?;
+    let encoder = open_understanding_encoder(base, config)?;
+    let (Some(name), Some(oof_file)) = (&config.encoder_lora, &config.encoder_oof) else {
+        return Ok(TrainingEncoder {
+            encoder,
+            encoder_sha256,
+            adapter_sha256: None,
+            out_of_fold: None,
+        });
+    };
+    let adapter = encoder_adapter_path(name);
+    let adapter_sha256 = sha256_file(&adapter)?;
+    let oof_path = Path::new(oof_file);
+    let shown = oof_path.display().to_string();
+    let text = std::fs::read_to_string(oof_path).map_err(|e| UnderstandingError::Head {
+        path: shown.clone(),
+        why: e.to_string(),
+    })?;
+    let oof = EncoderOutOfFold::parse(&shown, &text)?;
+    let retrain =
+        "rerun `drivetune train understanding --export-tokens` and scripts/train_encoder.py";
+    let tokens_sha256 = format!(
+        "{:x}",
+        Sha256::digest(token_export(&encoder, corpus, config.folds).as_bytes())
+    );
+    if oof.tokens_sha256 != tokens_sha256 {
+        return Err(UnderstandingError::Mismatch {
+            why: format!("{shown} was made from another corpus or tokeniser; {retrain}"),
+        });
+    }
+    if oof.adapter_sha256 != adapter_sha256 {
+        return Err(UnderstandingError::Mismatch {
+            why: format!(
+                "{shown} belongs to another adapter than {}; {retrain}",
+                adapter.display()
+            ),
+        });
+    }
+    if let Some(first) = corpus.first() {
+        let got = crate::policy::SentenceEncoder::encode(&encoder, &first.text)
+            .map_err(UnderstandingError::Encoder)?;
+        let c = crate::policy::understanding::cosine(&got, &oof.check_embedding);
+        if c < config.probe_min_cosine {
+            return Err(UnderstandingError::Mismatch {
+                why: format!(
+                    "llama.cpp embeds the corpus's first line through {} unlike the training script (cosine {c:.4})",
+                    adapter.display()
+                ),
+            });
+        }
+    }
+    Ok(TrainingEncoder {
+        encoder,
+        encoder_sha256,
+        adapter_sha256: Some(adapter_sha256),
+        out_of_fold: Some(oof),
+    })
+}
 
 /// The learned understanding stage: the shipped head on the encoder at `path`.
 pub fn open_understanding(path: &Path) -> Result<Understanding, UnderstandingError> {
@@ -25,8 +159,7 @@ pub fn open_understanding_with(
     path: &Path,
     head: HeadFile,
 ) -> Result<Understanding, UnderstandingError> {
-    let encoder =
-        MiniLmEmbedder::open(path).map_err(|e| UnderstandingError::Encoder(e.to_string()))?;
+    let encoder = open_understanding_encoder(path, &head.provenance.config)?;
     Understanding::new(Arc::new(encoder), head)
 }
 

@@ -13,7 +13,9 @@ use std::sync::{Arc, OnceLock};
 use drivetune::domain::ScenarioKind;
 use drivetune::eval::read_instructions;
 use drivetune::memory::MiniLmEmbedder;
-use drivetune::onboard::open_understanding;
+use drivetune::onboard::{
+    open_understanding, open_understanding_encoder, open_understanding_with, training_encoder,
+};
 use drivetune::policy::language::Lexicon;
 use drivetune::policy::understanding::{
     Example, HeadFile, TrainConfig, TrainInputs, hit_by_level, read_all, train,
@@ -38,8 +40,23 @@ fn minilm() -> Option<Arc<MiniLmEmbedder>> {
         .clone()
 }
 
+/// The encoder the shipped head reads: MiniLM with the adapter the
+/// understanding config names.
+fn understanding_encoder() -> Option<Arc<MiniLmEmbedder>> {
+    static ENCODER: OnceLock<Option<Arc<MiniLmEmbedder>>> = OnceLock::new();
+    ENCODER
+        .get_or_init(|| {
+            let path = common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm")?;
+            let config = &HeadFile::shipped().unwrap().provenance.config;
+            Some(Arc::new(
+                open_understanding_encoder(&path, config).expect("the fine-tuned encoder loads"),
+            ))
+        })
+        .clone()
+}
+
 fn learned_model() -> Option<BuiltinModel> {
-    let enc = minilm()?;
+    let enc = understanding_encoder()?;
     let u = Understanding::new(enc, HeadFile::shipped().unwrap()).expect("head fits MiniLM");
     Some(BuiltinModel::shipped().unwrap().with_understanding(u))
 }
@@ -83,7 +100,9 @@ fn style_of(model: &BuiltinModel, text: &str, scenario: ScenarioKind) -> Style {
 /// different CPU's kernels may change, the same answers on the dev set.
 #[test]
 fn the_shipped_head_retrains_to_itself() {
-    let Some(enc) = minilm() else { return };
+    let Some(path) = common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm") else {
+        return;
+    };
     let shipped = HeadFile::shipped().unwrap();
     let config = TrainConfig::shipped().unwrap();
     let corpus_sha: Vec<String> = config
@@ -102,12 +121,19 @@ fn the_shipped_head_retrains_to_itself() {
         .flat_map(|(k, f)| examples_from(f, k))
         .collect();
     let lexicon = Lexicon::shipped().unwrap();
+    // The fine-tuned encoder and its out-of-fold answers, checked against
+    // this corpus's tokens, the adapter file and the training script's own
+    // embedding of the first line.
+    let t = training_encoder(&path, &config, &corpus)
+        .expect("the encoder's adapter and out-of-fold file fit the corpus");
     let inputs = TrainInputs {
-        encoder: enc.as_ref(),
-        encoder_sha256: shipped.provenance.encoder_sha256.clone(),
+        encoder: &t.encoder,
+        encoder_sha256: t.encoder_sha256.clone(),
         lexicon: &lexicon,
         corpus_sha256: corpus_sha,
         config: &config,
+        encoder_oof: t.out_of_fold.as_ref().map(|o| o.probabilities.as_slice()),
+        encoder_lora_sha256: t.adapter_sha256.clone(),
     };
     let again = train(&inputs, &corpus, |_, _| {}).unwrap();
     // Everything recorded is the same; the probe values up to the kernels' last bits.
@@ -126,6 +152,7 @@ fn the_shipped_head_retrains_to_itself() {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
     assert!(worst < 1e-3, "largest weight difference {worst}");
+    let enc = understanding_encoder().unwrap();
     let u1 = Understanding::new(enc.clone(), shipped).unwrap();
     let u2 = Understanding::new(enc, again).unwrap();
     let dev = examples("assets/instructions/dev.jsonl");
@@ -250,7 +277,7 @@ fn a_missing_or_mismatched_encoder_falls_back_to_the_lexicon() {
     // Same name and width, other numbers: the probe catches it.
     let err = Understanding::new(
         Arc::new(OtherEncoder {
-            name: "all-MiniLM-L6-v2",
+            name: "all-MiniLM-L6-v2+lora",
             dim: 384,
         }),
         head,
@@ -268,6 +295,23 @@ fn a_missing_or_mismatched_encoder_falls_back_to_the_lexicon() {
         .lexicon_only(err.to_string());
     assert!(m.reader_status().contains("lexicon alone"));
     assert!(m.reader_status().contains("/nonexistent/"));
+    let Some(base) = minilm() else { return };
+    // The base encoder without the head's adapter is refused by name.
+    let err = Understanding::new(base, HeadFile::shipped().unwrap())
+        .err()
+        .expect("the head needs its fine-tuned encoder");
+    assert!(err.to_string().contains("all-MiniLM-L6-v2+lora"), "{err}");
+    // The adapter's file missing: the error names it.
+    let path = common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm").unwrap();
+    let mut head = HeadFile::shipped().unwrap();
+    head.provenance.config.encoder_lora = Some("/nonexistent/encoder-lora.gguf".into());
+    let err = open_understanding_with(&path, head)
+        .err()
+        .expect("a missing adapter is refused");
+    assert!(
+        err.to_string().contains("/nonexistent/encoder-lora.gguf"),
+        "{err}"
+    );
     assert_eq!(
         style_of(&m, "Take the turn slowly", ScenarioKind::LeftTurn),
         Style::Conservative
@@ -304,15 +348,20 @@ fn every_decision_stays_inside_the_envelope() {
 /// change that loses them fails here.
 #[test]
 fn the_combination_keeps_its_figures() {
-    let Some(enc) = minilm() else { return };
+    let Some(enc) = understanding_encoder() else {
+        return;
+    };
     let u = Understanding::new(enc, HeadFile::shipped().unwrap()).unwrap();
     let lexicon = Lexicon::shipped().unwrap();
-    // Measured (README): dev 100 / 100 / 98.9 %, sealed 98.1 / 88.0 / 92.6 %
-    // (108 lines a level there, so one line is 0.9 points); the floors sit
-    // two lines below, room for another CPU's last bits, not for a regression.
+    // Measured (README, session 14, the fine-tuned encoder): dev 100 / 100 /
+    // 99.3 %, sealed 98.1 / 91.7 / 97.2 % (108 lines a level there, so one
+    // line is 0.9 points), fresh set 9 96.9 / 100 / 93.3 % (32 / 38 / 30
+    // lines); the floors sit two lines below, room for another CPU's last
+    // bits, not for a regression.
     for (file, floors) in [
-        ("assets/instructions/dev.jsonl", [98.5, 98.5, 97.5]),
-        ("assets/instructions/sealed.jsonl", [96.2, 86.1, 90.7]),
+        ("assets/instructions/dev.jsonl", [98.5, 98.5, 98.5]),
+        ("assets/instructions/sealed.jsonl", [96.2, 89.8, 95.3]),
+        ("assets/instructions/fresh9.jsonl", [90.6, 94.7, 86.6]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;

@@ -14,6 +14,7 @@ use sha2::{Digest, Sha256};
 
 use drivetune::eval::{Instruction, read_instructions};
 use drivetune::memory::MiniLmEmbedder;
+use drivetune::onboard::{token_export, training_encoder};
 use drivetune::policy::language::Lexicon;
 use drivetune::policy::understanding::{
     Example, FileFigures, FoldFigures, HeadFile, TrainConfig, TrainInputs, read_all, train,
@@ -35,6 +36,11 @@ pub struct TrainArgs {
     /// The sentence encoder (default: $DRIVETUNE_MODELS or models/all-MiniLM-L6-v2.gguf).
     #[arg(long, value_name = "FILE")]
     encoder: Option<PathBuf>,
+    /// Write the corpus as the encoder's token ids, with each line's style,
+    /// level and fold (what `scripts/train_encoder.py` fine-tunes on), print
+    /// its sha256, and train nothing.
+    #[arg(long, value_name = "FILE")]
+    export_tokens: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -99,14 +105,32 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
         .encoder
         .clone()
         .unwrap_or_else(MiniLmEmbedder::default_path);
-    let encoder = MiniLmEmbedder::open(&encoder_path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(out) = &args.export_tokens {
+        let encoder = MiniLmEmbedder::open(&encoder_path).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let text = token_export(&encoder, &corpus, config.folds);
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        std::fs::write(out, &text).with_context(|| format!("writing {}", out.display()))?;
+        println!(
+            "{}: {} lines of {}; tokens sha256 {:x}",
+            out.display(),
+            corpus.len(),
+            config.corpus.join(" + "),
+            Sha256::digest(text.as_bytes())
+        );
+        return Ok(());
+    }
+    let t = training_encoder(&encoder_path, &config, &corpus)?;
     let lexicon = Lexicon::shipped()?;
     let inputs = TrainInputs {
-        encoder: &encoder,
-        encoder_sha256: sha256_of(&encoder_path)?,
+        encoder: &t.encoder,
+        encoder_sha256: t.encoder_sha256.clone(),
         lexicon: &lexicon,
         corpus_sha256,
         config: &config,
+        encoder_oof: t.out_of_fold.as_ref().map(|o| o.probabilities.as_slice()),
+        encoder_lora_sha256: t.adapter_sha256.clone(),
     };
     let started = Instant::now();
     let tty = std::io::stderr().is_terminal();

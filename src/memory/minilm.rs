@@ -5,9 +5,12 @@ use std::num::NonZeroU32;
 use std::path::{Path, PathBuf};
 
 use llama_cpp_2::context::params::{LlamaContextParams, LlamaPoolingType};
+use std::sync::Mutex;
+
 use llama_cpp_2::llama_batch::LlamaBatch;
-use llama_cpp_2::model::LlamaModel;
 use llama_cpp_2::model::params::LlamaModelParams;
+use llama_cpp_2::model::{LlamaLoraAdapter, LlamaModel};
+use llama_cpp_2::token::LlamaToken;
 
 use super::embed::{EmbedError, Embedder, normalise};
 
@@ -15,6 +18,9 @@ use super::embed::{EmbedError, Embedder, normalise};
 const MAX_TOKENS: usize = 512;
 
 pub struct MiniLmEmbedder {
+    /// A LoRA fine-tune of the encoder (the understanding stage's), applied
+    /// to every context; llama.cpp frees it with the model.
+    adapter: Option<Mutex<LlamaLoraAdapter>>,
     model: LlamaModel,
     path: String,
     dim: usize,
@@ -49,17 +55,58 @@ impl MiniLmEmbedder {
             });
         }
         Ok(MiniLmEmbedder {
+            adapter: None,
             model,
             path: shown,
             dim,
             threads: crate::llm::default_threads(),
         })
     }
+
+    /// The same encoder with a LoRA adapter (trained on this base by
+    /// `scripts/train_encoder.py`). Its vectors are not the base encoder's,
+    /// so it names itself apart and no memory table takes them.
+    pub fn with_adapter(mut self, path: &Path) -> Result<MiniLmEmbedder, EmbedError> {
+        let shown = path.display().to_string();
+        if !path.is_file() {
+            return Err(EmbedError::MissingModel { path: shown });
+        }
+        let adapter = self
+            .model
+            .lora_adapter_init(path)
+            .map_err(|e| EmbedError::Model {
+                path: shown,
+                why: format!("{e} (a LoRA for another encoder?)"),
+            })?;
+        self.adapter = Some(Mutex::new(adapter));
+        Ok(self)
+    }
+
+    /// The token ids the encoder reads for `text` ([CLS] ... [SEP], cut to
+    /// BERT's 512 positions), as training scripts must see them.
+    pub fn tokens(&self, text: &str) -> Vec<i32> {
+        self.llama_tokens(text).iter().map(|t| t.0).collect()
+    }
+
+    fn llama_tokens(&self, text: &str) -> Vec<LlamaToken> {
+        let mut tokens = self.model.vocab().tokenize(text.as_bytes(), true, false);
+        if tokens.len() > MAX_TOKENS {
+            // Keep [CLS] ... and the closing [SEP].
+            let sep = tokens[tokens.len() - 1];
+            tokens.truncate(MAX_TOKENS - 1);
+            tokens.push(sep);
+        }
+        tokens
+    }
 }
 
 impl Embedder for MiniLmEmbedder {
     fn name(&self) -> &str {
-        "all-MiniLM-L6-v2"
+        if self.adapter.is_some() {
+            "all-MiniLM-L6-v2+lora"
+        } else {
+            "all-MiniLM-L6-v2"
+        }
     }
 
     fn dim(&self) -> usize {
@@ -69,13 +116,7 @@ impl Embedder for MiniLmEmbedder {
     fn embed(&self, text: &str) -> Result<Vec<f32>, EmbedError> {
         let fail = |why: String| EmbedError::Failed(format!("{}: {why}", self.path));
         let backend = crate::llm::backend().map_err(fail)?;
-        let mut tokens = self.model.vocab().tokenize(text.as_bytes(), true, false);
-        if tokens.len() > MAX_TOKENS {
-            // Keep [CLS] ... and the closing [SEP].
-            let sep = tokens[tokens.len() - 1];
-            tokens.truncate(MAX_TOKENS - 1);
-            tokens.push(sep);
-        }
+        let tokens = self.llama_tokens(text);
         let n = NonZeroU32::new(MAX_TOKENS as u32);
         let params = LlamaContextParams::default()
             .with_n_ctx(n)
@@ -89,6 +130,13 @@ impl Embedder for MiniLmEmbedder {
             .model
             .new_context(backend, params)
             .map_err(|e| fail(e.to_string()))?;
+        if let Some(adapter) = &self.adapter {
+            let mut adapter = adapter
+                .lock()
+                .map_err(|_| fail("the LoRA adapter is poisoned".into()))?;
+            ctx.lora_adapter_set(&mut adapter, 1.0)
+                .map_err(|e| fail(format!("setting the LoRA adapter: {e}")))?;
+        }
         let mut batch = LlamaBatch::new(MAX_TOKENS, 1);
         batch
             .add_sequence(&tokens, 0, true)

@@ -70,6 +70,15 @@ pub struct TrainConfig {
     /// Below this combined probability a style the lexicon heard no word for
     /// is not taken: the request stays moderate.
     pub unsure_below: f64,
+    /// The encoder's LoRA fine-tune (`scripts/train_encoder.py`): a file name,
+    /// looked up in the models folder, then in `assets/policy/`. None: the
+    /// frozen encoder.
+    #[serde(default)]
+    pub encoder_lora: Option<String>,
+    /// The fine-tune's out-of-fold probabilities, written beside it; the
+    /// combiner learns from them.
+    #[serde(default)]
+    pub encoder_oof: Option<String>,
 }
 
 impl TrainConfig {
@@ -226,6 +235,42 @@ pub struct Provenance {
     /// The probe sentence's embedding (its first values).
     pub probe: Vec<f32>,
     pub config: TrainConfig,
+    /// The encoder's LoRA adapter file, when the config names one.
+    #[serde(default)]
+    pub encoder_lora_sha256: Option<String>,
+}
+
+/// What `scripts/train_encoder.py` writes beside the encoder's adapter: each
+/// corpus line's style probabilities from an encoder fine-tuned without the
+/// line's fold, and what ties them to the adapter and the corpus.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct EncoderOutOfFold {
+    /// sha256 of `drivetune train understanding --export-tokens`' output.
+    pub tokens_sha256: String,
+    pub adapter_sha256: String,
+    /// The fine-tuned encoder's own out-of-fold style hit, level 1/2/3/all.
+    pub cross_validation: Vec<f64>,
+    /// The corpus's first line through the fine-tuned encoder as the script
+    /// computed it (llama.cpp must agree).
+    pub check_embedding: Vec<f32>,
+    pub probabilities: Vec<[f64; 3]>,
+}
+
+impl EncoderOutOfFold {
+    pub fn parse(path: &str, text: &str) -> Result<EncoderOutOfFold, UnderstandingError> {
+        let bad = |why: String| UnderstandingError::Head {
+            path: path.to_string(),
+            why,
+        };
+        let o: EncoderOutOfFold = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+        let is_distribution = |p: &[f64; 3]| {
+            p.iter().all(|v| (0.0..=1.0).contains(v)) && (p.iter().sum::<f64>() - 1.0).abs() < 1e-3
+        };
+        if !o.probabilities.iter().all(is_distribution) {
+            return Err(bad("a line's probabilities are not a distribution".into()));
+        }
+        Ok(o)
+    }
 }
 
 /// The k-fold figures of a training run, style hit in % by directness level
@@ -333,7 +378,7 @@ pub struct Understanding {
     file: HeadFile,
 }
 
-fn cosine(a: &[f32], b: &[f32]) -> f64 {
+pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
     let dot: f64 = a
         .iter()
         .zip(b)
@@ -454,7 +499,7 @@ fn judge_with(
 
 /// Lines by fold: by the line's group (a phrase and its variants together),
 /// else by position (the corpus file is already shuffled by its generator).
-fn fold_of(e: &Example, i: usize, folds: usize) -> usize {
+pub fn fold_of(e: &Example, i: usize, folds: usize) -> usize {
     e.group.map_or(i, |g| g as usize + e.source) % folds
 }
 
@@ -488,6 +533,11 @@ pub struct TrainInputs<'a> {
     /// One per file of `config.corpus`.
     pub corpus_sha256: Vec<String>,
     pub config: &'a TrainConfig,
+    /// The fine-tuned encoder's out-of-fold probabilities, one per corpus
+    /// line; None: the head's own k-fold answers (a frozen encoder never saw
+    /// the lines).
+    pub encoder_oof: Option<&'a [[f64; 3]]>,
+    pub encoder_lora_sha256: Option<String>,
 }
 
 /// Embeds every line (the slow part), then trains the head and the combiner.
@@ -540,9 +590,21 @@ pub(crate) fn train_on_embeddings(
         .map(|c| inputs.lexicon.read(&c.text))
         .collect();
 
-    // Out-of-fold head probabilities: each fold answered by a head that never saw it.
+    // Out-of-fold head probabilities: each fold answered by a head that never
+    // saw it — or, for a fine-tuned encoder (which saw every line), by an
+    // encoder fine-tuned without the fold.
     let mut oof = vec![[0.0; 3]; corpus.len()];
-    for f in 0..cfg.folds {
+    if let Some(given) = inputs.encoder_oof {
+        if given.len() != corpus.len() {
+            return Err(UnderstandingError::Training(format!(
+                "the encoder's out-of-fold file has {} lines, the corpus {}",
+                given.len(),
+                corpus.len()
+            )));
+        }
+        oof.copy_from_slice(given);
+    }
+    for f in (0..cfg.folds).filter(|_| inputs.encoder_oof.is_none()) {
         let (tx, ty): (Vec<Vec<f64>>, Vec<usize>) = (0..corpus.len())
             .filter(|&i| fold_of(&corpus[i], i, cfg.folds) != f)
             .map(|i| (xs[i].clone(), ys[i]))
@@ -623,6 +685,7 @@ pub(crate) fn train_on_embeddings(
             dim,
             probe: probe.into_iter().take(PROBE_VALUES).collect(),
             config: cfg.clone(),
+            encoder_lora_sha256: inputs.encoder_lora_sha256.clone(),
         },
         cross_validation,
         cross_validation_by_file,
