@@ -26,10 +26,11 @@ if [ ${#missing[@]} -gt 0 ]; then
   $sudo apt-get install -y -qq "${missing[@]}"
 fi
 
-# Reference implementations the CAN tests compare against; gguf (brings numpy)
-# converts the embedding and speech models.
+# Reference implementations the CAN tests and the simulator-fidelity test
+# compare against (CommonRoad's vehicle models); gguf (brings numpy) converts
+# the embedding and speech models.
 python3 -m pip install --quiet --disable-pip-version-check \
-  cantools==45.1.0 python-can==4.6.1 gguf==0.19.0
+  cantools==45.1.0 python-can==4.6.1 gguf==0.19.0 commonroad-vehicle-models==3.0.2
 
 # MiniLM (the learned reader and the memory), whisper tiny.en, SmolLM2 and the
 # jfk.wav test clip into models/.

@@ -42,6 +42,10 @@ pub(crate) const CONTROLLER: (&str, &str) = (
     "control/controller.toml",
     include_str!("../assets/control/controller.toml"),
 );
+pub(crate) const MANOEUVRES: (&str, &str) = (
+    "sim/manoeuvres.toml",
+    include_str!("../assets/sim/manoeuvres.toml"),
+);
 pub(crate) const VEHICLE: (&str, &str) = (
     "vehicle/rx450h.toml",
     include_str!("../assets/vehicle/rx450h.toml"),

@@ -73,6 +73,17 @@ pub(crate) enum SimCommand {
         #[arg(long)]
         inject_faults: bool,
     },
+    /// One open-loop manoeuvre of the vehicle model alone (assets/sim/manoeuvres.toml),
+    /// as JSON: its parameters and the trajectory, for a reference model to be
+    /// compared with (scripts/commonroad_compare.py).
+    Manoeuvre {
+        #[arg(value_enum)]
+        kind: drivetune::sim::Manoeuvre,
+        /// Rear cornering stiffness set to the front's per unit of load (a
+        /// single-track model with one normalised stiffness, as CommonRoad's).
+        #[arg(long)]
+        equal_axle_stiffness: bool,
+    },
 }
 
 struct SimNodeFlags {
@@ -236,5 +247,18 @@ pub(crate) fn sim(cmd: SimCommand) -> Result<()> {
                 inject_faults,
             },
         ),
+        SimCommand::Manoeuvre {
+            kind,
+            equal_axle_stiffness,
+        } => {
+            let run = drivetune::sim::run_manoeuvre(
+                &drivetune::sim::VehicleParams::shipped()?,
+                &drivetune::sim::Manoeuvres::shipped()?,
+                kind,
+                equal_axle_stiffness,
+            );
+            println!("{}", serde_json::to_string(&run)?);
+            Ok(())
+        }
     }
 }

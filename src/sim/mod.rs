@@ -3,6 +3,7 @@
 //! change friction, visibility and sensor noise.
 
 mod dbw_node;
+mod manoeuvre;
 mod path;
 mod rng;
 mod scenario;
@@ -14,6 +15,7 @@ mod world;
 pub use crate::domain::Weather;
 pub(crate) use dbw_node::Observer;
 pub use dbw_node::{NodeCommand, NodeRunOptions, OverrideKind, SimVehicleNode, run_lockstep};
+pub use manoeuvre::{Manoeuvre, ManoeuvreRun, ManoeuvreSample, Manoeuvres, run_manoeuvre};
 pub use path::{Path, PathPoint, Projection};
 pub use rng::Rng;
 pub(crate) use scenario::LeadVehicle;

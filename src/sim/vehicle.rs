@@ -9,7 +9,7 @@ use serde::Deserialize;
 
 use crate::assets::{self, AssetError};
 
-const G: f64 = 9.81;
+pub(crate) const G: f64 = 9.81;
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct VehicleParams {
@@ -88,7 +88,7 @@ impl VehicleParams {
 }
 
 /// Ground truth of the simulated car.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct VehicleState {
     pub x: f64,
     pub y: f64,
