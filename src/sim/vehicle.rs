@@ -206,7 +206,11 @@ impl VehicleSim {
         let fyr = tyre(p.cornering_stiffness_rear, alpha_r, fzr);
         let dvy_dyn = (fyf * s.steer.cos() + fyr) / p.mass_kg - s.r * s.vx;
         let dr_dyn = (lf * fyf * s.steer.cos() - lr * fyr) / p.yaw_inertia_kgm2;
-        let dvx = a_long + s.r * s.vy;
+        // The front tyre's lateral force, turned with the wheel, has a component
+        // against the motion (cornering resistance): without it a car coasting
+        // through a curve gained speed (8.33 -> 9.11 m/s in 8 s on the paper's
+        // left turn), found against CommonRoad's model (tests/commonroad.rs).
+        let dvx = a_long - fyf * s.steer.sin() / p.mass_kg + s.r * s.vy;
 
         // Kinematic model: slip angle β = atan(lr tanδ / L), yaw rate v cosβ tanδ / L.
         let beta = (lr * s.steer.tan() / l).atan();
@@ -270,6 +274,20 @@ mod tests {
         assert!((s.state.accel - 2.0).abs() < 0.01);
         // ~ 2 m/s^2 for ~4.6 s of effective time
         assert!(s.state.vx > 8.5 && s.state.vx < 9.5, "{}", s.state.vx);
+    }
+
+    #[test]
+    fn coasting_through_a_curve_loses_speed_to_cornering_resistance() {
+        // No drive force: the front tyre's lateral force, turned with the
+        // wheel, slows the car; it must never speed it up.
+        let mut s = sim(0.9, 8.33);
+        s.command(Actuators {
+            accel: 0.0,
+            steer: (2.79f64 / 23.89).atan(),
+        });
+        s.advance(8.0);
+        let v = s.state.vx.hypot(s.state.vy);
+        assert!(v < 8.33 && v > 7.5, "{v}");
     }
 
     #[test]
