@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::vehicle::{Actuators, G, VehicleParams, VehicleSim, VehicleState};
+use super::vehicle::{Actuators, VehicleParams, VehicleSim, VehicleState};
 use crate::assets::{self, AssetError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -135,8 +135,7 @@ pub fn run_manoeuvre(
 ) -> ManoeuvreRun {
     let mut p = params.clone();
     let (lf, lr) = (p.cg_to_front_m, p.cg_to_rear_m());
-    let load_front = p.mass_kg * G * lr / p.wheelbase_m;
-    let load_rear = p.mass_kg * G * lf / p.wheelbase_m;
+    let (load_front, load_rear) = p.axle_loads_n();
     if equal_axle_stiffness {
         p.cornering_stiffness_rear = p.cornering_stiffness_front * load_rear / load_front;
     }

@@ -9,7 +9,7 @@ use serde::Deserialize;
 
 use crate::assets::{self, AssetError};
 
-pub(crate) const G: f64 = 9.81;
+const G: f64 = 9.81;
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct VehicleParams {
@@ -60,6 +60,15 @@ impl VehicleParams {
             });
         }
         Ok(p)
+    }
+
+    /// Static loads on the front and rear axle, N (no load transfer).
+    pub(crate) fn axle_loads_n(&self) -> (f64, f64) {
+        let weight = self.mass_kg * G;
+        (
+            weight * self.cg_to_rear_m() / self.wheelbase_m,
+            weight * self.cg_to_front_m / self.wheelbase_m,
+        )
     }
 
     pub(crate) fn cg_to_rear_m(&self) -> f64 {
@@ -191,8 +200,7 @@ impl VehicleSim {
         let a_long = s.accel.clamp(-mu * G, mu * G);
 
         // Dynamic bicycle with friction-circle-limited lateral forces.
-        let fzf = p.mass_kg * G * lr / l;
-        let fzr = p.mass_kg * G * lf / l;
+        let (fzf, fzr) = p.axle_loads_n();
         let long_use = (a_long / (mu * G)).clamp(-0.99, 0.99);
         let lat_share = (1.0 - long_use * long_use).sqrt();
         let vx = s.vx.max(0.1);
