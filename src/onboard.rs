@@ -23,12 +23,7 @@ const SHIPPED_ENCODER_ADAPTERS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/ass
 /// The encoder's adapter named in the understanding config: the models
 /// folder first (a user's own fine-tune), else the shipped one.
 pub fn encoder_adapter_path(name: &str) -> PathBuf {
-    let in_models = crate::llm::models_dir().join(name);
-    if in_models.is_file() {
-        in_models
-    } else {
-        Path::new(SHIPPED_ENCODER_ADAPTERS).join(name)
-    }
+    crate::llm::models_or_shipped(name, SHIPPED_ENCODER_ADAPTERS)
 }
 
 /// The MiniLM encoder at `path`, with the adapter `config` names: the
@@ -47,12 +42,17 @@ pub fn open_understanding_encoder(
     }
 }
 
-fn sha256_file(path: &Path) -> Result<String, UnderstandingError> {
-    let bytes = std::fs::read(path).map_err(|e| UnderstandingError::Head {
+/// A file's sha256 in hex, read in pieces (the encoder is 46 MB): the
+/// identity the head's provenance records for its corpus, encoder and adapter.
+pub fn sha256_file(path: &Path) -> Result<String, UnderstandingError> {
+    let io = |e: std::io::Error| UnderstandingError::Head {
         path: path.display().to_string(),
         why: e.to_string(),
-    })?;
-    Ok(format!("{:x}", Sha256::digest(&bytes)))
+    };
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let mut h = Sha256::new();
+    std::io::copy(&mut f, &mut h).map_err(io)?;
+    Ok(format!("{:x}", h.finalize()))
 }
 
 /// One JSON line per corpus line, in corpus order: the encoder's token ids,

@@ -14,7 +14,7 @@ use sha2::{Digest, Sha256};
 
 use drivetune::eval::{Instruction, read_instructions};
 use drivetune::memory::MiniLmEmbedder;
-use drivetune::onboard::{token_export, training_encoder};
+use drivetune::onboard::{sha256_file, token_export, training_encoder};
 use drivetune::policy::language::Lexicon;
 use drivetune::policy::understanding::{
     Example, FileFigures, FoldFigures, HeadFile, TrainConfig, TrainInputs, read_all, train,
@@ -74,13 +74,6 @@ pub fn help_line() -> String {
     }
 }
 
-fn sha256_of(path: &Path) -> Result<String> {
-    let mut f = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut h = Sha256::new();
-    std::io::copy(&mut f, &mut h).with_context(|| format!("reading {}", path.display()))?;
-    Ok(format!("{:x}", h.finalize()))
-}
-
 fn examples(set: &[Instruction], source: usize) -> Vec<Example> {
     set.iter().map(|i| i.example(source)).collect()
 }
@@ -99,7 +92,7 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
     for (k, file) in config.corpus.iter().enumerate() {
         let path = PathBuf::from(file);
         corpus.extend(examples(&read_instructions(&path)?, k));
-        corpus_sha256.push(sha256_of(&path)?);
+        corpus_sha256.push(sha256_file(&path)?);
     }
     let encoder_path = args
         .encoder

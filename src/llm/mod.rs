@@ -30,3 +30,16 @@ pub fn backend() -> Result<&'static LlamaBackend, String> {
 // threads inference takes: one definition for every model the project loads,
 // the speech crate's (it cannot depend on this crate).
 pub use drivetune_speech::{default_threads, models_dir};
+
+/// A file the project ships (an adapter) under `shipped_dir`, which a file of
+/// the same name in the models folder replaces: the models folder's, else the
+/// shipped one, else (to be reported missing) the models folder's.
+pub fn models_or_shipped(name: &str, shipped_dir: &str) -> std::path::PathBuf {
+    let in_models = models_dir().join(name);
+    let shipped = std::path::Path::new(shipped_dir).join(name);
+    if !in_models.is_file() && shipped.is_file() {
+        shipped
+    } else {
+        in_models
+    }
+}

@@ -63,16 +63,8 @@ pub struct LlmConfig {
 /// file of the same name in the models folder wins).
 const SHIPPED_ADAPTERS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/llm");
 
-/// `name` in the models folder, else among the shipped adapters, else (to
-/// be reported missing) in the models folder.
 fn adapter_path(name: &str) -> PathBuf {
-    let in_models = super::models_dir().join(name);
-    let shipped = Path::new(SHIPPED_ADAPTERS).join(name);
-    if !in_models.is_file() && shipped.is_file() {
-        shipped
-    } else {
-        in_models
-    }
+    super::models_or_shipped(name, SHIPPED_ADAPTERS)
 }
 
 fn one() -> f32 {

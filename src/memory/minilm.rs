@@ -3,10 +3,9 @@
 
 use std::num::NonZeroU32;
 use std::path::{Path, PathBuf};
-
-use llama_cpp_2::context::params::{LlamaContextParams, LlamaPoolingType};
 use std::sync::Mutex;
 
+use llama_cpp_2::context::params::{LlamaContextParams, LlamaPoolingType};
 use llama_cpp_2::llama_batch::LlamaBatch;
 use llama_cpp_2::model::params::LlamaModelParams;
 use llama_cpp_2::model::{LlamaLoraAdapter, LlamaModel};

@@ -248,8 +248,6 @@ pub struct EncoderOutOfFold {
     /// sha256 of `drivetune train understanding --export-tokens`' output.
     pub tokens_sha256: String,
     pub adapter_sha256: String,
-    /// The fine-tuned encoder's own out-of-fold style hit, level 1/2/3/all.
-    pub cross_validation: Vec<f64>,
     /// The corpus's first line through the fine-tuned encoder as the script
     /// computed it (llama.cpp must agree).
     pub check_embedding: Vec<f32>,
@@ -566,6 +564,27 @@ pub fn train(
     train_on_embeddings(inputs, corpus, &embeddings)
 }
 
+/// Each line's probabilities from a head trained without the line's fold.
+fn head_out_of_fold(
+    corpus: &[Example],
+    xs: &[Vec<f64>],
+    ys: &[usize],
+    cfg: &TrainConfig,
+) -> Vec<[f64; 3]> {
+    let mut oof = vec![[0.0; 3]; corpus.len()];
+    for f in 0..cfg.folds {
+        let (tx, ty): (Vec<Vec<f64>>, Vec<usize>) = (0..corpus.len())
+            .filter(|&i| fold_of(&corpus[i], i, cfg.folds) != f)
+            .map(|i| (xs[i].clone(), ys[i]))
+            .unzip();
+        let head = fit(&tx, &ty, cfg.l2, cfg.epochs, cfg.learning_rate);
+        for i in (0..corpus.len()).filter(|&i| fold_of(&corpus[i], i, cfg.folds) == f) {
+            oof[i] = head.probabilities(&xs[i]);
+        }
+    }
+    oof
+}
+
 /// The training proper, from embeddings already computed.
 pub(crate) fn train_on_embeddings(
     inputs: &TrainInputs<'_>,
@@ -593,27 +612,17 @@ pub(crate) fn train_on_embeddings(
     // Out-of-fold head probabilities: each fold answered by a head that never
     // saw it — or, for a fine-tuned encoder (which saw every line), by an
     // encoder fine-tuned without the fold.
-    let mut oof = vec![[0.0; 3]; corpus.len()];
-    if let Some(given) = inputs.encoder_oof {
-        if given.len() != corpus.len() {
+    let oof = match inputs.encoder_oof {
+        Some(given) if given.len() != corpus.len() => {
             return Err(UnderstandingError::Training(format!(
                 "the encoder's out-of-fold file has {} lines, the corpus {}",
                 given.len(),
                 corpus.len()
             )));
         }
-        oof.copy_from_slice(given);
-    }
-    for f in (0..cfg.folds).filter(|_| inputs.encoder_oof.is_none()) {
-        let (tx, ty): (Vec<Vec<f64>>, Vec<usize>) = (0..corpus.len())
-            .filter(|&i| fold_of(&corpus[i], i, cfg.folds) != f)
-            .map(|i| (xs[i].clone(), ys[i]))
-            .unzip();
-        let head = fit(&tx, &ty, cfg.l2, cfg.epochs, cfg.learning_rate);
-        for i in (0..corpus.len()).filter(|&i| fold_of(&corpus[i], i, cfg.folds) == f) {
-            oof[i] = head.probabilities(&xs[i]);
-        }
-    }
+        Some(given) => given.to_vec(),
+        None => head_out_of_fold(corpus, &xs, &ys, cfg),
+    };
     let cx: Vec<Vec<f64>> = oof
         .iter()
         .zip(&readings)
