@@ -2,20 +2,11 @@
 
 use std::sync::Arc;
 
-use drivetune::domain::ScenarioKind;
 use drivetune::memory::{Embedder, HashEmbedder, MemoryEntry, MemoryError, MemoryStore, Outcome};
-use drivetune::policy::{BuiltinModel, Envelope, PolicyInput, Ranges, decide, system_message};
 
-fn entry(instruction: &str, t: i64) -> MemoryEntry {
-    let mut e = MemoryEntry::new(
-        instruction,
-        "sunny day, dry road",
-        Ranges::shipped().unwrap().default_matrix(),
-        "because",
-    );
-    e.created_at_ms = t;
-    e
-}
+#[path = "common/memory_cases.rs"]
+mod cases;
+use cases::entry;
 
 async fn store(dir: &std::path::Path) -> MemoryStore {
     let embedder: Arc<dyn Embedder> = Arc::new(HashEmbedder::shipped().unwrap());
@@ -27,149 +18,19 @@ async fn store(dir: &std::path::Path) -> MemoryStore {
 #[tokio::test]
 async fn every_field_round_trips() {
     let dir = tempfile::tempdir().unwrap();
-    let s = store(dir.path()).await;
-    let mut e = entry("take the turn slowly, it's icy", 1_700_000_000_123);
-    e.scenario = Some("left_turn".into());
-    e.weather = Some("snow".into());
-    e.style = Some("conservative".into());
-    e.matrix.kp = 0.41;
-    e.matrix.w_steer = 7.5;
-    e.reasoning = "snow: gentle; the passenger asked for 'slowly'".into();
-    e.rating = Some(4);
-    e.feedback = Some("fine, but 'a bit' slow".into());
-    e.takeover = true;
-    e.metrics = Some(r#"{"trip_time":12.8}"#.into());
-    let plain = entry("hurry up", 1_700_000_000_200);
-    s.add("alex", &[e.clone(), plain.clone()]).await.unwrap();
-    let back = s.entries("alex").await.unwrap();
-    assert_eq!(back, vec![e.clone(), plain.clone()]);
-    assert_eq!(s.get("alex", &e.id).await.unwrap(), Some(e.clone()));
-
-    // After the trip: the rating and words land on that row only.
-    s.record_outcome(
-        "alex",
-        &plain.id,
-        &Outcome {
-            rating: Some(2),
-            feedback: Some("too aggressive, it's my back".into()),
-            takeover: false,
-            metrics: Some("{}".into()),
-        },
-    )
-    .await
-    .unwrap();
-    let rated = s.get("alex", &plain.id).await.unwrap().unwrap();
-    assert_eq!(rated.rating, Some(2));
-    assert_eq!(
-        rated.feedback.as_deref(),
-        Some("too aggressive, it's my back")
-    );
-    assert_eq!(s.get("alex", &e.id).await.unwrap(), Some(e));
-    assert!(matches!(
-        s.record_outcome(
-            "alex",
-            &plain.id,
-            &Outcome {
-                rating: Some(9),
-                ..Outcome::default()
-            }
-        )
-        .await,
-        Err(MemoryError::BadRating(9))
-    ));
-    assert!(matches!(
-        s.record_outcome("alex", "0000", &Outcome::default()).await,
-        Err(MemoryError::NoEntry { .. })
-    ));
+    cases::every_field_round_trips(&store(dir.path()).await).await;
 }
 
 #[tokio::test]
 async fn retrieval_returns_the_closest_instructions_first() {
     let dir = tempfile::tempdir().unwrap();
-    let s = store(dir.path()).await;
-    let texts = [
-        "the turn was too sharp",
-        "hurry, I'm going to be late",
-        "I feel sick, please drive gently",
-        "watch out for the cyclists",
-        "can you brake earlier next time",
-    ];
-    let entries: Vec<_> = texts
-        .iter()
-        .enumerate()
-        .map(|(i, t)| entry(t, i as i64))
-        .collect();
-    s.add("demo", &entries).await.unwrap();
-    let got = s
-        .retrieve("demo", "I'm late for work", None, 3)
-        .await
-        .unwrap();
-    assert_eq!(got.len(), 3);
-    assert_eq!(got[0].entry.instruction, "hurry, I'm going to be late");
-    let turn = got
-        .iter()
-        .position(|r| r.entry.instruction == "the turn was too sharp");
-    assert!(turn.is_none_or(|p| p > 0));
-    assert!(got.windows(2).all(|w| w[0].similarity >= w[1].similarity));
-    // Filtered by scenario: only that scenario's entries come back.
-    let mut turn_entry = entry("slow down in the turn", 10);
-    turn_entry.scenario = Some("left_turn".into());
-    s.add("demo", &[turn_entry.clone()]).await.unwrap();
-    let only = s
-        .retrieve("demo", "I'm late", Some("left_turn"), 3)
-        .await
-        .unwrap();
-    assert_eq!(only.len(), 1);
-    assert_eq!(only[0].entry.id, turn_entry.id);
-    assert!(
-        s.retrieve("demo", "x", Some("left' OR '1'='1"), 3)
-            .await
-            .is_err()
-    );
-    // A passenger without a memory simply has no history.
-    assert!(
-        s.retrieve("nobody", "I'm late", None, 3)
-            .await
-            .unwrap()
-            .is_empty()
-    );
+    cases::retrieval_returns_the_closest_instructions_first(&store(dir.path()).await).await;
 }
 
 #[tokio::test]
 async fn passengers_never_see_each_other() {
     let dir = tempfile::tempdir().unwrap();
-    let s = store(dir.path()).await;
-    s.add("alex", &[entry("alex's secret route", 1)])
-        .await
-        .unwrap();
-    s.add("sam", &[entry("sam likes it fast", 2)])
-        .await
-        .unwrap();
-    let alex = s.entries("alex").await.unwrap();
-    assert_eq!(alex.len(), 1);
-    assert_eq!(alex[0].instruction, "alex's secret route");
-    let found = s
-        .retrieve("sam", "alex's secret route", None, 5)
-        .await
-        .unwrap();
-    assert!(
-        found
-            .iter()
-            .all(|r| r.entry.instruction == "sam likes it fast")
-    );
-    for bad in ["../alex", "alex/../sam", "..", "a b", ""] {
-        assert!(
-            matches!(s.entries(bad).await, Err(MemoryError::BadName { .. })),
-            "{bad}"
-        );
-    }
-    // Forgetting one passenger leaves the other alone.
-    assert_eq!(s.forget("alex", None).await.unwrap(), 1);
-    assert!(s.entries("alex").await.unwrap().is_empty());
-    assert_eq!(s.entries("sam").await.unwrap().len(), 1);
-    let mut names = s.passengers().await.unwrap();
-    names.sort();
-    assert_eq!(names, vec!["sam".to_string()]);
+    cases::passengers_never_see_each_other(&store(dir.path()).await).await;
 }
 
 #[tokio::test]
@@ -239,57 +100,10 @@ async fn foreign_corrupted_and_mismatched_tables_are_clear_errors() {
 #[tokio::test]
 async fn three_complaints_make_the_next_similar_decision_more_conservative() {
     let dir = tempfile::tempdir().unwrap();
-    let s = store(dir.path()).await;
-    let ranges = Ranges::shipped().unwrap();
-    let envelope = Envelope::shipped().unwrap();
-    let model = BuiltinModel::shipped().unwrap();
-    let sys = system_message(&ranges, "worried", Some(ScenarioKind::LeftTurn), "sunny");
-    for i in 0..3 {
-        let mut e = entry("hurry up, I'm late", i);
-        e.scenario = Some("left_turn".into());
-        e.rating = Some(2);
-        e.feedback = Some("that was too aggressive".into());
-        s.add("worried", &[e]).await.unwrap();
-    }
-    let ask = "I'm late, please hurry";
-    let history: Vec<_> = s
-        .retrieve("worried", ask, Some("left_turn"), 3)
-        .await
-        .unwrap()
-        .iter()
-        .map(|r| r.entry.to_history())
-        .collect();
-    assert_eq!(history.len(), 3);
-    let decide_with = |h: &[drivetune::policy::HistoryEntry]| {
-        decide(
-            &model,
-            &envelope,
-            &ranges.default_matrix(),
-            &PolicyInput {
-                instruction: ask,
-                system_message: &sys,
-                frame: None,
-                scene_hint: None,
-                history: h,
-                scenario: Some(ScenarioKind::LeftTurn),
-            },
-        )
-        .unwrap()
-    };
-    let fresh = decide_with(&[]);
-    let remembered = decide_with(&history);
-    assert!(
-        remembered.matrix.kp < fresh.matrix.kp,
-        "{:?} vs {:?}",
-        remembered.matrix,
-        fresh.matrix
-    );
-    assert!(
-        remembered.style < fresh.style,
-        "{:?} vs {:?}",
-        remembered.style,
-        fresh.style
-    );
+    cases::three_complaints_make_the_next_similar_decision_more_conservative(
+        &store(dir.path()).await,
+    )
+    .await;
 }
 
 /// Top-5 cosine similarities over the same vectors, in memory: the exact answer.
@@ -576,4 +390,54 @@ async fn an_index_of_another_kind_is_rebuilt_as_ours() {
         .await
         .unwrap();
     assert_eq!(got[0].entry.instruction, "hurry, I'm going to be late");
+}
+
+/// Files of a passenger's table on disk: data files and version manifests.
+fn table_files(dir: &std::path::Path, user: &str) -> (usize, usize) {
+    let table = dir.join(format!("passenger_{user}.lance"));
+    let count = |sub: &str| {
+        std::fs::read_dir(table.join(sub))
+            .map(|rd| rd.count())
+            .unwrap_or(0)
+    };
+    (count("data"), count("_versions"))
+}
+
+/// One append per trip piles up a data file and a version each; the
+/// compaction schedule keeps both bounded, and the search exact.
+#[tokio::test]
+async fn housekeeping_keeps_a_table_of_500_trips_small() {
+    use drivetune::memory::StoreSettings;
+    let trips = 500;
+    let mut files = Vec::new();
+    for every in [0, 50] {
+        let dir = tempfile::tempdir().unwrap();
+        let s = store(dir.path()).await.with_settings(StoreSettings {
+            compact_every_versions: every,
+            // No other reader here: old versions may go at once.
+            keep_versions_s: 0,
+            ..StoreSettings::shipped().unwrap()
+        });
+        for i in 0..trips {
+            s.add("pat", &[entry(&format!("trip number {i} was fine"), i)])
+                .await
+                .unwrap();
+        }
+        assert_eq!(s.count("pat").await.unwrap(), trips as usize);
+        let top = s
+            .retrieve("pat", "trip number 123 was fine", None, 1)
+            .await
+            .unwrap();
+        assert_eq!(top[0].entry.instruction, "trip number 123 was fine");
+        files.push(table_files(dir.path(), "pat"));
+        // `memory compact` on demand brings it to one data file.
+        let c = s.compact("pat", std::time::Duration::ZERO).await.unwrap();
+        assert!(c.fragments_added <= 1, "{c:?}");
+        assert_eq!(s.count("pat").await.unwrap(), trips as usize);
+    }
+    let (never, scheduled) = (files[0], files[1]);
+    assert!(never.0 >= trips as usize, "no schedule: {never:?}");
+    // At most one compaction interval of small files, and as many versions.
+    assert!(scheduled.0 <= 51, "scheduled: {scheduled:?}");
+    assert!(scheduled.1 <= 52, "scheduled: {scheduled:?}");
 }

@@ -97,6 +97,16 @@ pub(crate) fn run(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result
     } else {
         None
     };
+    // Writes the fleet's store did not take wait in this car's queue: say so.
+    let waiting = match session.memory() {
+        Some(m) => m.pending(&profile.name)?,
+        None => 0,
+    };
+    if waiting > 0 {
+        eprintln!(
+            "the memory store is out of reach: {waiting} write(s) wait in this car's queue (the next write or `drivetune memory sync` uploads them)"
+        );
+    }
     tracing::info!(style = %d.policy.style, latency_ms = d.policy.latency.as_secs_f64() * 1e3, "ask");
     if args.json {
         let mut v = serde_json::to_value(&d)?;

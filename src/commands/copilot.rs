@@ -69,7 +69,7 @@ pub(crate) fn run(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> R
         scenario: args.scenario,
         weather: parse_weather(&args.weather)?,
         data_dir: data_dir.to_path_buf(),
-        memory_uri: memory.uri(data_dir),
+        memory: memory.location(data_dir)?,
         embedder: memory.embedder()?,
         link,
         color: !args.no_color && std::env::var_os("NO_COLOR").is_none(),

@@ -7,7 +7,10 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 
-use drivetune::memory::{Embedder, HashEmbedder, MemoryEntry, MemoryStore, Outcome};
+use drivetune::memory::{
+    Embedder, HashEmbedder, MemoryConfigFile, MemoryEntry, MemoryLocation, MemoryStore, Outcome,
+    QUEUE_DIR, Stored,
+};
 
 use drivetune::domain::ScenarioKind;
 
@@ -23,19 +26,32 @@ pub enum EmbedderChoice {
 /// Where the memory lives and how it is embedded (global flags).
 #[derive(Debug, Clone, Args)]
 pub struct MemoryArgs {
-    /// Memory database: a directory or an object-store URI such as s3://bucket/drivetune (default: <data dir>/memory).
+    /// Memory database: a directory or a fleet's object store, s3://BUCKET/PREFIX (default: the config file's uri, else <data dir>/memory).
     #[arg(long, global = true, value_name = "URI")]
     pub memory: Option<String>,
+    /// The fleet store's settings, TOML: uri and [s3] endpoint, region, allow_http (credentials: AWS_* variables or the file). Default: <data dir>/memory.toml when present.
+    #[arg(long, global = true, value_name = "FILE")]
+    pub memory_config: Option<PathBuf>,
     /// Sentence embedder of the memory.
     #[arg(long, global = true, value_enum, default_value_t = EmbedderChoice::Builtin)]
     pub embedder: EmbedderChoice,
 }
 
 impl MemoryArgs {
-    pub fn uri(&self, data_dir: &Path) -> String {
-        self.memory
-            .clone()
-            .unwrap_or_else(|| data_dir.join("memory").display().to_string())
+    /// Where the memory is: `--memory`, else the config file's `uri`, else the data directory.
+    pub fn location(&self, data_dir: &Path) -> Result<MemoryLocation> {
+        let config = match &self.memory_config {
+            Some(path) => Some(
+                MemoryConfigFile::read(path)?
+                    .with_context(|| format!("memory config {} does not exist", path.display()))?,
+            ),
+            None => MemoryConfigFile::read(&MemoryConfigFile::default_path(data_dir))?,
+        };
+        Ok(MemoryLocation::resolve(
+            self.memory.as_deref(),
+            config.as_ref(),
+            &data_dir.join("memory"),
+        )?)
     }
 
     pub fn embedder(&self) -> Result<Arc<dyn Embedder>> {
@@ -47,8 +63,13 @@ impl MemoryArgs {
         })
     }
 
+    /// Opens the memory; an object store gets the car's local queue in the data directory.
     pub async fn open(&self, data_dir: &Path) -> Result<MemoryStore> {
-        Ok(MemoryStore::open(&self.uri(data_dir), self.embedder()?).await?)
+        let location = self.location(data_dir)?;
+        Ok(
+            MemoryStore::open_at(&location, self.embedder()?, Some(&data_dir.join(QUEUE_DIR)))
+                .await?,
+        )
     }
 }
 
@@ -122,6 +143,28 @@ pub enum MemoryCommand {
         #[arg(long)]
         user: String,
     },
+    /// Every passenger with a memory here, one name a line.
+    Passengers,
+    /// Upload the writes that wait in this car's local queue (kept while the store was out of reach).
+    Sync,
+    /// Merge a passenger's small files and remove old table versions (also done on the schedule of assets/memory/store.toml).
+    Compact {
+        #[arg(long)]
+        user: String,
+        /// Keep versions younger than this many seconds (default: keep_versions_s of store.toml).
+        #[arg(long)]
+        keep_versions_s: Option<u64>,
+    },
+}
+
+/// What a write that went to the local queue tells the user.
+fn queued_note(stored: Stored) -> Option<String> {
+    match stored {
+        Stored::Committed => None,
+        Stored::Queued { waiting } => Some(format!(
+            "the memory store is out of reach: kept in this car's queue ({waiting} waiting; the next write or `drivetune memory sync` uploads it)"
+        )),
+    }
 }
 
 fn one_line(e: &MemoryEntry) -> String {
@@ -194,7 +237,7 @@ async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Re
             feedback,
             takeover,
         } => {
-            store
+            let stored = store
                 .record_outcome(
                     &user,
                     &id,
@@ -207,6 +250,9 @@ async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Re
                 )
                 .await?;
             writeln!(out, "rated {id}")?;
+            if let Some(note) = queued_note(stored) {
+                eprintln!("{note}");
+            }
         }
         MemoryCommand::Forget { user, id, all } => {
             let n = match (id.as_deref(), all) {
@@ -232,12 +278,69 @@ async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Re
             let entries = read_export(&file)?;
             let chunk = commit_every.unwrap_or(entries.len()).max(1);
             let mut done = 0;
+            let mut queued = 0;
             for part in entries.chunks(chunk) {
-                store.add(&user, part).await?;
+                if let Stored::Queued { .. } = store.add(&user, part).await? {
+                    queued += part.len();
+                }
                 done += part.len();
                 eprintln!("imported {done}");
             }
             writeln!(out, "imported {done} entries for {user}")?;
+            if queued > 0 {
+                eprintln!(
+                    "{queued} of them wait in this car's queue: the memory store is out of reach (`drivetune memory sync` uploads them)"
+                );
+            }
+        }
+        MemoryCommand::Passengers => {
+            for p in store.passengers().await? {
+                writeln!(out, "{p}")?;
+            }
+        }
+        MemoryCommand::Sync => {
+            let results = store.sync().await?;
+            if results.is_empty() {
+                writeln!(out, "nothing waits in this car's queue")?;
+            }
+            let mut failed = 0;
+            for (user, r) in results {
+                match r {
+                    Ok(s) => writeln!(
+                        out,
+                        "{user}: uploaded {} entries ({} were there already), {} ratings{}",
+                        s.added,
+                        s.already_there,
+                        s.outcomes,
+                        if s.rejected > 0 {
+                            format!(", dropped {} ratings of unknown entries", s.rejected)
+                        } else {
+                            String::new()
+                        }
+                    )?,
+                    Err(e) => {
+                        failed += 1;
+                        writeln!(out, "{user}: {e} ({} still waiting)", store.pending(&user)?)?;
+                    }
+                }
+            }
+            if failed > 0 {
+                bail!("{failed} passenger(s) could not be uploaded; their writes stay queued");
+            }
+        }
+        MemoryCommand::Compact {
+            user,
+            keep_versions_s,
+        } => {
+            let keep = keep_versions_s.unwrap_or(store.settings().keep_versions_s);
+            let c = store
+                .compact(&user, std::time::Duration::from_secs(keep))
+                .await?;
+            writeln!(
+                out,
+                "{user}: merged {} fragments into {}, removed {} old versions ({} bytes)",
+                c.fragments_removed, c.fragments_added, c.versions_removed, c.bytes_removed
+            )?;
         }
         MemoryCommand::Reembed { user } => {
             let n = store.reembed(&user).await?;

@@ -2,9 +2,12 @@
 //! by instruction similarity, whose retrieved entries become the policy's
 //! history H; profiles say who the passenger is and where their trips start.
 
+mod claim;
 mod embed;
+mod location;
 mod minilm;
 mod profile;
+mod queue;
 mod store;
 
 use std::path::PathBuf;
@@ -12,10 +15,17 @@ use std::path::PathBuf;
 use thiserror::Error;
 
 pub use embed::{EmbedError, Embedder, HashEmbedder, cosine, words};
+pub use location::{MemoryConfigFile, MemoryLocation, S3Config};
 pub use minilm::MiniLmEmbedder;
 pub(crate) use profile::validate_name;
 pub use profile::{Preset, Presets, Profile};
-pub use store::{MemoryEntry, MemoryStore, Outcome, Retrieved, StoreSettings, VECTOR_INDEX};
+pub use store::{
+    Compacted, MemoryEntry, MemoryStore, Outcome, Retrieved, StoreSettings, Stored, Synced,
+    VECTOR_INDEX,
+};
+
+/// The car's local queue of writes for an object store, under the data directory.
+pub const QUEUE_DIR: &str = "memory-queue";
 
 #[derive(Debug, Error)]
 pub enum MemoryError {
@@ -29,6 +39,16 @@ pub enum MemoryError {
     },
     #[error("profile of '{name}': {why}")]
     BadProfile { name: String, why: String },
+    #[error("memory location '{uri}' is not usable: {why}")]
+    BadLocation { uri: String, why: String },
+    #[error("memory config {path}: {why}")]
+    BadConfig { path: PathBuf, why: String },
+    #[error(
+        "the memory store at {uri} cannot be reached: {why} (writes wait in the car's local queue; `drivetune memory sync` uploads them)"
+    )]
+    Unreachable { uri: String, why: String },
+    #[error("the local write queue in {dir}: {why}")]
+    Queue { dir: PathBuf, why: String },
     #[error("cannot open the memory at {uri}: {why}")]
     Open { uri: String, why: String },
     #[error(

@@ -17,7 +17,10 @@ use lancedb::DistanceType;
 use lancedb::query::{ExecutableQuery, QueryBase, Select};
 use serde::{Deserialize, Serialize};
 
+use super::claim::{Claim, Claims};
 use super::embed::Embedder;
+use super::location::MemoryLocation;
+use super::queue::{QueuedWrite, WriteQueue};
 use super::{MemoryError, validate_name};
 use crate::assets::{self, AssetError};
 use crate::policy::{ActionMatrix, HistoryEntry};
@@ -39,6 +42,23 @@ pub struct StoreSettings {
     pub index_partition_rows: usize,
     /// LanceDB's read consistency interval, seconds.
     pub consistency_interval_s: f64,
+    /// Object store: retries of one request, and the time they may take, seconds.
+    pub store_max_retries: usize,
+    pub store_retry_timeout_s: u64,
+    /// Tries of a commit that lost a race with another car's commit.
+    pub commit_retries: usize,
+    /// Compact a table each time its version reaches a multiple of this (0: never).
+    pub compact_every_versions: u64,
+    /// Versions younger than this survive a compaction's clean-up, seconds.
+    pub keep_versions_s: u64,
+    /// After the store failed a write, writes go straight to the local queue
+    /// (and searches find no history) for this long before the store is
+    /// tried again, seconds.
+    pub offline_retry_s: f64,
+    /// How long a car waits for a passenger table another car claimed to create, seconds.
+    pub claim_wait_s: f64,
+    /// A creation claim this old whose table never appeared is taken over, seconds.
+    pub claim_stale_s: f64,
 }
 
 impl StoreSettings {
@@ -53,6 +73,18 @@ impl StoreSettings {
         }
         if !(s.consistency_interval_s >= 0.0 && s.consistency_interval_s <= 3600.0) {
             return Err(bad("consistency_interval_s must be in [0, 3600]"));
+        }
+        if !(s.claim_wait_s > 0.0 && s.claim_stale_s > s.claim_wait_s) {
+            return Err(bad("claim_wait_s must be positive and below claim_stale_s"));
+        }
+        if !(s.offline_retry_s >= 0.0 && s.offline_retry_s <= 3600.0) {
+            return Err(bad("offline_retry_s must be in [0, 3600]"));
+        }
+        if s.commit_retries == 0 {
+            return Err(bad("commit_retries must be at least 1"));
+        }
+        if s.store_retry_timeout_s == 0 || s.store_retry_timeout_s > 600 {
+            return Err(bad("store_retry_timeout_s must be in [1, 600]"));
         }
         Ok(s)
     }
@@ -149,16 +181,110 @@ pub struct Retrieved {
     pub similarity: f32,
 }
 
+/// Where a write went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stored {
+    /// In the memory database.
+    Committed,
+    /// In the car's local queue (the store could not take it); `waiting`
+    /// writes of this passenger now wait there.
+    Queued { waiting: usize },
+}
+
+/// What one passenger's upload of queued writes did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Synced {
+    /// Entries added to the store.
+    pub added: usize,
+    /// Entries the store held already (an earlier upload cut off after its commit).
+    pub already_there: usize,
+    /// Ratings applied.
+    pub outcomes: usize,
+    /// Ratings of entries the store does not hold (dropped, logged).
+    pub rejected: usize,
+}
+
+/// What a compaction did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Compacted {
+    pub fragments_removed: usize,
+    pub fragments_added: usize,
+    pub versions_removed: usize,
+    pub bytes_removed: u64,
+}
+
+/// Whether an error is another writer's commit winning a race (try again).
+fn is_conflict(e: &lancedb::Error) -> bool {
+    matches!(
+        e,
+        lancedb::Error::Lance {
+            source: lance::Error::CommitConflict { .. }
+                | lance::Error::RetryableCommitConflict { .. }
+                | lance::Error::TooMuchWriteContention { .. }
+                | lance::Error::IncompatibleTransaction { .. }
+        }
+    )
+}
+
+/// An error and its causes, one line.
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let text = c.to_string();
+        if !out.contains(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        cause = c.source();
+    }
+    out
+}
+
+/// Whether an object-store error text says the store was not reached or
+/// failed to answer (as opposed to a table that is damaged or not ours).
+/// Phrases of reqwest/hyper and object_store, as this build reports them.
+fn is_store_fault(text: &str) -> bool {
+    const FAULTS: [&str; 15] = [
+        "error sending request",
+        "connection refused",
+        "connection reset",
+        "connection closed",
+        "broken pipe",
+        "unexpected eof",
+        "incomplete message",
+        "tcp connect error",
+        "dns error",
+        "timed out",
+        "error trying to connect",
+        "server error",
+        "service unavailable",
+        "internal server error",
+        "retries",
+    ];
+    let lower = text.to_ascii_lowercase();
+    FAULTS.iter().any(|f| lower.contains(f))
+}
+
 /// A memory database (a directory, or an object-store URI such as `s3://…`).
 pub struct MemoryStore {
-    db: lancedb::Connection,
+    /// Connected at open, or (an object store that did not answer then) at
+    /// the first operation that finds it reachable.
+    db: tokio::sync::OnceCell<lancedb::Connection>,
     uri: String,
+    location: MemoryLocation,
+    /// Writes that could not reach an object store wait here (none for a local directory).
+    queue: Option<WriteQueue>,
     embedder: Arc<dyn Embedder>,
     /// Tables already opened and checked (opening costs more than a search).
     open_tables: std::sync::Mutex<HashMap<String, lancedb::Table>>,
     /// Rows already read or written, per table (see `RowCache`).
     row_cache: std::sync::Mutex<HashMap<String, RowCache>>,
     settings: StoreSettings,
+    /// Until when the store counts as out of reach (after a failed write).
+    offline_until: std::sync::Mutex<Option<std::time::Instant>>,
+    /// Who creates a passenger's table on an object store (none for a directory).
+    claims: Option<Claims>,
 }
 
 /// One search result before its row is read.
@@ -385,38 +511,146 @@ fn scenario_filter(s: &str) -> Result<String, MemoryError> {
 }
 
 impl MemoryStore {
-    /// Opens (creating when absent) the memory database at `uri`.
+    /// Opens (creating when absent) the memory database at `uri` (a
+    /// directory, or an object-store URI configured by `AWS_*` variables),
+    /// without a local queue.
     pub async fn open(uri: &str, embedder: Arc<dyn Embedder>) -> Result<MemoryStore, MemoryError> {
-        let settings = StoreSettings::shipped().map_err(|e| MemoryError::Open {
-            uri: uri.to_string(),
-            why: e.to_string(),
-        })?;
-        if !uri.contains("://")
-            && let Err(e) = std::fs::create_dir_all(uri)
+        let location = MemoryLocation::parse(uri, None)?;
+        MemoryStore::open_at(&location, embedder, None).await
+    }
+
+    /// Opens the memory at `location`. For an object store, `queue_dir` is
+    /// where the car keeps what it could not upload (a subdirectory per
+    /// store); writes to a store that cannot be reached then wait there.
+    pub async fn open_at(
+        location: &MemoryLocation,
+        embedder: Arc<dyn Embedder>,
+        queue_dir: Option<&std::path::Path>,
+    ) -> Result<MemoryStore, MemoryError> {
+        let uri = location.uri().to_string();
+        let open_error = |why: String| MemoryError::Open {
+            uri: uri.clone(),
+            why: location.redact(&why),
+        };
+        let settings = StoreSettings::shipped().map_err(|e| open_error(e.to_string()))?;
+        if location.is_local()
+            && let Err(e) = std::fs::create_dir_all(&uri)
         {
-            return Err(MemoryError::Open {
-                uri: uri.to_string(),
-                why: e.to_string(),
-            });
+            return Err(open_error(e.to_string()));
         }
-        let db = lancedb::connect(uri)
-            .read_consistency_interval(std::time::Duration::from_secs_f64(
-                settings.consistency_interval_s,
-            ))
-            .execute()
-            .await
-            .map_err(|e| MemoryError::Open {
-                uri: uri.to_string(),
-                why: e.to_string(),
-            })?;
-        Ok(MemoryStore {
-            db,
-            uri: uri.to_string(),
+        let queue = match queue_dir {
+            Some(dir) if !location.is_local() => {
+                Some(WriteQueue::new(dir.join(location.queue_key())))
+            }
+            _ => None,
+        };
+        let claims = Claims::of(
+            location,
+            settings.store_max_retries,
+            std::time::Duration::from_secs(settings.store_retry_timeout_s),
+        )
+        .map_err(open_error)?;
+        let store = MemoryStore {
+            claims,
+            db: tokio::sync::OnceCell::new(),
+            uri,
+            location: location.clone(),
+            queue,
             embedder,
             open_tables: std::sync::Mutex::new(HashMap::new()),
             row_cache: std::sync::Mutex::new(HashMap::new()),
             settings,
+            offline_until: std::sync::Mutex::new(None),
+        };
+        match store.db().await {
+            Ok(_) => {}
+            // A car whose fleet store is out of reach still drives: its writes
+            // queue, and the connection is made when the store answers.
+            Err(e @ MemoryError::Unreachable { .. }) if store.queue.is_some() => {
+                tracing::warn!("memory: {e}");
+                store.mark_offline(true);
+            }
+            Err(e) => return Err(e),
+        }
+        Ok(store)
+    }
+
+    /// The LanceDB connection, made on first use.
+    async fn db(&self) -> Result<&lancedb::Connection, MemoryError> {
+        self.db
+            .get_or_try_init(|| async {
+                let mut connect = lancedb::connect(&self.uri).read_consistency_interval(
+                    std::time::Duration::from_secs_f64(self.settings.consistency_interval_s),
+                );
+                if !self.location.is_local() {
+                    connect = connect
+                        .storage_option(
+                            "client_max_retries",
+                            self.settings.store_max_retries.to_string(),
+                        )
+                        .storage_option(
+                            "client_retry_timeout",
+                            self.settings.store_retry_timeout_s.to_string(),
+                        );
+                    for (k, v) in self.location.storage_options() {
+                        connect = connect.storage_option(k, v);
+                    }
+                }
+                connect.execute().await.map_err(|e| {
+                    let why = self.location.redact(&error_chain(&e));
+                    if !self.location.is_local() && is_store_fault(&why) {
+                        MemoryError::Unreachable {
+                            uri: self.uri.clone(),
+                            why,
+                        }
+                    } else {
+                        MemoryError::Open {
+                            uri: self.uri.clone(),
+                            why,
+                        }
+                    }
+                })
+            })
+            .await
+    }
+
+    /// Why the store is not tried now, if it failed a write within
+    /// `offline_retry_s` (the car then does not wait on it for every write).
+    fn offline(&self) -> Option<MemoryError> {
+        let until = (*self.offline_until.lock().ok()?)?;
+        let now = std::time::Instant::now();
+        (now < until).then(|| MemoryError::Unreachable {
+            uri: self.uri.clone(),
+            why: format!(
+                "it failed a write moments ago; tried again in {:.0} s",
+                (until - now).as_secs_f64()
+            ),
         })
+    }
+
+    fn mark_offline(&self, offline: bool) {
+        if let Ok(mut u) = self.offline_until.lock() {
+            *u = offline.then(|| {
+                std::time::Instant::now()
+                    + std::time::Duration::from_secs_f64(self.settings.offline_retry_s)
+            });
+        }
+    }
+
+    /// Replaces the housekeeping and indexing settings (tests and benches
+    /// that need another schedule than `assets/memory/store.toml`'s).
+    pub fn with_settings(mut self, settings: StoreSettings) -> MemoryStore {
+        self.settings = settings;
+        self
+    }
+
+    pub fn settings(&self) -> &StoreSettings {
+        &self.settings
+    }
+
+    /// The directory of this store's local write queue, if it has one.
+    pub fn queue_dir(&self) -> Option<&std::path::Path> {
+        self.queue.as_ref().map(WriteQueue::dir)
     }
 
     pub fn uri(&self) -> &str {
@@ -437,26 +671,67 @@ impl MemoryStore {
 
     /// Passengers that have a memory here.
     pub async fn passengers(&self) -> Result<Vec<String>, MemoryError> {
-        let names = self
-            .db
-            .table_names()
-            .execute()
-            .await
-            .map_err(|e| self.db_error("", e))?;
-        Ok(names
+        // Page by page (a fleet's store may hold thousands of tables).
+        const PAGE: u32 = 500;
+        let mut out = Vec::new();
+        let mut after: Option<String> = None;
+        loop {
+            let mut q = self.db().await?.table_names().limit(PAGE);
+            if let Some(a) = &after {
+                q = q.start_after(a.clone());
+            }
+            let names = q.execute().await.map_err(|e| self.db_error("", e))?;
+            let full = names.len() == PAGE as usize;
+            after = names.last().cloned();
+            out.extend(
+                names
+                    .into_iter()
+                    .filter_map(|n| n.strip_prefix(TABLE_PREFIX).map(str::to_string)),
+            );
+            if !full {
+                break;
+            }
+        }
+        if self.location.is_local() {
+            return Ok(out);
+        }
+        // Some object stores (SeaweedFS) keep a dropped table's empty
+        // "directories" and list them; a passenger is one whose table opens.
+        use futures::StreamExt;
+        let db = self.db().await?;
+        let checked: Vec<(String, bool)> = futures::stream::iter(out)
+            .map(|p| async move {
+                let name = format!("{TABLE_PREFIX}{p}");
+                let gone = matches!(
+                    db.open_table(&name).execute().await,
+                    Err(lancedb::Error::TableNotFound { .. })
+                );
+                (p, !gone)
+            })
+            .buffered(16)
+            .collect()
+            .await;
+        Ok(checked
             .into_iter()
-            .filter_map(|n| n.strip_prefix(TABLE_PREFIX).map(str::to_string))
+            .filter_map(|(p, there)| there.then_some(p))
             .collect())
     }
 
     fn db_error(&self, user: &str, e: lancedb::Error) -> MemoryError {
+        let why = self.location.redact(&error_chain(&e));
+        if !self.location.is_local() && is_store_fault(&why) {
+            return MemoryError::Unreachable {
+                uri: self.uri.clone(),
+                why,
+            };
+        }
         match e {
             lancedb::Error::TableCorrupted { .. } | lancedb::Error::Lance { .. } => {
-                self.corrupt(user, e.to_string())
+                self.corrupt(user, why)
             }
-            other => MemoryError::Database {
+            _ => MemoryError::Database {
                 user: user.to_string(),
-                why: other.to_string(),
+                why,
             },
         }
     }
@@ -468,7 +743,7 @@ impl MemoryStore {
         if let Some(t) = self.cached(&name) {
             return Ok(Some(t));
         }
-        let t = match self.db.open_table(&name).execute().await {
+        let t = match self.db().await?.open_table(&name).execute().await {
             Ok(t) => t,
             Err(lancedb::Error::TableNotFound { .. }) => return Ok(None),
             Err(e) => return Err(self.db_error(user, e)),
@@ -660,9 +935,14 @@ impl MemoryStore {
     /// Appends entries in one commit: after a crash either all of them are
     /// there or none, and every earlier entry is intact (Lance commits a new
     /// manifest only when the data files are written).
-    pub async fn add(&self, user: &str, entries: &[MemoryEntry]) -> Result<(), MemoryError> {
+    ///
+    /// On an object store with a local queue, a write the store does not take
+    /// (unreachable, or failing mid-way) is kept in the queue instead and the
+    /// call still succeeds: the ride goes on, and the next write (or `sync`)
+    /// uploads what waits, earlier writes first.
+    pub async fn add(&self, user: &str, entries: &[MemoryEntry]) -> Result<Stored, MemoryError> {
         if entries.is_empty() {
-            return Ok(());
+            return Ok(Stored::Committed);
         }
         for e in entries {
             check_id(&e.id)?;
@@ -672,35 +952,413 @@ impl MemoryStore {
                 return Err(MemoryError::BadRating(r));
             }
         }
+        let writes = || {
+            entries
+                .iter()
+                .map(|e| QueuedWrite::Add {
+                    entry: Box::new(e.clone()),
+                })
+                .collect::<Vec<_>>()
+        };
+        if let Some(queued) = self.upload_before(user, &writes).await? {
+            return Ok(queued);
+        }
+        let r = self.add_now(user, entries).await;
+        self.settle(user, r, &writes)
+    }
+
+    /// A write's result: a store fault sends it to the queue (and marks the
+    /// store offline for a while); success marks it reachable again.
+    fn settle(
+        &self,
+        user: &str,
+        r: Result<(), MemoryError>,
+        writes: &(dyn Fn() -> Vec<QueuedWrite> + Sync),
+    ) -> Result<Stored, MemoryError> {
+        match r {
+            Ok(()) => {
+                self.mark_offline(false);
+                Ok(Stored::Committed)
+            }
+            Err(e) if self.queues(&e) => {
+                self.mark_offline(true);
+                self.enqueue(user, &writes(), &e)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Writes through to the store, or says why not.
+    async fn add_now(&self, user: &str, entries: &[MemoryEntry]) -> Result<(), MemoryError> {
         let batch = self.batch(user, entries)?;
         let name = Self::table_name(user)?;
         let table = match self.table(user).await? {
             Some(t) => {
-                let done = t
-                    .add(batch)
-                    .execute()
-                    .await
-                    .map_err(|e| self.db_error(user, e))?;
+                let done = self
+                    .retrying(user, || t.add(batch.clone()).execute())
+                    .await?;
                 self.cache_own_write(&name, done.version, |rows| {
                     for e in entries {
                         rows.insert(e.id.clone(), e.clone());
                     }
                 });
+                self.compact_when_due(user, &t, done.version).await;
                 t
             }
             None => {
                 self.forget_cached_rows(&name);
-                let t = self
-                    .db
-                    .create_table(&name, batch)
-                    .execute()
-                    .await
-                    .map_err(|e| self.db_error(user, e))?;
+                let t = match self.create(user, &name, batch.clone()).await? {
+                    Some(t) => t,
+                    // Another car created it: append to theirs.
+                    None => {
+                        let t = self.await_table(user).await?;
+                        self.retrying(user, || t.add(batch.clone()).execute())
+                            .await?;
+                        self.forget_cached_rows(&name);
+                        t
+                    }
+                };
                 self.remember_table(&name, Some(&t));
                 t
             }
         };
         self.index_when_large(user, &table).await
+    }
+
+    /// Creates a passenger's table with its first rows; `None` when another
+    /// writer creates it (it claimed the creation, or got there first).
+    async fn create(
+        &self,
+        user: &str,
+        name: &str,
+        batch: RecordBatch,
+    ) -> Result<Option<lancedb::Table>, MemoryError> {
+        if let Some(claims) = &self.claims {
+            let stale = std::time::Duration::from_secs_f64(self.settings.claim_stale_s);
+            let claim = claims
+                .claim(name, stale)
+                .await
+                .map_err(|e| self.store_error(user, &e))?;
+            if claim == Claim::Taken {
+                return Ok(None);
+            }
+        }
+        match self.db().await?.create_table(name, batch).execute().await {
+            Ok(t) => Ok(Some(t)),
+            Err(lancedb::Error::TableAlreadyExists { .. }) => Ok(None),
+            Err(e) => Err(self.db_error(user, e)),
+        }
+    }
+
+    /// Waits for a table another car creates (up to `claim_wait_s`).
+    async fn await_table(&self, user: &str) -> Result<lancedb::Table, MemoryError> {
+        let name = Self::table_name(user)?;
+        let wait = std::time::Duration::from_secs_f64(self.settings.claim_wait_s);
+        let start = std::time::Instant::now();
+        loop {
+            self.remember_table(&name, None);
+            if let Some(t) = self.table(user).await? {
+                return Ok(t);
+            }
+            if start.elapsed() > wait {
+                return Err(MemoryError::Database {
+                    user: user.to_string(),
+                    why: format!(
+                        "another car claimed the creation of this passenger's memory and it did not appear within {:.0} s",
+                        wait.as_secs_f64()
+                    ),
+                });
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        }
+    }
+
+    /// An object-store error of our own requests (the creation claim).
+    fn store_error(&self, user: &str, e: &object_store::Error) -> MemoryError {
+        let why = self.location.redact(&error_chain(e));
+        if is_store_fault(&why) {
+            MemoryError::Unreachable {
+                uri: self.uri.clone(),
+                why,
+            }
+        } else {
+            MemoryError::Database {
+                user: user.to_string(),
+                why,
+            }
+        }
+    }
+
+    /// Whether a failed write goes to the local queue instead of the caller:
+    /// only with a queue, and only for the store's faults, not the request's.
+    fn queues(&self, e: &MemoryError) -> bool {
+        self.queue.is_some()
+            && matches!(
+                e,
+                MemoryError::Unreachable { .. }
+                    | MemoryError::Database { .. }
+                    | MemoryError::Corrupt { .. }
+            )
+    }
+
+    fn enqueue(
+        &self,
+        user: &str,
+        writes: &[QueuedWrite],
+        cause: &MemoryError,
+    ) -> Result<Stored, MemoryError> {
+        let Some(q) = &self.queue else {
+            return Err(MemoryError::Database {
+                user: user.to_string(),
+                why: cause.to_string(),
+            });
+        };
+        let lock = q.lock(user)?;
+        let waiting = q.push(&lock, user, writes)?;
+        tracing::warn!(
+            "memory of {user}: kept {} write(s) in the local queue ({waiting} waiting): {cause}",
+            writes.len()
+        );
+        Ok(Stored::Queued { waiting })
+    }
+
+    /// Uploads what waits for `user` before a new write. When the store
+    /// still does not take it, the new write joins the queue behind it (so
+    /// the store sees the car's writes in order) and its place is returned.
+    async fn upload_before(
+        &self,
+        user: &str,
+        writes: &(dyn Fn() -> Vec<QueuedWrite> + Sync),
+    ) -> Result<Option<Stored>, MemoryError> {
+        if self.queue.is_some()
+            && let Some(e) = self.offline()
+        {
+            return self.enqueue(user, &writes(), &e).map(Some);
+        }
+        if self.pending(user)? == 0 {
+            return Ok(None);
+        }
+        match self.upload(user).await {
+            Ok(_) => Ok(None),
+            Err(e) if self.queues(&e) => {
+                self.mark_offline(true);
+                self.enqueue(user, &writes(), &e).map(Some)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// How many writes for `user` wait in the local queue.
+    pub fn pending(&self, user: &str) -> Result<usize, MemoryError> {
+        match &self.queue {
+            Some(q) => Ok(q.pending(user)?.len()),
+            None => Ok(0),
+        }
+    }
+
+    /// Uploads one passenger's queue, exactly once: entries the store holds
+    /// already (an upload cut off after its commit) are not added again.
+    async fn upload(&self, user: &str) -> Result<Synced, MemoryError> {
+        let mut synced = Synced::default();
+        let Some(q) = &self.queue else {
+            return Ok(synced);
+        };
+        let lock = q.lock(user)?;
+        let writes = q.pending(user)?;
+        let mut done = 0;
+        let result = async {
+            let mut i = 0;
+            while i < writes.len() {
+                // A run of adds goes up in one commit.
+                let run: Vec<MemoryEntry> = writes[i..]
+                    .iter()
+                    .map_while(|w| match w {
+                        QueuedWrite::Add { entry } => Some((**entry).clone()),
+                        QueuedWrite::Outcome { .. } => None,
+                    })
+                    .collect();
+                if run.is_empty() {
+                    if let QueuedWrite::Outcome {
+                        id,
+                        rating,
+                        feedback,
+                        takeover,
+                        metrics,
+                    } = &writes[i]
+                    {
+                        let o = Outcome {
+                            rating: *rating,
+                            feedback: feedback.clone(),
+                            takeover: *takeover,
+                            metrics: metrics.clone(),
+                        };
+                        match self.record_outcome_now(user, id, &o).await {
+                            Ok(()) => synced.outcomes += 1,
+                            Err(MemoryError::NoEntry { .. }) => {
+                                tracing::warn!(
+                                    "memory of {user}: dropped a queued rating of {id}, which the store does not hold"
+                                );
+                                synced.rejected += 1;
+                            }
+                            Err(e) => return Err(e),
+                        }
+                    }
+                    i += 1;
+                } else {
+                    let held = self.ids_held(user, &run).await?;
+                    let fresh: Vec<MemoryEntry> =
+                        run.iter().filter(|e| !held.contains(&e.id)).cloned().collect();
+                    if !fresh.is_empty() {
+                        self.add_now(user, &fresh).await?;
+                    }
+                    synced.added += fresh.len();
+                    synced.already_there += run.len() - fresh.len();
+                    i += run.len();
+                }
+                done = i;
+            }
+            Ok(())
+        }
+        .await;
+        q.drop_first(&lock, user, done)?;
+        result.map(|_| synced)
+    }
+
+    /// Which of `entries`' ids the store holds.
+    async fn ids_held(
+        &self,
+        user: &str,
+        entries: &[MemoryEntry],
+    ) -> Result<std::collections::HashSet<String>, MemoryError> {
+        let Some(t) = self.table(user).await? else {
+            return Ok(Default::default());
+        };
+        let mut held = std::collections::HashSet::new();
+        for chunk in entries.chunks(200) {
+            let listed: Vec<String> = chunk
+                .iter()
+                .map(|e| check_id(&e.id).map(sql_text))
+                .collect::<Result<_, _>>()?;
+            let q = t
+                .query()
+                .only_if(format!("id IN ({})", listed.join(", ")))
+                .select(Select::columns(&["id"]));
+            for b in self.batches(user, q).await? {
+                if let Some(ids) = b
+                    .column_by_name("id")
+                    .and_then(|c| c.as_any().downcast_ref::<StringArray>())
+                {
+                    held.extend((0..ids.len()).map(|i| ids.value(i).to_string()));
+                }
+            }
+        }
+        Ok(held)
+    }
+
+    /// Uploads every passenger's queued writes; a passenger whose upload
+    /// fails keeps the rest of their queue and the others go on.
+    pub async fn sync(&self) -> Result<Vec<(String, Result<Synced, MemoryError>)>, MemoryError> {
+        let Some(q) = &self.queue else {
+            return Ok(vec![]);
+        };
+        let mut out = Vec::new();
+        for user in q.users()? {
+            let r = self.upload(&user).await;
+            out.push((user, r));
+        }
+        Ok(out)
+    }
+
+    /// Runs a commit, again after a conflict with another writer's commit
+    /// (with a doubling, jittered wait), up to `commit_retries` times.
+    async fn retrying<T, F, Fut>(&self, user: &str, mut commit: F) -> Result<T, MemoryError>
+    where
+        F: FnMut() -> Fut,
+        Fut: std::future::Future<Output = lancedb::Result<T>>,
+    {
+        let mut wait_ms = 20u64;
+        let mut tries = 0;
+        loop {
+            tries += 1;
+            match commit().await {
+                Ok(v) => return Ok(v),
+                Err(e) if tries < self.settings.commit_retries && is_conflict(&e) => {
+                    tracing::info!("memory of {user}: commit conflict, try {tries}: {e}");
+                    let jitter = (SystemTime::now()
+                        .duration_since(UNIX_EPOCH)
+                        .unwrap_or_default()
+                        .subsec_nanos() as u64)
+                        % wait_ms.max(1);
+                    tokio::time::sleep(std::time::Duration::from_millis(wait_ms + jitter)).await;
+                    wait_ms = (wait_ms * 2).min(2000);
+                }
+                Err(e) => return Err(self.db_error(user, e)),
+            }
+        }
+    }
+
+    /// Compacts when this writer's commit made a version the schedule names.
+    /// Housekeeping never fails a write: a failed compaction is logged.
+    async fn compact_when_due(&self, user: &str, table: &lancedb::Table, version: u64) {
+        let every = self.settings.compact_every_versions;
+        if every == 0 || version == 0 || !version.is_multiple_of(every) {
+            return;
+        }
+        let keep = std::time::Duration::from_secs(self.settings.keep_versions_s);
+        match self.compact_table(user, table, keep).await {
+            Ok(c) => tracing::info!("memory of {user}: compacted at version {version}: {c:?}"),
+            Err(e) => tracing::warn!("memory of {user}: compaction at version {version}: {e}"),
+        }
+    }
+
+    /// Merges a passenger's small data files and removes table versions
+    /// older than `keep` (and the files only they used).
+    pub async fn compact(
+        &self,
+        user: &str,
+        keep: std::time::Duration,
+    ) -> Result<Compacted, MemoryError> {
+        let Some(t) = self.table(user).await? else {
+            return Ok(Compacted::default());
+        };
+        self.compact_table(user, &t, keep).await
+    }
+
+    async fn compact_table(
+        &self,
+        user: &str,
+        t: &lancedb::Table,
+        keep: std::time::Duration,
+    ) -> Result<Compacted, MemoryError> {
+        let name = Self::table_name(user)?;
+        let compacted = self
+            .retrying(user, || {
+                t.optimize(lancedb::table::OptimizeAction::Compact {
+                    options: lancedb::table::CompactionOptions::default(),
+                    remap_options: None,
+                })
+            })
+            .await?;
+        let older_than =
+            lancedb::table::Duration::from_std(keep).unwrap_or(lancedb::table::Duration::MAX);
+        let pruned = t
+            .optimize(lancedb::table::OptimizeAction::Prune {
+                older_than: Some(older_than),
+                // Files no manifest names may belong to another car's commit in flight.
+                delete_unverified: Some(false),
+                error_if_tagged_old_versions: Some(false),
+            })
+            .await
+            .map_err(|e| self.db_error(user, e))?;
+        self.forget_cached_rows(&name);
+        let c = compacted.compaction.unwrap_or_default();
+        let p = pruned.prune.unwrap_or_default();
+        Ok(Compacted {
+            fragments_removed: c.fragments_removed,
+            fragments_added: c.fragments_added,
+            versions_removed: p.old_versions as usize,
+            bytes_removed: p.bytes_removed,
+        })
     }
 
     /// Builds the vector index once a table reaches `index_threshold_rows`, and
@@ -899,18 +1557,34 @@ impl MemoryStore {
     }
 
     /// Writes what the passenger said after the trip onto its entry.
+    /// On an object store with a local queue, a rating the store does not
+    /// take waits in the queue like an entry (see `add`).
     pub async fn record_outcome(
         &self,
         user: &str,
         id: &str,
         outcome: &Outcome,
-    ) -> Result<(), MemoryError> {
+    ) -> Result<Stored, MemoryError> {
         check_id(id)?;
         if let Some(r) = outcome.rating
             && !(1..=5).contains(&r)
         {
             return Err(MemoryError::BadRating(r));
         }
+        let writes = || vec![QueuedWrite::outcome(id, outcome)];
+        if let Some(queued) = self.upload_before(user, &writes).await? {
+            return Ok(queued);
+        }
+        let r = self.record_outcome_now(user, id, outcome).await;
+        self.settle(user, r, &writes)
+    }
+
+    async fn record_outcome_now(
+        &self,
+        user: &str,
+        id: &str,
+        outcome: &Outcome,
+    ) -> Result<(), MemoryError> {
         let t = self
             .table(user)
             .await?
@@ -918,20 +1592,23 @@ impl MemoryStore {
                 user: user.to_string(),
                 id: id.to_string(),
             })?;
-        let mut u = t
-            .update()
-            .only_if(format!("id = {}", sql_text(id)))
-            .column("takeover", if outcome.takeover { "true" } else { "false" });
-        if let Some(r) = outcome.rating {
-            u = u.column("rating", r.to_string());
-        }
-        if let Some(f) = &outcome.feedback {
-            u = u.column("feedback", sql_text(f));
-        }
-        if let Some(m) = &outcome.metrics {
-            u = u.column("metrics", sql_text(m));
-        }
-        let done = u.execute().await.map_err(|e| self.db_error(user, e))?;
+        let update = || {
+            let mut u = t
+                .update()
+                .only_if(format!("id = {}", sql_text(id)))
+                .column("takeover", if outcome.takeover { "true" } else { "false" });
+            if let Some(r) = outcome.rating {
+                u = u.column("rating", r.to_string());
+            }
+            if let Some(f) = &outcome.feedback {
+                u = u.column("feedback", sql_text(f));
+            }
+            if let Some(m) = &outcome.metrics {
+                u = u.column("metrics", sql_text(m));
+            }
+            u.execute()
+        };
+        let done = self.retrying(user, update).await?;
         if done.rows_updated == 0 {
             return Err(MemoryError::NoEntry {
                 user: user.to_string(),
@@ -952,6 +1629,7 @@ impl MemoryStore {
                 }
             }
         });
+        self.compact_when_due(user, &t, done.version).await;
         Ok(())
     }
 
@@ -964,6 +1642,9 @@ impl MemoryStore {
         scenario: Option<&str>,
         k: usize,
     ) -> Result<Vec<Retrieved>, MemoryError> {
+        if let Some(e) = self.offline() {
+            return Err(e);
+        }
         let Some(t) = self.table(user).await? else {
             return Ok(vec![]);
         };
@@ -1059,10 +1740,18 @@ impl MemoryStore {
             }
             None => {
                 self.remember_table(&name, None);
-                self.db
+                self.db()
+                    .await?
                     .drop_table(&name, &[])
                     .await
                     .map_err(|e| self.db_error(user, e))?;
+                // So that the passenger's next trip may create the table anew.
+                if let Some(claims) = &self.claims {
+                    claims
+                        .release(&name)
+                        .await
+                        .map_err(|e| self.store_error(user, &e))?;
+                }
                 Ok(before)
             }
         }
@@ -1075,7 +1764,7 @@ impl MemoryStore {
         let name = Self::table_name(user)?;
         self.remember_table(&name, None);
         self.forget_cached_rows(&name);
-        let t = match self.db.open_table(&name).execute().await {
+        let t = match self.db().await?.open_table(&name).execute().await {
             Ok(t) => t,
             Err(lancedb::Error::TableNotFound { .. }) => return Ok(0),
             Err(e) => return Err(self.db_error(user, e)),
@@ -1084,7 +1773,8 @@ impl MemoryStore {
         let schema = self.expected_schema(user);
         let batch = self.batch(user, &entries)?;
         let reader = RecordBatchIterator::new(vec![Ok(batch)], schema);
-        self.db
+        self.db()
+            .await?
             .create_table(
                 &name,
                 Box::new(reader) as Box<dyn arrow_array::RecordBatchReader + Send>,

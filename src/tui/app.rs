@@ -47,7 +47,8 @@ pub struct AppConfig {
     pub scenario: ScenarioKind,
     pub weather: Weather,
     pub data_dir: PathBuf,
-    pub memory_uri: String,
+    /// The memory (a directory or the fleet's object store).
+    pub memory: crate::memory::MemoryLocation,
     pub embedder: Arc<dyn Embedder>,
     /// None: the simulated vehicle in-process.
     pub link: Option<LinkSpec>,
@@ -236,6 +237,27 @@ async fn write(
     latest: &mut std::collections::HashMap<u32, String>,
     job: MemoryJob,
 ) -> Result<Option<String>, crate::copilot::SessionError> {
+    let said = write_job(session, latest, job).await?;
+    // A fleet store out of reach: the write waits in the car's queue; say so.
+    let waiting = match session.memory() {
+        Some(m) => m.pending(&session.passenger().name).unwrap_or(0),
+        None => 0,
+    };
+    Ok(if waiting > 0 {
+        Some(format!(
+            "{}memory store out of reach: {waiting} write(s) kept in this car's queue",
+            said.map(|s| format!("{s}; ")).unwrap_or_default()
+        ))
+    } else {
+        said
+    })
+}
+
+async fn write_job(
+    session: &Session,
+    latest: &mut std::collections::HashMap<u32, String>,
+    job: MemoryJob,
+) -> Result<Option<String>, crate::copilot::SessionError> {
     match job {
         MemoryJob::Remember { trip, entry } => {
             latest.insert(trip, session.remember(*entry).await?);
@@ -402,13 +424,15 @@ impl App {
             .map_or("sim (in-process CAN)".to_string(), |l| format!("{l:?}"));
         // A memory that cannot be opened (locked, damaged) is shown, not fatal:
         // the ride goes on and nothing already stored is touched.
-        let store = match MemoryStore::open(&cfg.memory_uri, cfg.embedder.clone()).await {
-            Ok(st) => Some(Arc::new(st)),
-            Err(e) => {
-                s.error(format!("memory unavailable: {e}"));
-                None
-            }
-        };
+        let queue = cfg.data_dir.join(crate::memory::QUEUE_DIR);
+        let store =
+            match MemoryStore::open_at(&cfg.memory, cfg.embedder.clone(), Some(&queue)).await {
+                Ok(st) => Some(Arc::new(st)),
+                Err(e) => {
+                    s.error(format!("memory unavailable: {e}"));
+                    None
+                }
+            };
         let builtin =
             crate::onboard::builtin_model().map_err(|e| TuiError::Asset(e.to_string()))?;
         // Says on screen whether the learned reader is on, and why not.

@@ -52,3 +52,5 @@ pub fn fetched_model(file: &str, fetch: &str) -> Option<std::path::PathBuf> {
     ));
     None
 }
+
+pub mod seaweed;
