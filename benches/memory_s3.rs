@@ -5,6 +5,7 @@
 //!   searched before) and cold (p50/p99 over stores opened fresh: a new
 //!   connection with empty caches, as a new process has);
 //! - inserting one trip (one commit);
+//! - 500 trips appended one commit each, searched before and after `compact`;
 //! - fleet scale: retrieval p50/p99 for one passenger while the store holds
 //!   10, 100 and 1 000 passengers of 50 trips each
 //!   (`DRIVETUNE_BENCH_FLEET=N` changes the largest count).
@@ -128,6 +129,18 @@ fn memory_s3(c: &mut Criterion) {
                 )
             })
         });
+        let warm: Vec<f64> = (0..300)
+            .map(|i| {
+                let t = Instant::now();
+                let got = rt
+                    .block_on(store.retrieve("pat", &queries[i % queries.len()], None, 5))
+                    .expect("search");
+                assert_eq!(got.len(), 5);
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        let (p50, p99) = percentiles(warm);
+        println!("memory_{name}_top5_warm_{rows}: p50 {p50:.1} ms, p99 {p99:.1} ms (300 searches)");
         let cold: Vec<f64> = (0..if full { 30 } else { 3 })
             .map(|i| {
                 let fresh = rt.block_on(open(location));
@@ -149,6 +162,38 @@ fn memory_s3(c: &mut Criterion) {
                     .expect("insert")
             })
         });
+    }
+
+    // Housekeeping: a passenger whose trips came one commit each, searched
+    // before and after a compaction.
+    let appends = if full { 500 } else { 60 };
+    for (name, location) in &places {
+        let store = rt.block_on(open(location));
+        for e in entries(appends, 7) {
+            rt.block_on(store.add("hk", std::slice::from_ref(&e)))
+                .expect("append");
+        }
+        let search = |label: &str| {
+            let fresh = rt.block_on(open(location));
+            let ms: Vec<f64> = (0..50)
+                .map(|i| {
+                    let t = Instant::now();
+                    rt.block_on(fresh.retrieve("hk", &queries[i % queries.len()], None, 5))
+                        .expect("search");
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            let (p50, p99) = percentiles(ms);
+            println!(
+                "memory_{name}_{appends}_appends_{label}: top-5 p50 {p50:.1} ms, p99 {p99:.1} ms"
+            );
+        };
+        search("uncompacted");
+        let c = rt
+            .block_on(store.compact("hk", std::time::Duration::ZERO))
+            .expect("compact");
+        println!("memory_{name}_compaction: {c:?}");
+        search("compacted");
     }
 
     // Fleet scale: many passengers on one store, one of them searched.

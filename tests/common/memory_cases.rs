@@ -142,7 +142,16 @@ pub async fn passengers_never_see_each_other(s: &MemoryStore) {
             .iter()
             .all(|r| r.entry.instruction == "sam likes it fast")
     );
-    for bad in ["../alex", "alex/../sam", "..", "a b", ""] {
+    for bad in [
+        "../alex",
+        "alex/../sam",
+        "..",
+        "a b",
+        "",
+        "a%2fb",
+        "/etc/passwd",
+        "alex\\..\\sam",
+    ] {
         assert!(
             matches!(s.entries(bad).await, Err(MemoryError::BadName { .. })),
             "{bad}"
