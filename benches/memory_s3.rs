@@ -82,6 +82,20 @@ fn percentiles(mut ms: Vec<f64>) -> (f64, f64) {
     (at(0.5), at(0.99))
 }
 
+/// One top-5 search, timed: how many entries came back, and the milliseconds.
+fn timed_search(
+    rt: &tokio::runtime::Runtime,
+    store: &MemoryStore,
+    user: &str,
+    query: &str,
+) -> (usize, f64) {
+    let t = Instant::now();
+    let got = rt
+        .block_on(store.retrieve(user, query, None, 5))
+        .expect("search");
+    (got.len(), t.elapsed().as_secs_f64() * 1e3)
+}
+
 fn s3_location(sw: &seaweed::Seaweed, prefix: &str) -> MemoryLocation {
     MemoryLocation::resolve(
         None,
@@ -131,12 +145,9 @@ fn memory_s3(c: &mut Criterion) {
         });
         let warm: Vec<f64> = (0..300)
             .map(|i| {
-                let t = Instant::now();
-                let got = rt
-                    .block_on(store.retrieve("pat", &queries[i % queries.len()], None, 5))
-                    .expect("search");
-                assert_eq!(got.len(), 5);
-                t.elapsed().as_secs_f64() * 1e3
+                let (n, ms) = timed_search(&rt, &store, "pat", &queries[i % queries.len()]);
+                assert_eq!(n, 5);
+                ms
             })
             .collect();
         let (p50, p99) = percentiles(warm);
@@ -144,12 +155,9 @@ fn memory_s3(c: &mut Criterion) {
         let cold: Vec<f64> = (0..if full { 30 } else { 3 })
             .map(|i| {
                 let fresh = rt.block_on(open(location));
-                let t = Instant::now();
-                let got = rt
-                    .block_on(fresh.retrieve("pat", &queries[i % queries.len()], None, 5))
-                    .expect("search");
-                assert_eq!(got.len(), 5);
-                t.elapsed().as_secs_f64() * 1e3
+                let (n, ms) = timed_search(&rt, &fresh, "pat", &queries[i % queries.len()]);
+                assert_eq!(n, 5);
+                ms
             })
             .collect();
         let (p50, p99) = percentiles(cold);
@@ -176,12 +184,7 @@ fn memory_s3(c: &mut Criterion) {
         let search = |label: &str| {
             let fresh = rt.block_on(open(location));
             let ms: Vec<f64> = (0..50)
-                .map(|i| {
-                    let t = Instant::now();
-                    rt.block_on(fresh.retrieve("hk", &queries[i % queries.len()], None, 5))
-                        .expect("search");
-                    t.elapsed().as_secs_f64() * 1e3
-                })
+                .map(|i| timed_search(&rt, &fresh, "hk", &queries[i % queries.len()]).1)
                 .collect();
             let (p50, p99) = percentiles(ms);
             println!(
@@ -221,12 +224,8 @@ fn memory_s3(c: &mut Criterion) {
         for k in 0..20 {
             let who = format!("p{:05}", (k * size) / 20);
             for i in 0..5 {
-                let t = Instant::now();
-                let got = rt
-                    .block_on(fresh.retrieve(&who, &queries[(k + i) % queries.len()], None, 5))
-                    .expect("search");
-                assert_eq!(got.len(), 5);
-                let ms = t.elapsed().as_secs_f64() * 1e3;
+                let (n, ms) = timed_search(&rt, &fresh, &who, &queries[(k + i) % queries.len()]);
+                assert_eq!(n, 5);
                 if i == 0 {
                     first.push(ms)
                 } else {

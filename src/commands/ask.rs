@@ -98,14 +98,9 @@ pub(crate) fn run(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result
         None
     };
     // Writes the fleet's store did not take wait in this car's queue: say so.
-    let waiting = match session.memory() {
-        Some(m) => m.pending(&profile.name)?,
-        None => 0,
-    };
+    let waiting = session.waiting_writes()?;
     if waiting > 0 {
-        eprintln!(
-            "the memory store is out of reach: {waiting} write(s) wait in this car's queue (the next write or `drivetune memory sync` uploads them)"
-        );
+        eprintln!("{}", drivetune::memory::queued_note(waiting));
     }
     tracing::info!(style = %d.policy.style, latency_ms = d.policy.latency.as_secs_f64() * 1e3, "ask");
     if args.json {

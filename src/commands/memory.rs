@@ -157,16 +157,6 @@ pub enum MemoryCommand {
     },
 }
 
-/// What a write that went to the local queue tells the user.
-fn queued_note(stored: Stored) -> Option<String> {
-    match stored {
-        Stored::Committed => None,
-        Stored::Queued { waiting } => Some(format!(
-            "the memory store is out of reach: kept in this car's queue ({waiting} waiting; the next write or `drivetune memory sync` uploads it)"
-        )),
-    }
-}
-
 fn one_line(e: &MemoryEntry) -> String {
     let rating = e.rating.map_or("-".to_string(), |r| r.to_string());
     format!(
@@ -250,8 +240,8 @@ async fn run_async(cmd: MemoryCommand, args: &MemoryArgs, data_dir: &Path) -> Re
                 )
                 .await?;
             writeln!(out, "rated {id}")?;
-            if let Some(note) = queued_note(stored) {
-                eprintln!("{note}");
+            if let Stored::Queued { waiting } = stored {
+                eprintln!("{}", drivetune::memory::queued_note(waiting));
             }
         }
         MemoryCommand::Forget { user, id, all } => {

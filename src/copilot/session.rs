@@ -124,6 +124,15 @@ impl Session {
         self.memory.as_ref()
     }
 
+    /// How many of this passenger's writes wait in the car's queue for the
+    /// fleet's store (0 without a memory, or with a local one).
+    pub fn waiting_writes(&self) -> Result<usize, crate::memory::MemoryError> {
+        match &self.memory {
+            Some(m) => m.pending(&self.passenger.name),
+            None => Ok(0),
+        }
+    }
+
     pub fn camera(&self) -> &Camera {
         &self.camera
     }

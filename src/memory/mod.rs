@@ -27,6 +27,14 @@ pub use store::{
 /// The car's local queue of writes for an object store, under the data directory.
 pub const QUEUE_DIR: &str = "memory-queue";
 
+/// What the passenger and the safety driver are told while writes wait in
+/// the car's queue for the fleet's store.
+pub fn queued_note(waiting: usize) -> String {
+    format!(
+        "the memory store is out of reach: {waiting} write(s) wait in this car's queue (the next write or `drivetune memory sync` uploads them)"
+    )
+}
+
 #[derive(Debug, Error)]
 pub enum MemoryError {
     #[error("passenger name '{name}' is not allowed: {why}")]

@@ -11,7 +11,7 @@
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
@@ -60,10 +60,6 @@ pub(crate) struct QueueLock {
 impl WriteQueue {
     pub(crate) fn new(dir: PathBuf) -> WriteQueue {
         WriteQueue { dir }
-    }
-
-    pub(crate) fn dir(&self) -> &Path {
-        &self.dir
     }
 
     fn err(&self, why: impl std::fmt::Display) -> MemoryError {

@@ -500,6 +500,15 @@ fn check_id(id: &str) -> Result<&str, MemoryError> {
     }
 }
 
+/// `id IN ('…', …)` for ids checked to be ids.
+fn id_filter<'a>(ids: impl IntoIterator<Item = &'a str>) -> Result<String, MemoryError> {
+    let listed: Vec<String> = ids
+        .into_iter()
+        .map(|id| check_id(id).map(sql_text))
+        .collect::<Result<_, _>>()?;
+    Ok(format!("id IN ({})", listed.join(", ")))
+}
+
 fn scenario_filter(s: &str) -> Result<String, MemoryError> {
     if s.chars()
         .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
@@ -597,18 +606,10 @@ impl MemoryStore {
                     }
                 }
                 connect.execute().await.map_err(|e| {
-                    let why = self.location.redact(&error_chain(&e));
-                    if !self.location.is_local() && is_store_fault(&why) {
-                        MemoryError::Unreachable {
-                            uri: self.uri.clone(),
-                            why,
-                        }
-                    } else {
-                        MemoryError::Open {
-                            uri: self.uri.clone(),
-                            why,
-                        }
-                    }
+                    self.fault_or(&e, |why| MemoryError::Open {
+                        uri: self.uri.clone(),
+                        why,
+                    })
                 })
             })
             .await
@@ -646,11 +647,6 @@ impl MemoryStore {
 
     pub fn settings(&self) -> &StoreSettings {
         &self.settings
-    }
-
-    /// The directory of this store's local write queue, if it has one.
-    pub fn queue_dir(&self) -> Option<&std::path::Path> {
-        self.queue.as_ref().map(WriteQueue::dir)
     }
 
     pub fn uri(&self) -> &str {
@@ -717,23 +713,39 @@ impl MemoryStore {
             .collect())
     }
 
-    fn db_error(&self, user: &str, e: lancedb::Error) -> MemoryError {
-        let why = self.location.redact(&error_chain(&e));
+    /// An error's text, redacted: `Unreachable` when it says an object
+    /// store was not reached or did not answer, else what `otherwise` makes.
+    fn fault_or(
+        &self,
+        e: &dyn std::error::Error,
+        otherwise: impl FnOnce(String) -> MemoryError,
+    ) -> MemoryError {
+        let why = self.location.redact(&error_chain(e));
         if !self.location.is_local() && is_store_fault(&why) {
-            return MemoryError::Unreachable {
+            MemoryError::Unreachable {
                 uri: self.uri.clone(),
                 why,
-            };
-        }
-        match e {
-            lancedb::Error::TableCorrupted { .. } | lancedb::Error::Lance { .. } => {
-                self.corrupt(user, why)
             }
-            _ => MemoryError::Database {
-                user: user.to_string(),
-                why,
-            },
+        } else {
+            otherwise(why)
         }
+    }
+
+    fn db_error(&self, user: &str, e: lancedb::Error) -> MemoryError {
+        let damaged = matches!(
+            e,
+            lancedb::Error::TableCorrupted { .. } | lancedb::Error::Lance { .. }
+        );
+        self.fault_or(&e, |why| {
+            if damaged {
+                self.corrupt(user, why)
+            } else {
+                MemoryError::Database {
+                    user: user.to_string(),
+                    why,
+                }
+            }
+        })
     }
 
     /// Opens a passenger's table and checks that it is ours, of a version we
@@ -1075,18 +1087,10 @@ impl MemoryStore {
 
     /// An object-store error of our own requests (the creation claim).
     fn store_error(&self, user: &str, e: &object_store::Error) -> MemoryError {
-        let why = self.location.redact(&error_chain(e));
-        if is_store_fault(&why) {
-            MemoryError::Unreachable {
-                uri: self.uri.clone(),
-                why,
-            }
-        } else {
-            MemoryError::Database {
-                user: user.to_string(),
-                why,
-            }
-        }
+        self.fault_or(e, |why| MemoryError::Database {
+            user: user.to_string(),
+            why,
+        })
     }
 
     /// Whether a failed write goes to the local queue instead of the caller:
@@ -1235,13 +1239,9 @@ impl MemoryStore {
         };
         let mut held = std::collections::HashSet::new();
         for chunk in entries.chunks(200) {
-            let listed: Vec<String> = chunk
-                .iter()
-                .map(|e| check_id(&e.id).map(sql_text))
-                .collect::<Result<_, _>>()?;
             let q = t
                 .query()
-                .only_if(format!("id IN ({})", listed.join(", ")))
+                .only_if(id_filter(chunk.iter().map(|e| e.id.as_str()))?)
                 .select(Select::columns(&["id"]));
             for b in self.batches(user, q).await? {
                 if let Some(ids) = b
@@ -1688,13 +1688,8 @@ impl MemoryStore {
             // between the search and the take, look the rows up by id instead
             // (`rows` caches what it reads).
             if fetched.len() != missing.len() || fetched.iter().any(|e| !missing.contains(&e.id)) {
-                let listed: Vec<String> = missing
-                    .iter()
-                    .map(|id| check_id(id).map(sql_text))
-                    .collect::<Result<_, _>>()?;
-                fetched = self
-                    .rows(user, Some(format!("id IN ({})", listed.join(", "))))
-                    .await?;
+                let filter = id_filter(missing.iter().map(String::as_str))?;
+                fetched = self.rows(user, Some(filter)).await?;
             } else {
                 self.cache_rows(&name, version, &fetched);
             }

@@ -239,14 +239,12 @@ async fn write(
 ) -> Result<Option<String>, crate::copilot::SessionError> {
     let said = write_job(session, latest, job).await?;
     // A fleet store out of reach: the write waits in the car's queue; say so.
-    let waiting = match session.memory() {
-        Some(m) => m.pending(&session.passenger().name).unwrap_or(0),
-        None => 0,
-    };
+    let waiting = session.waiting_writes().unwrap_or(0);
     Ok(if waiting > 0 {
         Some(format!(
-            "{}memory store out of reach: {waiting} write(s) kept in this car's queue",
-            said.map(|s| format!("{s}; ")).unwrap_or_default()
+            "{}{}",
+            said.map(|s| format!("{s}; ")).unwrap_or_default(),
+            crate::memory::queued_note(waiting)
         ))
     } else {
         said
