@@ -17,7 +17,7 @@ use drivetune::control::ControllerConfig;
 use drivetune::policy::{Envelope, Ranges};
 use drivetune::sim::SimVehicleNode;
 use drivetune::sim::{Scenario, VehicleParams, Weather, WeatherTable};
-use drivetune::vehicle::{LiveLoop, Pacing, SafetyLayer, SafetyLimits};
+use drivetune::vehicle::{Authority, LiveLoop, Pacing, SafetyLayer, SafetyLimits};
 
 fn real_time_trip_under_load(seconds: f64) {
     let sc = Scenario::by_name("left_turn").unwrap();
@@ -103,7 +103,12 @@ fn live(c: &mut Criterion) {
     s.on_status(true, 0.0);
     s.engage().unwrap();
     c.bench_function("safety_layer_commands", |b| {
-        b.iter(|| black_box(s.commands(0.5, 0.01, 0.0, 0.02, true).unwrap()))
+        b.iter(|| {
+            black_box(
+                s.commands(0.5, 0.01, 0.0, 0.02, true, Authority::Full)
+                    .unwrap(),
+            )
+        })
     });
 }
 

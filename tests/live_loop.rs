@@ -16,10 +16,13 @@ use drivetune::control::ControllerConfig;
 use drivetune::domain::ScenarioKind;
 use drivetune::policy::{Envelope, Ranges};
 use drivetune::sim::{
-    NodeRunOptions, Scenario, SimVehicleNode, TripSetup, VehicleParams, Weather, WeatherTable,
-    run_lockstep, run_trip,
+    NodeCommand, NodeRunOptions, OverrideKind, Sample, Scenario, SimVehicleNode, TripSetup,
+    VehicleParams, Weather, WeatherTable, run_lockstep, run_trip,
 };
-use drivetune::vehicle::{LiveLoop, LiveReport, LoopEnd, Pacing, SafetyLayer, SafetyLimits};
+use drivetune::vehicle::{
+    Authority, LiveLoop, LiveReport, LoopEnd, Pacing, SafetyLayer, SafetyLimits, TakeoverKind,
+    Yields,
+};
 
 // Lock-step co-simulation paces the loop; the wall period only matters in real time.
 const SPEEDUP: f64 = 1.0;
@@ -28,6 +31,19 @@ struct NodeRun {
     max_lateral_error: f64,
     time: f64,
     engaged_at_end: bool,
+    samples: Vec<Sample>,
+}
+
+/// What a test does to the simulated car before and during the trip.
+#[derive(Default)]
+struct Faults {
+    override_at: Option<f64>,
+    silent_after: Option<f64>,
+    frozen_counters_at: Option<f64>,
+    speed_bias: Option<(f64, f64)>,
+    silence: Option<(f64, &'static str)>,
+    /// The driver presses this from the first time, lets go at the second.
+    press: Option<(OverrideKind, f64, Option<f64>)>,
 }
 
 /// The same trip in-process (baseline matrix, sunny, seed 42), for comparison.
@@ -48,24 +64,40 @@ fn in_process(scenario: &str) -> drivetune::eval::TripMetrics {
     drivetune::eval::trip_metrics(&log, None)
 }
 
-fn drive(
-    scenario: &str,
-    override_at: Option<f64>,
-    silent_after: Option<f64>,
-    frozen_counters_at: Option<f64>,
-) -> (LiveReport, NodeRun) {
+fn drive(scenario: &str, faults: Faults) -> (LiveReport, NodeRun) {
     let sc = Scenario::by_name(scenario).unwrap();
     let vp = VehicleParams::shipped().unwrap();
     let weather = WeatherTable::shipped().unwrap().get(Weather::Sunny);
     let dbc = Dbc::shipped().unwrap();
     let (car_end, node_end) = in_process_pair();
     let mut node = SimVehicleNode::new(dbc.clone(), sc.clone(), weather, vp.clone(), 42);
-    if let Some(t) = override_at {
+    if let Some(t) = faults.override_at {
         node.override_at(t);
     }
-    if let Some(t) = frozen_counters_at {
+    if let Some(t) = faults.frozen_counters_at {
         node.freeze_counters_at(t);
     }
+    if let Some((t, bias)) = faults.speed_bias {
+        node.bias_speed_from(t, bias);
+    }
+    if let Some((t, name)) = faults.silence {
+        node.silence_from(t, name);
+    }
+    let observer = faults.press.map(|(kind, from, until)| {
+        let mut state = 0;
+        Box::new(move |s: &Sample| match state {
+            0 if s.t >= from => {
+                state = 1;
+                Some(NodeCommand::Override(kind))
+            }
+            1 if until.is_some_and(|u| s.t >= u) => {
+                state = 2;
+                Some(NodeCommand::Release)
+            }
+            _ => None,
+        }) as Box<dyn FnMut(&Sample) -> Option<NodeCommand> + Send>
+    });
+    let silent_after = faults.silent_after;
     let node_thread = thread::spawn(move || {
         let mut link = node_end;
         let node = run_lockstep(
@@ -73,6 +105,7 @@ fn drive(
             &mut link,
             NodeRunOptions {
                 silent_after,
+                observer,
                 ..NodeRunOptions::default()
             },
         );
@@ -80,6 +113,7 @@ fn drive(
             max_lateral_error: node.max_lateral_error,
             time: node.time(),
             engaged_at_end: node.engaged(),
+            samples: node.samples.clone(),
         }
     });
     let (_tx, rx) = tokio::sync::watch::channel(Ranges::shipped().unwrap().default_matrix());
@@ -114,10 +148,134 @@ fn live_loop_flows() {
     driver_override_disengages_within_one_tick_and_is_recorded();
     lost_feedback_stops_the_car_within_three_periods();
     a_stuck_counter_revokes_control_with_a_controlled_stop();
+    the_accelerator_takes_the_pedals_and_leaves_us_the_steering();
+    steering_torque_ends_everything();
+    a_lost_message_stops_the_car_after_its_timeout();
+    disagreeing_speed_sources_stop_the_car();
+}
+
+fn the_accelerator_takes_the_pedals_and_leaves_us_the_steering() {
+    // Pressed through the first lane change (1.1-4.7 s at 50 km/h).
+    let (report, node) = drive(
+        "lane_change",
+        Faults {
+            press: Some((OverrideKind::Accel, 1.5, Some(3.5))),
+            ..Faults::default()
+        },
+    );
+    assert_eq!(
+        report.end,
+        LoopEnd::RouteDone,
+        "the trip goes on: {report:?}"
+    );
+    assert_eq!(report.takeovers.len(), 1, "{:?}", report.takeovers);
+    let t = &report.takeovers[0];
+    assert_eq!(
+        (t.kind, t.yields),
+        (TakeoverKind::Accelerator, Yields::Longitudinal)
+    );
+    assert!((t.time_s - 1.5).abs() <= 0.06, "{}", t.time_s);
+    // While pressed the car follows the driver's foot (+1 m/s^2), and our
+    // steering goes on changing lanes.
+    let held: Vec<&Sample> = node
+        .samples
+        .iter()
+        .filter(|s| s.t > 1.6 && s.t < 3.5)
+        .collect();
+    assert!(
+        held.iter().all(|s| (s.accel_cmd - 1.0).abs() < 1e-9),
+        "the pedal is the driver's"
+    );
+    let steer_span = held.iter().map(|s| s.steer_cmd).fold(f64::MIN, f64::max)
+        - held.iter().map(|s| s.steer_cmd).fold(f64::MAX, f64::min);
+    assert!(steer_span > 0.01, "steering still ours: {steer_span}");
+    // Let go at 3.5 s: a period with nothing from either, then ours again,
+    // ramping from zero at the rate limit (10 m/s^3, 0.2 m/s^2 a period).
+    let i0 = node
+        .samples
+        .iter()
+        .position(|s| s.t > 3.5 && s.accel_cmd != 1.0)
+        .unwrap();
+    for j in 0..4 {
+        let a = node.samples[i0 + j].accel_cmd;
+        assert!(a.abs() <= 0.2 * j as f64 + 1e-3, "{j} periods after: {a}");
+    }
+    assert!(node.max_lateral_error < 1.0, "{}", node.max_lateral_error);
+}
+
+fn steering_torque_ends_everything() {
+    let (report, node) = drive(
+        "lane_change",
+        Faults {
+            press: Some((OverrideKind::Steer, 2.0, None)),
+            ..Faults::default()
+        },
+    );
+    assert_eq!(report.end, LoopEnd::Takeover, "{report:?}");
+    let t = &report.takeovers[0];
+    assert_eq!((t.kind, t.yields), (TakeoverKind::Steering, Yields::All));
+    assert!(!node.engaged_at_end);
+}
+
+fn a_lost_message_stops_the_car_after_its_timeout() {
+    let (report, _node) = drive(
+        "lane_change",
+        Faults {
+            silence: Some((3.0, "INS_POSITION")),
+            ..Faults::default()
+        },
+    );
+    assert_eq!(report.end, LoopEnd::IntegrityStop, "{report:?}");
+    assert_eq!(report.lost_messages, ["INS_POSITION"]);
+    // 10 periods of 20 ms, floored at 0.2 s (assets/vehicle/safety.toml):
+    // the stop comes 0.2 s after the last frame, plus the engage handshake.
+    let stopped_at = report.ticks as f64 * 0.02;
+    assert!(stopped_at > 3.19 && stopped_at < 3.4, "{stopped_at}");
+    assert!(report.stop_commands > 0);
+    assert!(
+        report
+            .stop_reason
+            .as_deref()
+            .unwrap_or("")
+            .contains("INS_POSITION")
+    );
+}
+
+fn disagreeing_speed_sources_stop_the_car() {
+    let (report, _node) = drive(
+        "acceleration",
+        Faults {
+            speed_bias: Some((3.0, 3.0)),
+            ..Faults::default()
+        },
+    );
+    assert_eq!(report.end, LoopEnd::IntegrityStop, "{report:?}");
+    assert!(
+        report
+            .stop_reason
+            .as_deref()
+            .unwrap_or("")
+            .contains("disagree"),
+        "{report:?}"
+    );
+    // Five periods in a row after 3 s.
+    let stopped_at = report.ticks as f64 * 0.02;
+    assert!(stopped_at > 3.0 && stopped_at < 3.3, "{stopped_at}");
+    assert_eq!(report.speed_disagreement_periods, 5);
+    // Without the bias the sensor's noise never counts as disagreement.
+    let (clean, _) = drive("acceleration", Faults::default());
+    assert_eq!(clean.end, LoopEnd::RouteDone);
+    assert_eq!(clean.speed_disagreement_periods, 0);
 }
 
 fn a_stuck_counter_revokes_control_with_a_controlled_stop() {
-    let (report, _node) = drive("acceleration", None, None, Some(3.0));
+    let (report, _node) = drive(
+        "acceleration",
+        Faults {
+            frozen_counters_at: Some(3.0),
+            ..Faults::default()
+        },
+    );
     assert_eq!(report.end, LoopEnd::IntegrityStop, "{report:?}");
     // Five wrong counters on one message take five periods after 3 s (the
     // ticks also count the engage handshake).
@@ -135,7 +293,7 @@ fn a_stuck_counter_revokes_control_with_a_controlled_stop() {
 }
 
 fn left_turn_over_can_matches_the_in_process_simulation() {
-    let (report, node) = drive("left_turn", None, None, None);
+    let (report, node) = drive("left_turn", Faults::default());
     assert_eq!(report.end, LoopEnd::RouteDone, "{report:?}");
     assert!(
         report.dropped_frames.is_empty(),
@@ -162,10 +320,17 @@ fn left_turn_over_can_matches_the_in_process_simulation() {
 }
 
 fn driver_override_disengages_within_one_tick_and_is_recorded() {
-    let (report, node) = drive("left_turn", Some(4.0), None, None);
+    let (report, node) = drive(
+        "left_turn",
+        Faults {
+            override_at: Some(4.0),
+            ..Faults::default()
+        },
+    );
     assert_eq!(report.end, LoopEnd::Takeover, "{report:?}");
     let t = &report.takeovers[0];
     assert_eq!(t.reason, "driver brake pedal");
+    assert_eq!((t.kind, t.yields), (TakeoverKind::Brake, Yields::All));
     // The loop disengages in the tick the override frame arrives: within a
     // period or two of the pedal press (the two ends keep their own clocks).
     assert!((t.time_s - 4.0).abs() <= 0.06, "{}", t.time_s);
@@ -177,7 +342,13 @@ fn driver_override_disengages_within_one_tick_and_is_recorded() {
 }
 
 fn lost_feedback_stops_the_car_within_three_periods() {
-    let (report, _node) = drive("acceleration", None, Some(3.0), None);
+    let (report, _node) = drive(
+        "acceleration",
+        Faults {
+            silent_after: Some(3.0),
+            ..Faults::default()
+        },
+    );
     assert_eq!(report.end, LoopEnd::WatchdogStop, "{report:?}");
     assert!(
         report.watchdog_periods.unwrap() <= 3,
@@ -343,6 +514,11 @@ fn an_override_asked_for_on_demand_disengages_within_one_tick() {
     assert_eq!(report["end"], "takeover", "{report}");
     let takeover = &report["takeovers"][0];
     assert_eq!(takeover["reason"], "driver steering", "{report}");
+    assert_eq!(
+        (&takeover["kind"], &takeover["yields"]),
+        (&serde_json::json!("steering"), &serde_json::json!("all")),
+        "{report}"
+    );
     let sim_json = json_of(sim);
     let began = sim_json["override_began_s"].as_f64().unwrap();
     let seen = takeover["time_s"].as_f64().unwrap();
@@ -351,6 +527,34 @@ fn an_override_asked_for_on_demand_disengages_within_one_tick() {
     assert!(
         (seen - began).abs() <= 0.06,
         "override at {began} s, takeover at {seen} s"
+    );
+}
+
+/// The override matrix's third row over UDP: the accelerator, pressed and
+/// let go on the simulator's standard input, takes the pedals only; the
+/// trip goes on to the end of the route.
+#[test]
+fn the_accelerator_over_udp_is_a_longitudinal_takeover_and_the_trip_goes_on() {
+    let data = tempfile::tempdir().unwrap();
+    let (mut sim, addr) = spawn_sim(data.path(), "left_turn", &["--real-time"]);
+    let log = data.path().join("accel.log");
+    let drive = spawn_drive(data.path(), &addr, "left_turn", &log);
+    let mut stdin = sim.stdin.take().unwrap();
+    thread::sleep(Duration::from_millis(1500));
+    writeln!(stdin, "override accel").unwrap();
+    thread::sleep(Duration::from_millis(1000));
+    writeln!(stdin, "release").unwrap();
+    let report = json_of(drive);
+    assert_eq!(report["end"], "route_done", "{report}");
+    let takeovers = report["takeovers"].as_array().unwrap();
+    assert_eq!(takeovers.len(), 1, "{report}");
+    assert_eq!(takeovers[0]["kind"], "accelerator", "{report}");
+    assert_eq!(takeovers[0]["yields"], "longitudinal", "{report}");
+    drop(stdin);
+    let sim_json = json_of(sim);
+    assert!(
+        sim_json["override_began_s"].as_f64().unwrap() > 0.5,
+        "{sim_json}"
     );
 }
 
@@ -408,7 +612,10 @@ fn follows_commands_only_when_engaged_and_reports_overrides() {
     node.handle(&safety.engage().unwrap());
     assert!(node.engaged());
     for _ in 0..100 {
-        for f in safety.commands(1.5, 0.0, 0.0, 0.02, true).unwrap() {
+        for f in safety
+            .commands(1.5, 0.0, 0.0, 0.02, true, Authority::Full)
+            .unwrap()
+        {
             node.handle(&f);
         }
         node.step(0.02).unwrap();

@@ -4,7 +4,7 @@
 use drivetune::domain::ScenarioKind;
 use drivetune::policy::{Clamp, ClampReason, Param, Ranges, Style};
 use drivetune::tui::{AppState, RatingDialog, TripPhase, View, draw, matrix_shown};
-use drivetune::vehicle::{Takeover, Telemetry};
+use drivetune::vehicle::{Takeover, TakeoverKind, Telemetry, Yields};
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 
@@ -102,6 +102,8 @@ fn monitor_view_shows_link_health_loop_timing_and_takeovers() {
     s.view = View::Monitor;
     s.takeovers.push(Takeover {
         time_s: 4.02,
+        kind: TakeoverKind::Brake,
+        yields: Yields::All,
         reason: "driver brake pedal".into(),
         matrix: s.matrix.matrix,
     });
@@ -126,6 +128,8 @@ fn takeover_banner_and_rating_dialog_after_the_trip() {
     let mut s = state();
     s.takeovers.push(Takeover {
         time_s: 6.5,
+        kind: TakeoverKind::Steering,
+        yields: Yields::All,
         reason: "driver steering".into(),
         matrix: s.matrix.matrix,
     });

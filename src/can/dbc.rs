@@ -55,6 +55,11 @@ pub struct MessageDef {
     pub name: String,
     pub size: usize,
     pub signals: Vec<SignalDef>,
+    /// The node that sends it (`BO_ … NODE`).
+    pub transmitter: Option<String>,
+    /// Its period, from the DBC's `GenMsgCycleTime` attribute, ms; None for
+    /// messages sent on change or not given one.
+    pub cycle_time_ms: Option<u64>,
 }
 
 /// One classic CAN frame.
@@ -233,12 +238,27 @@ impl Dbc {
                 }
                 signals.push(def);
             }
+            let cycle_time_ms = match parsed.message_attribute(m.id, "GenMsgCycleTime") {
+                Some(can_dbc::AttributeValue::Uint(ms)) => Some(*ms),
+                Some(can_dbc::AttributeValue::Int(ms)) if *ms >= 0 => Some(*ms as u64),
+                Some(can_dbc::AttributeValue::Double(ms)) if *ms >= 0.0 => Some(*ms as u64),
+                None => None,
+                Some(other) => {
+                    return Err(invalid(format!(
+                        "{}: GenMsgCycleTime {other:?} is not a period in ms",
+                        m.name
+                    )));
+                }
+            }
+            .filter(|ms| *ms > 0);
             messages.push(MessageDef {
                 id,
                 extended,
                 name: m.name.clone(),
                 size,
                 signals,
+                transmitter: m.transmitter.clone(),
+                cycle_time_ms,
             });
         }
         Ok(Dbc { messages })

@@ -33,6 +33,13 @@ pub(crate) struct DriveTripArgs {
     /// Pace ticks by the simulator's steps instead of the wall clock (co-simulation).
     #[arg(long)]
     lockstep: bool,
+    /// Run the control loop at a real-time priority with memory locked (Linux; as far as the
+    /// system allows: the summary says what it got).
+    #[arg(long)]
+    realtime: bool,
+    /// With --sim: the simulated car steps no faster than the wall clock, as on the screen.
+    #[arg(long)]
+    wall_clock: bool,
     /// A camera frame (PNG or JPEG) the planner reads the road from (visibility, friction).
     /// The simulated car has its own camera; on a link without one the planner keeps its
     /// unknown-road defaults.
@@ -177,7 +184,10 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
         (Some(_), true) => bail!("give either --sim or --can, not both"),
         // The simulated car has a camera: the planner reads the road from it.
         (None, _) => (
-            Vehicle::Simulated(SimulatedCar::new(w, 1)),
+            Vehicle::Simulated(SimulatedCar {
+                real_time: args.wall_clock,
+                ..SimulatedCar::new(w, 1)
+            }),
             Camera::simulated(),
         ),
     };
@@ -191,6 +201,7 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
     if args.lockstep {
         runner = runner.lockstep();
     }
+    runner = runner.realtime(args.realtime);
     let TripResult { report, node } = runner.run()?;
     let metrics = node.map(|n| drivetune::eval::trip_metrics(&n.trip_log(matrix, w), None));
     let log_path = match &args.log {
@@ -214,8 +225,12 @@ pub(crate) fn drive_trip(args: DriveTripArgs, data_dir: &Path) -> Result<()> {
         "road": road,
         "end": report.end, "ticks": report.ticks, "takeovers": report.takeovers,
         "watchdog_periods": report.watchdog_periods, "stop_commands": report.stop_commands, "dropped_frames": report.dropped_frames,
+        "stop_reason": report.stop_reason, "lost_messages": report.lost_messages,
+        "speed_disagreement_periods": report.speed_disagreement_periods,
+        "missed_periods": report.missed_periods, "lockstep_timeouts": report.lockstep_timeouts,
         "frames_sent": report.frames_sent, "frames_received": report.frames_received,
-        "period_jitter_p99_ms": report.period_jitter_p99_ms, "compute_p99_ms": report.compute_p99_ms,
+        "period_jitter_p99_ms": report.period_jitter_p99_ms, "jitter": report.jitter, "compute_p99_ms": report.compute_p99_ms,
+        "realtime": report.realtime.as_ref().map(|r| r.describe()),
         "metrics": metrics, "candump_log": log_path.display().to_string(),
     });
     if args.json {

@@ -10,6 +10,7 @@ mod motion;
 mod mpc;
 mod pid;
 mod planner;
+mod steering;
 
 use serde::Deserialize;
 
@@ -23,6 +24,7 @@ pub use pid::PidSettings;
 pub(crate) use pid::SpeedPid;
 pub(crate) use planner::SpeedPlanner;
 pub use planner::{LeadObservation, PlannerSettings};
+pub use steering::{LateralLimits, SteerBounds, SteeringLimits};
 
 use crate::assets::{self, AssetError};
 

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use super::{
     Chassis, ControllerConfig, LateralError, LateralEstimator, LateralMeasurement, LateralMpc,
-    LeadObservation, LeadTracker, SpeedPid, SpeedPlanner,
+    LeadObservation, LeadTracker, SpeedPid, SpeedPlanner, SteeringLimits,
 };
 use crate::domain::ActionMatrix;
 
@@ -68,6 +68,26 @@ impl MotionController {
             last_steer: 0.0,
             mpc_failures: 0,
         }
+    }
+
+    /// Plans the steering within these bounds (the safety layer's, so
+    /// that what the MPC plans is what the car may do). The first command's
+    /// rate bound is one MPC step's, as before the bounds moved with speed:
+    /// bounding it to one control period as well made the aggressive
+    /// matrix's arc tracking no better than the conservative one's (0.033 vs
+    /// 0.038 m mean error in tests/closed_loop.rs; the actuator's own lag
+    /// and rate limit already shape the command), so that is left for when
+    /// the planner shapes the path by lateral jerk (assets/vehicle/safety.toml).
+    pub fn with_steering_limits(mut self, limits: SteeringLimits) -> MotionController {
+        let step = self.mpc.step_s();
+        self.mpc = self.mpc.with_limits(limits, step);
+        self
+    }
+
+    /// The speed controller starts again from `accel` (after the driver
+    /// held the accelerator); the steering's state is kept.
+    pub(crate) fn resume_longitudinal(&mut self, accel: f64) {
+        self.pid.reset(accel);
     }
 
     pub(crate) fn period_s(&self) -> f64 {

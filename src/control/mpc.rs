@@ -19,7 +19,7 @@ use clarabel::solver::{
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use thiserror::Error;
 
-use super::{Chassis, MpcSettings};
+use super::{Chassis, MpcSettings, SteeringLimits};
 use crate::domain::ActionMatrix;
 
 #[derive(Debug, Error)]
@@ -99,6 +99,9 @@ pub struct CondensedQp {
     y_free: DVector<f64>,
     /// Map from U to [e_y, e_psi] over the horizon.
     g: DMatrix<f64>,
+    /// The first command's bounds: the angle at this speed, and the span
+    /// the rate allows within one control period around the last command.
+    first: (f64, f64, f64),
 }
 
 impl CondensedQp {
@@ -122,8 +125,10 @@ pub struct LateralMpc {
     horizon: usize,
     steer_input_weight: f64,
     terminal_factor: f64,
-    max_steer: f64,
-    max_rate: f64,
+    steering: SteeringLimits,
+    /// How long the first command is held before the next solve, s: its
+    /// rate bound is this long (the control period), not a whole step.
+    first_move_s: f64,
     solver: Option<DefaultSolver<f64>>,
 }
 
@@ -138,10 +143,18 @@ impl LateralMpc {
             horizon: settings.horizon,
             steer_input_weight: settings.steer_input_weight,
             terminal_factor: settings.terminal_weight_factor,
-            max_steer: chassis.max_steer_rad,
-            max_rate: chassis.max_steer_rate,
+            steering: SteeringLimits::actuator(chassis),
+            first_move_s: settings.step_s,
             solver: None,
         }
+    }
+
+    /// Plans within these steering bounds (the safety layer's), the first
+    /// command moving no more than the rate allows in `first_move_s`.
+    pub fn with_limits(mut self, steering: SteeringLimits, first_move_s: f64) -> LateralMpc {
+        self.steering = steering;
+        self.first_move_s = first_move_s.clamp(1e-3, self.model.step_s);
+        self
     }
 
     pub fn horizon(&self) -> usize {
@@ -179,14 +192,21 @@ impl LateralMpc {
         let (hmat, f) = self.cost(err, v, curvature, m, &y_free, &g);
         let (p_colptr, p_rowval, p_nzval) = upper_triangle_csc(&hmat);
         let (a_colptr, a_rowval, a_nzval) = box_and_rate_rows(n);
-        let du = self.max_rate * self.model.step_s;
-        let u_prev = err.last_command.clamp(-self.max_steer, self.max_steer);
+        // The bounds of the speed now: over the horizon the car slows for a
+        // curve or speeds up a little, and the bounds move with it; the
+        // next solve has the next speed's.
+        let bounds = self.steering.at(speed);
+        let max_steer = bounds.angle_rad;
+        let du = bounds.rate_rad_s * self.model.step_s;
+        let du0 = bounds.rate_rad_s * self.first_move_s;
+        let u_prev = err.last_command.clamp(-max_steer, max_steer);
         let mut b = vec![0.0; 4 * n];
         for k in 0..n {
-            b[k] = self.max_steer;
-            b[n + k] = self.max_steer;
-            b[2 * n + k] = du + if k == 0 { u_prev } else { 0.0 };
-            b[3 * n + k] = du - if k == 0 { u_prev } else { 0.0 };
+            b[k] = max_steer;
+            b[n + k] = max_steer;
+            let du_k = if k == 0 { du0 } else { du };
+            b[2 * n + k] = du_k + if k == 0 { u_prev } else { 0.0 };
+            b[3 * n + k] = du_k - if k == 0 { u_prev } else { 0.0 };
         }
         Ok(CondensedQp {
             n,
@@ -200,6 +220,7 @@ impl LateralMpc {
             b,
             y_free,
             g,
+            first: (max_steer, u_prev - du0, u_prev + du0),
         })
     }
 
@@ -346,8 +367,11 @@ impl LateralMpc {
         let u = &solver.solution.x;
         let uvec = DVector::from_column_slice(u);
         let y = &qp.y_free + &qp.g * &uvec;
+        // The interior-point answer meets its bounds to a tolerance; the
+        // command sent meets them exactly.
+        let (max_steer, lo, hi) = qp.first;
         Ok(MpcSolution {
-            steer_cmd: u[0].clamp(-self.max_steer, self.max_steer),
+            steer_cmd: u[0].clamp(lo, hi).clamp(-max_steer, max_steer),
             predicted_e_y: (0..qp.n).map(|k| y[2 * k]).collect(),
             iterations: solver.solution.iterations,
             solve_time: started.elapsed(),
@@ -487,6 +511,40 @@ mod tests {
             "rate limit: {}",
             s.steer_cmd
         );
+    }
+
+    #[test]
+    fn plans_within_the_speed_dependent_bounds_it_is_given() {
+        use crate::control::{LateralLimits, SteeringLimits};
+        let c = ControllerConfig::shipped().unwrap();
+        let limits = SteeringLimits::new(
+            &chassis(),
+            LateralLimits {
+                accel_mps2: 3.59,
+                jerk_mps3: Some(3.59),
+            },
+        );
+        let mut mpc = LateralMpc::new(&c.mpc, &chassis()).with_limits(limits, 0.02);
+        let mut m = default_matrix();
+        m.w_lat = 5.0;
+        m.w_steer = 0.05;
+        let v = 50.0 / 3.6;
+        let b = limits.at(v);
+        // Far off the path: the answer sits on the per-period rate bound.
+        let mut last = 0.0;
+        for _ in 0..200 {
+            let err = LateralError {
+                e_y: 3.0,
+                e_psi: 0.0,
+                steer: last,
+                last_command: last,
+            };
+            let s = mpc.solve(&err, v, &vec![0.0; mpc.horizon()], &m).unwrap();
+            assert!((s.steer_cmd - last).abs() <= b.rate_rad_s * 0.02 + 1e-12);
+            assert!(s.steer_cmd.abs() <= b.angle_rad + 1e-12);
+            last = s.steer_cmd;
+        }
+        assert!(last < -0.02, "steers back toward the path: {last}");
     }
 
     #[test]

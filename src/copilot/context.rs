@@ -19,6 +19,8 @@ pub struct AppContext {
     pub vehicle: VehicleParams,
     pub weather: WeatherTable,
     pub scenarios: Vec<Scenario>,
+    /// The safety layer's limits, one copy for every trip.
+    pub safety: SafetyLimits,
 }
 
 impl AppContext {
@@ -29,15 +31,17 @@ impl AppContext {
                 ControllerConfig::shipped()?,
                 VehicleParams::shipped()?,
                 WeatherTable::shipped()?,
+                SafetyLimits::shipped()?,
             ))
         };
-        let (envelope, controller, vehicle, weather) = load()?;
+        let (envelope, controller, vehicle, weather, safety) = load()?;
         Ok(AppContext {
             envelope,
             controller,
             vehicle,
             weather,
             scenarios: Scenario::all()?,
+            safety,
         })
     }
 

@@ -15,7 +15,7 @@ use crate::can::transport::{CanTransport, LinkSpec, TransportError, in_process_p
 use crate::control::RoadEstimate;
 use crate::policy::ActionMatrix;
 use crate::sim::{NodeRunOptions, Observer, Scenario, SimVehicleNode, Weather, run_lockstep};
-use crate::vehicle::{LiveLoop, LiveReport, LoopCommand, Pacing, SafetyLimits, Telemetry};
+use crate::vehicle::{LiveLoop, LiveReport, LoopCommand, Pacing, Telemetry};
 
 #[derive(Debug, Error)]
 pub enum TripError {
@@ -83,7 +83,7 @@ impl TripRunner {
         matrix: watch::Receiver<ActionMatrix>,
     ) -> Result<TripRunner, TripError> {
         let dbc = Dbc::shipped().map_err(|e| TripError::Asset(e.to_string()))?;
-        let limits = SafetyLimits::shipped().map_err(|e| TripError::Asset(e.to_string()))?;
+        let limits = ctx.safety.clone();
         let (link, node, pacing): (Box<dyn CanTransport>, _, _) = match vehicle {
             Vehicle::Link(spec) => (open(&spec)?, None, Pacing::RealTime),
             Vehicle::Simulated(car) => {
@@ -116,6 +116,13 @@ impl TripRunner {
             node,
             max_ticks: ctx.max_ticks(scenario),
         })
+    }
+
+    /// Run the control loop's thread in the real-time mode (SCHED_FIFO,
+    /// locked memory) as far as the system allows; the report says what it got.
+    pub fn realtime(mut self, on: bool) -> TripRunner {
+        self.live = self.live.with_realtime(on);
+        self
     }
 
     /// Pace by the simulator's steps even on a link (co-simulation).

@@ -13,8 +13,8 @@ use thiserror::Error;
 use crate::assets::{self, AssetError};
 use crate::domain::ScenarioKind;
 use crate::policy::Style;
-use crate::sim::OverrideKind;
 use crate::sim::Sample;
+use crate::sim::{NodeCommand, OverrideKind};
 
 /// `assets/eval/study.toml`.
 #[derive(Debug, Clone, Deserialize)]
@@ -285,6 +285,9 @@ pub(crate) struct Rider {
     /// Largest ratio felt / tolerance, per discomfort.
     pub peaks: Vec<(Discomfort, f64)>,
     pub took_over: Option<(f64, Discomfort)>,
+    /// Still holding what they grabbed (the accelerator is let go once the
+    /// car has caught up; the brake and the wheel end the trip).
+    holding: bool,
 }
 
 impl Rider {
@@ -312,6 +315,7 @@ impl Rider {
             over_since: None,
             peaks: Vec::new(),
             took_over: None,
+            holding: false,
         }
     }
 
@@ -324,7 +328,7 @@ impl Rider {
 
     /// Feels one sample; returns the control to take when the passenger
     /// takes over now (once per trip).
-    pub fn feel(&mut self, s: &Sample) -> Option<OverrideKind> {
+    pub fn feel(&mut self, s: &Sample) -> Option<NodeCommand> {
         let dt = (s.t - self.last_t).max(1e-3);
         self.last_t = s.t;
         let k = dt / (self.tau + dt);
@@ -367,7 +371,12 @@ impl Rider {
                 worst = Some((d, r));
             }
         }
-        if self.took_over.is_some() {
+        if let Some((_, what)) = self.took_over {
+            // On the accelerator until the car is as fast as it should be.
+            if self.holding && what.takeover() == OverrideKind::Accel && s.vx >= s.v_ref {
+                self.holding = false;
+                return Some(NodeCommand::Release);
+            }
             return None;
         }
         match worst {
@@ -375,7 +384,8 @@ impl Rider {
                 let (since, what) = *self.over_since.get_or_insert((s.t, d));
                 if s.t - since >= self.after_s {
                     self.took_over = Some((s.t, what));
-                    return Some(what.takeover());
+                    self.holding = true;
+                    return Some(NodeCommand::Override(what.takeover()));
                 }
             }
             _ => self.over_since = None,

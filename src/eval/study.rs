@@ -25,7 +25,6 @@ use crate::copilot::{
 use crate::domain::ScenarioKind;
 use crate::memory::{HashEmbedder, MemoryStore, Outcome};
 use crate::policy::{ActionMatrix, Envelope, PolicyModel, Style};
-use crate::sim::NodeCommand;
 use crate::sim::{Scenario, Weather};
 use crate::vehicle::LiveReport;
 
@@ -206,13 +205,8 @@ fn drive_once(
 ) -> Result<Driven, StudyError> {
     let rider = Arc::new(Mutex::new(rider));
     let watching = Arc::clone(&rider);
-    let observer = Box::new(move |s: &crate::sim::Sample| {
-        watching
-            .lock()
-            .ok()
-            .and_then(|mut r| r.feel(s))
-            .map(NodeCommand::Override)
-    });
+    let observer =
+        Box::new(move |s: &crate::sim::Sample| watching.lock().ok().and_then(|mut r| r.feel(s)));
     let car = SimulatedCar {
         observer: Some(observer),
         ..SimulatedCar::new(weather, seed)

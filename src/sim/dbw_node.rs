@@ -84,6 +84,9 @@ pub struct SimVehicleNode {
     engaged: bool,
     accel: f64,
     brake: f64,
+    /// Whether the last pedal commands were enabled (the controller leaves
+    /// them disabled while the driver holds the accelerator).
+    pedals_enabled: bool,
     steer: f64,
     counter: u8,
     override_at: Option<f64>,
@@ -93,6 +96,11 @@ pub struct SimVehicleNode {
     inject_faults: bool,
     /// From this scenario time the rolling counter stops moving (a stuck sender).
     frozen_counters_at: Option<f64>,
+    /// From this scenario time VEHICLE_SPEED reports this much more than the
+    /// car does (a miscalibrated or failing speed sensor), (t, m/s).
+    speed_bias_from: Option<(f64, f64)>,
+    /// From this scenario time one message is no longer sent, (t, name).
+    silenced_from: Option<(f64, String)>,
     /// Scenario time at which the driver first took a control, s.
     pub override_began: Option<f64>,
     /// Road arc length of the rear axle, m.
@@ -118,12 +126,15 @@ impl SimVehicleNode {
             engaged: false,
             accel: 0.0,
             brake: 0.0,
+            pedals_enabled: true,
             steer: 0.0,
             counter: 0,
             override_at: None,
             pressed: None,
             inject_faults: false,
             frozen_counters_at: None,
+            speed_bias_from: None,
+            silenced_from: None,
             override_began: None,
             s: 0.0,
             max_lateral_error: 0.0,
@@ -183,6 +194,16 @@ impl SimVehicleNode {
         self.frozen_counters_at = Some(t);
     }
 
+    /// From scenario time `t` on, VEHICLE_SPEED reads `bias` m/s high.
+    pub fn bias_speed_from(&mut self, t: f64, bias: f64) {
+        self.speed_bias_from = Some((t, bias));
+    }
+
+    /// From scenario time `t` on, the message `name` is no longer sent.
+    pub fn silence_from(&mut self, t: f64, name: &str) {
+        self.silenced_from = Some((t, name.to_string()));
+    }
+
     pub fn engaged(&self) -> bool {
         self.engaged
     }
@@ -209,6 +230,16 @@ impl SimVehicleNode {
             .then_some(OverrideKind::Brake))
     }
 
+    /// The driver has taken the brake or the wheel: the DBW module hands
+    /// everything back (the accelerator only takes the pedals, see
+    /// `actuators`).
+    fn driver_has_all(&self) -> bool {
+        matches!(
+            self.overriding(),
+            Some(OverrideKind::Brake | OverrideKind::Steer)
+        )
+    }
+
     /// Takes one received frame; bad ones are dropped (and counted by the checker).
     pub fn handle(&mut self, frame: &CanFrame) {
         let FrameCheck::Accepted(v) = self.rx.check(frame) else {
@@ -222,10 +253,13 @@ impl SimVehicleNode {
         let get = |k: &str| v.get(k).copied().unwrap_or(0.0);
         match name {
             "DBW_ENABLE" if get("DISABLE_REQ") > 0.5 => self.engaged = false,
-            "DBW_ENABLE" if get("ENABLE_REQ") > 0.5 && self.overriding().is_none() => {
+            "DBW_ENABLE" if get("ENABLE_REQ") > 0.5 && !self.driver_has_all() => {
                 self.engaged = true
             }
-            "ACCEL_CMD" => self.accel = get("ACCEL_CMD"),
+            "ACCEL_CMD" => {
+                self.accel = get("ACCEL_CMD");
+                self.pedals_enabled = get("ACCEL_ENABLE") > 0.5;
+            }
             "BRAKE_CMD" => self.brake = get("BRAKE_DECEL_CMD"),
             "STEER_CMD" => self.steer = get("STEER_ANGLE_CMD"),
             _ => {}
@@ -236,6 +270,8 @@ impl SimVehicleNode {
     pub fn step(&mut self, dt: f64) -> Result<Vec<CanFrame>, DbcError> {
         if self.overriding().is_some() {
             self.override_began.get_or_insert(self.time());
+        }
+        if self.driver_has_all() {
             self.engaged = false;
         }
         let cmd = self.actuators();
@@ -269,8 +305,15 @@ impl SimVehicleNode {
     fn actuators(&self) -> Actuators {
         let st = self.world.state();
         if self.engaged {
+            let accel = if self.overriding() == Some(OverrideKind::Accel) {
+                DRIVER_PEDAL_MPS2
+            } else if self.pedals_enabled {
+                self.accel - self.brake
+            } else {
+                0.0
+            };
             Actuators {
-                accel: self.accel - self.brake,
+                accel,
                 steer: self.steer,
             }
         } else {
@@ -294,8 +337,17 @@ impl SimVehicleNode {
         let c = self.counter;
         let (lead_valid, lead_gap, lead_speed) =
             r.lead.map_or((0.0, 0.0, 0.0), |(g, v)| (1.0, g, v));
-        Ok(vec![
-            encode_counted(dbc, "VEHICLE_SPEED", &[("VEHICLE_SPEED", r.speed_mps)], c)?,
+        let bias = self
+            .speed_bias_from
+            .filter(|(t, _)| self.time() >= *t)
+            .map_or(0.0, |(_, b)| b);
+        let mut frames = vec![
+            encode_counted(
+                dbc,
+                "VEHICLE_SPEED",
+                &[("VEHICLE_SPEED", (r.speed_mps + bias).max(0.0))],
+                c,
+            )?,
             dbc.encode(
                 "WHEEL_SPEEDS",
                 &[
@@ -356,9 +408,22 @@ impl SimVehicleNode {
                 ],
                 c,
             )?,
-        ])
+        ];
+        if let Some((t, name)) = &self.silenced_from
+            && self.time() >= *t
+            && let Ok(m) = dbc.message(name)
+        {
+            let id = m.id;
+            frames.retain(|f| f.id != id);
+        }
+        Ok(frames)
     }
 }
+
+/// What a driver's foot on the accelerator asks of the car, m/s² (our
+/// choice: a firm but ordinary press, inside every passenger's tolerance
+/// in `profiles/study/`).
+const DRIVER_PEDAL_MPS2: f64 = 1.0;
 
 /// The torque a driver who takes the wheel puts on it, Nm (our choice: well
 /// above the live loop's 3 Nm override threshold in assets/vehicle/safety.toml,

@@ -315,7 +315,10 @@ fn end_reason(r: &LiveReport) -> String {
             r.takeovers.last().map_or("driver", |t| t.reason.as_str())
         ),
         LoopEnd::WatchdogStop => "controlled stop: vehicle feedback lost".into(),
-        LoopEnd::IntegrityStop => "controlled stop: too many wrong message counters".into(),
+        LoopEnd::IntegrityStop => format!(
+            "controlled stop: {}",
+            r.stop_reason.as_deref().unwrap_or("message integrity")
+        ),
         LoopEnd::EmergencyStop => "emergency stop".into(),
         LoopEnd::NeverReady => "the vehicle never reported ready".into(),
         LoopEnd::MaxTicks => "time limit".into(),

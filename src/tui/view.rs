@@ -12,6 +12,7 @@ use ratatui::widgets::{
 
 use super::state::{AppState, RatingDialog, Series, TripPhase, View};
 use crate::policy::Style;
+use crate::vehicle::Yields;
 
 /// The smallest screen the full layout needs; below it a one-line notice.
 pub(crate) const MIN_WIDTH: u16 = 60;
@@ -102,7 +103,7 @@ pub fn draw(f: &mut Frame, s: &AppState) {
         ])),
         rows[3],
     );
-    if let Some(t) = s.takeovers.last()
+    if let Some(t) = s.takeovers.iter().rev().find(|t| t.yields == Yields::All)
         && matches!(s.trip, TripPhase::Ended { .. } | TripPhase::Done)
     {
         let banner = Rect {
@@ -358,10 +359,21 @@ fn draw_monitor(f: &mut Frame, area: Rect, s: &AppState, theme: &Theme) {
             t.frames_received, t.frames_sent
         )),
         Line::from(format!("dropped    {} bad frames", t.frames_dropped)),
+        Line::from(format!(
+            "integrity  {} wrong counters, oldest msg {:.2} s, speed mismatch {}",
+            t.wrong_counters, t.oldest_message_s, t.speed_disagreement_run
+        )),
+        Line::from(if t.driver_has_pedals {
+            "control    driver has the pedals, we steer".to_string()
+        } else if t.transition {
+            "control    engaging: transition limits".to_string()
+        } else {
+            "control    pedals and steering".to_string()
+        }),
         Line::from(vec![Span::raw("watchdog   "), watchdog]),
         Line::from(format!(
-            "loop       {:.1} ms, compute {:.2} ms",
-            t.period_ms, t.compute_ms
+            "loop       {:.1} ms, compute {:.2} ms, {} late",
+            t.period_ms, t.compute_ms, t.late_periods
         )),
         Line::from(format!(
             "speed      {:.1} km/h, cmd {:+.2} m/s2",

@@ -11,6 +11,7 @@ use serde::Serialize;
 use tokio::sync::watch;
 
 use super::SafetyLayer;
+use super::{Authority, Jitter, RealtimeStatus, Yields};
 use crate::can::transport::CanTransport;
 use crate::can::{CanFrame, Dbc, FrameCheck, RxChecker, format_line};
 use crate::control::{ControllerConfig, MotionController, PlannerSettings, RoadEstimate};
@@ -20,6 +21,8 @@ use crate::sim::{Perceived, Perception, ROUTE_END_MARGIN_M, Readings, Scenario, 
 
 /// Feedback periods without a valid frame before the controlled stop.
 pub(crate) const WATCHDOG_PERIODS: u64 = 3;
+/// Our node's name in the DBC: the messages it transmits are the commands.
+const OUR_NODE: &str = "DRIVETUNE";
 /// Deceleration of the controlled stop, m/s^2 (our choice: firm, well inside the -5 limit).
 pub(crate) const STOP_DECEL: f64 = -2.5;
 /// The longest the loop keeps commanding a stop without feedback, s (our
@@ -38,9 +41,23 @@ pub enum Pacing {
     Lockstep { timeout: Duration },
 }
 
+/// Whose input it was.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TakeoverKind {
+    Brake,
+    Accelerator,
+    Steering,
+    /// The safety driver's disengage on the screen.
+    SafetyDriver,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Takeover {
     pub time_s: f64,
+    pub kind: TakeoverKind,
+    /// What it took back: everything (the trip ended) or the pedals only.
+    pub yields: Yields,
     pub reason: String,
     pub matrix: ActionMatrix,
 }
@@ -51,7 +68,8 @@ pub enum LoopEnd {
     RouteDone,
     Takeover,
     WatchdogStop,
-    /// One message's rolling counter went wrong too often: a controlled stop.
+    /// One message's rolling counter went wrong too often, a message was
+    /// lost, or the speed sources disagreed: a controlled stop.
     IntegrityStop,
     EmergencyStop,
     NeverReady,
@@ -70,11 +88,25 @@ pub struct LiveReport {
     /// then hold until the last known speed would be zero).
     pub stop_commands: u64,
     pub takeovers: Vec<Takeover>,
+    /// Why an integrity stop was made, in words.
+    pub stop_reason: Option<String>,
+    /// Messages that went without a valid frame past their timeout.
+    pub lost_messages: Vec<String>,
+    /// Control periods in which the speed sources disagreed.
+    pub speed_disagreement_periods: u64,
+    /// Real time: periods skipped because the loop ran late past one.
+    pub missed_periods: u64,
+    /// Lock-step: ticks in which the node's step did not come in time.
+    pub lockstep_timeouts: u64,
     pub dropped_frames: BTreeMap<String, u64>,
     pub frames_sent: u64,
     pub frames_received: u64,
     pub period_jitter_p99_ms: f64,
+    /// The period's error against the wall clock (real-time pacing only).
+    pub jitter: Jitter,
     pub compute_p99_ms: f64,
+    /// What the real-time mode got, when it was asked for.
+    pub realtime: Option<RealtimeStatus>,
     /// Every frame of the trip, candump format.
     #[serde(skip)]
     pub candump: Vec<String>,
@@ -97,6 +129,19 @@ pub struct Telemetry {
     pub frames_dropped: u64,
     /// Periods since the last valid feedback frame.
     pub feedback_age_periods: u64,
+    /// The driver has the pedals (accelerator pressed); we steer.
+    pub driver_has_pedals: bool,
+    /// The engage transition's tighter limits hold.
+    pub transition: bool,
+    /// Wrong rolling counters so far (all messages).
+    pub wrong_counters: u64,
+    /// The longest any message the loop reads has gone without a valid frame, s.
+    pub oldest_message_s: f64,
+    /// Control periods in a row in which the speed sources disagree.
+    pub speed_disagreement_run: u32,
+    /// Periods skipped so far because the loop ran late (real time), or
+    /// ticks without the node's step (lock-step).
+    pub late_periods: u64,
     pub compute_ms: f64,
     pub period_ms: f64,
     pub end: Option<LoopEnd>,
@@ -116,7 +161,13 @@ struct Feedback {
     /// The sensors as the frames report them.
     sensed: Readings,
     ready: bool,
-    override_reason: Option<String>,
+    /// The driver's inputs as the last DBW_STATUS and STEER_FEEDBACK say.
+    brake_pressed: bool,
+    accel_pressed: bool,
+    steer_flag: bool,
+    steer_torque: bool,
+    /// Mean of the four wheel speeds, m/s.
+    wheel_speed_mps: Option<f64>,
     have_pose: bool,
 }
 
@@ -141,14 +192,17 @@ pub struct LiveLoop {
     road: Option<RoadEstimate>,
     /// Which lead the planner follows (`sim::Perception`, as in-process).
     planner: PlannerSettings,
+    /// The messages the loop reads, each with its timeout.
+    watched: Vec<Watched>,
+    realtime: bool,
 }
 
-fn p99(mut xs: Vec<f64>) -> f64 {
-    if xs.is_empty() {
-        return 0.0;
-    }
-    xs.sort_by(|a, b| a.total_cmp(b));
-    xs[(xs.len() * 99 / 100).min(xs.len() - 1)]
+/// A message the loop reads and how long it may go unheard.
+#[derive(Debug, Clone)]
+struct Watched {
+    id: u32,
+    name: String,
+    timeout_ticks: u64,
 }
 
 impl LiveLoop {
@@ -166,6 +220,23 @@ impl LiveLoop {
     ) -> LiveLoop {
         let interface = link.describe();
         let status_id = dbc.message("DBW_STATUS").map_or(u32::MAX, |m| m.id);
+        let period = controller.control_period_s;
+        // Every periodic message the DBW node sends: what we do not send
+        // ourselves and the DBC gives a period.
+        let watched = dbc
+            .messages()
+            .iter()
+            .filter(|m| m.transmitter.as_deref() != Some(OUR_NODE))
+            .filter_map(|m| {
+                let cycle_s = m.cycle_time_ms? as f64 / 1000.0;
+                let timeout_s = safety.limits().message_timeout_s(cycle_s);
+                Some(Watched {
+                    id: m.id,
+                    name: m.name.clone(),
+                    timeout_ticks: ((timeout_s / period).ceil() as u64).max(1),
+                })
+            })
+            .collect();
         LiveLoop {
             pacing: Pacing::RealTime,
             status_id,
@@ -177,7 +248,14 @@ impl LiveLoop {
                 .with_counter_budget(safety.limits().wrong_counter_budget),
             dbc,
             safety,
+            // The MPC plans with the actuator's limits and the layer
+            // clips: planning with the layer's speed-dependent bounds was
+            // tried (MotionController::with_steering_limits) and made the
+            // aggressive matrix track no better than the conservative one
+            // (README, "Safety layer").
             ctrl: MotionController::new(controller, &vehicle.chassis()),
+            watched,
+            realtime: false,
             envelope,
             scenario,
             vehicle,
@@ -191,6 +269,13 @@ impl LiveLoop {
     /// The planner's road inputs, from the scene the co-pilot read.
     pub fn with_road(mut self, road: RoadEstimate) -> LiveLoop {
         self.road = Some(road);
+        self
+    }
+
+    /// Run the loop's thread in the real-time mode (`[realtime]` in
+    /// assets/vehicle/safety.toml) as far as the system allows.
+    pub fn with_realtime(mut self, on: bool) -> LiveLoop {
+        self.realtime = on;
         self
     }
 
@@ -229,23 +314,25 @@ impl LiveLoop {
         let get = |k: &str| v.get(k).copied().unwrap_or(0.0);
         match name.as_str() {
             "VEHICLE_SPEED" => fb.sensed.speed_mps = get("VEHICLE_SPEED"),
+            "WHEEL_SPEEDS" => {
+                let wheels = [
+                    "WHEEL_SPEED_FL",
+                    "WHEEL_SPEED_FR",
+                    "WHEEL_SPEED_RL",
+                    "WHEEL_SPEED_RR",
+                ];
+                fb.wheel_speed_mps = Some(wheels.iter().map(|w| get(w)).sum::<f64>() / 4.0);
+            }
             "STEER_FEEDBACK" => {
                 fb.sensed.steer_rad = get("STEER_ANGLE");
-                if get("DRIVER_TORQUE").abs() > self.safety.limits().driver_torque_override_nm {
-                    fb.override_reason = Some("driver steering torque".into());
-                }
+                fb.steer_torque =
+                    get("DRIVER_TORQUE").abs() > self.safety.limits().driver_torque_override_nm;
             }
             "DBW_STATUS" => {
                 fb.ready = get("DBW_READY") > 0.5;
-                for (sig, why) in [
-                    ("OVERRIDE_BRAKE", "driver brake pedal"),
-                    ("OVERRIDE_ACCEL", "driver accelerator pedal"),
-                    ("OVERRIDE_STEER", "driver steering"),
-                ] {
-                    if get(sig) > 0.5 {
-                        fb.override_reason = Some(why.into());
-                    }
-                }
+                fb.brake_pressed = get("OVERRIDE_BRAKE") > 0.5;
+                fb.accel_pressed = get("OVERRIDE_ACCEL") > 0.5;
+                fb.steer_flag = get("OVERRIDE_STEER") > 0.5;
             }
             "INS_POSITION" => {
                 fb.sensed.x = get("POS_X");
@@ -300,7 +387,7 @@ impl LiveLoop {
             }
             // The speed last known: the stop only slows the car, so the
             // steering limits of that speed are the tightest it meets.
-            match self.safety.commands(decel, steer, speed, dt, true) {
+            match self.safety.stop_commands(decel, steer, speed, dt) {
                 Ok(frames) => self.send(&frames, t0 + i as f64 * dt, report),
                 Err(e) => {
                     tracing::warn!("stop command refused: {e}");
@@ -322,13 +409,24 @@ impl LiveLoop {
             watchdog_periods: None,
             stop_commands: 0,
             takeovers: vec![],
+            stop_reason: None,
+            lost_messages: vec![],
+            speed_disagreement_periods: 0,
+            missed_periods: 0,
+            lockstep_timeouts: 0,
             dropped_frames: BTreeMap::new(),
             frames_sent: 0,
             frames_received: 0,
             period_jitter_p99_ms: 0.0,
+            jitter: Jitter::default(),
             compute_p99_ms: 0.0,
+            realtime: None,
             candump: vec![],
         };
+        if self.realtime {
+            // On this thread: the loop runs here.
+            report.realtime = Some(super::enter_realtime(self.safety.limits().realtime));
+        }
         let mut tick = Ticking {
             fb: Feedback::default(),
             last_valid: None,
@@ -338,21 +436,51 @@ impl LiveLoop {
             start: Instant::now(),
             last_tick_at: None,
             last_period_ms: 0.0,
+            seen: BTreeMap::new(),
+            engaged_at: None,
+            brake_before: false,
+            driver_pedals: false,
+            speed_run: 0,
+            last_control: None,
+            oldest_message_s: 0.0,
         };
         let ready_ticks = (self.safety.limits().ready_wait_s / self.ctrl.period_s()).ceil() as u64;
-        for k in 0..max_ticks {
+        let mut k = 0;
+        while k < max_ticks {
             report.ticks = k + 1;
-            self.receive(k, &mut tick, &mut report);
+            let stepped = self.receive(k, &mut tick, &mut report);
             let t = k as f64 * self.ctrl.period_s();
             let end = if !self.safety.engaged() {
-                self.engage(k, t, ready_ticks, &tick.fb, &mut report)
+                self.engage(k, t, ready_ticks, &mut tick, &mut report)
             } else {
-                self.trip_ends(k, t, &mut tick, &mut report)
-                    .or_else(|| self.control(k, t, &mut tick, &mut report))
+                // In lock-step a tick without the node's step sends nothing:
+                // a second command set would queue behind the first and put
+                // every later command a period late (it counts as silent).
+                self.trip_ends(k, t, &mut tick, &mut report).or_else(|| {
+                    if stepped {
+                        self.control(k, t, &mut tick, &mut report)
+                    } else {
+                        report.lockstep_timeouts += 1;
+                        None
+                    }
+                })
             };
             if let Some(end) = end {
                 report.end = end;
                 break;
+            }
+            k += 1;
+            // Real time, late by more than a period (the host stalled the
+            // loop): the missed periods are skipped, not caught up, so that
+            // no burst of commands goes out at once; the next command's
+            // rate limits count the whole time since the last one.
+            if self.pacing == Pacing::RealTime {
+                let due = (tick.start.elapsed().as_secs_f64() / self.wall_period.as_secs_f64())
+                    .floor() as u64;
+                if due > k {
+                    report.missed_periods += due - k;
+                    k = due;
+                }
             }
         }
         self.finish(tick, &mut report);
@@ -361,7 +489,9 @@ impl LiveLoop {
 
     /// Collects frames until this tick's deadline (real time) or the node's
     /// end-of-step frame (lock-step); times the period.
-    fn receive(&mut self, k: u64, tick: &mut Ticking, report: &mut LiveReport) {
+    /// Returns whether this tick has the node's step (always, in real time).
+    fn receive(&mut self, k: u64, tick: &mut Ticking, report: &mut LiveReport) -> bool {
+        let mut stepped = self.pacing == Pacing::RealTime;
         let dt = self.ctrl.period_s();
         let tick_begin = Instant::now();
         let deadline = match self.pacing {
@@ -378,10 +508,13 @@ impl LiveLoop {
                         .push(format_line(k as f64 * dt, &self.interface, &f));
                     if self.absorb(&f, &mut tick.fb) {
                         tick.last_valid = Some(k);
-                        if matches!(self.pacing, Pacing::Lockstep { .. }) && f.id == self.status_id
-                        {
-                            break;
-                        }
+                        tick.seen.insert(f.id, k);
+                    }
+                    // The node's step is over when its DBW_STATUS comes,
+                    // valid or not (a bad one is counted, not waited out).
+                    if matches!(self.pacing, Pacing::Lockstep { .. }) && f.id == self.status_id {
+                        stepped = true;
+                        break;
                     }
                 }
                 Ok(None) => {}
@@ -404,6 +537,7 @@ impl LiveLoop {
             .last_tick_at
             .map_or(0.0, |p| (now - p).as_secs_f64() * 1e3);
         tick.last_tick_at = Some(now);
+        stepped
     }
 
     /// Not engaged: heartbeat, and engage once the vehicle is ready and
@@ -413,9 +547,10 @@ impl LiveLoop {
         k: u64,
         t: f64,
         ready_ticks: u64,
-        fb: &Feedback,
+        tick: &mut Ticking,
         report: &mut LiveReport,
     ) -> Option<LoopEnd> {
+        let fb = &tick.fb;
         if let Ok(f) = self.safety.heartbeat() {
             self.send(&[f], t, report);
         }
@@ -424,6 +559,8 @@ impl LiveLoop {
             match self.safety.engage() {
                 Ok(f) => {
                     self.ctrl.reset(0.0, fb.sensed.steer_rad);
+                    tick.engaged_at = Some(k);
+                    tick.brake_before = fb.brake_pressed;
                     self.send(&[f], t, report);
                 }
                 Err(e) => tracing::warn!("engage refused: {e}"),
@@ -434,8 +571,10 @@ impl LiveLoop {
         }
     }
 
-    /// What ends an engaged trip before its control step: a driver override,
-    /// the safety driver's command, the watchdog.
+    /// What ends an engaged trip before its control step: a driver override
+    /// that takes everything, the safety driver's command, the watchdog, an
+    /// integrity fault. An accelerator press is recorded and leaves the
+    /// steering ours (`Ticking::driver_pedals`).
     fn trip_ends(
         &mut self,
         k: u64,
@@ -444,42 +583,80 @@ impl LiveLoop {
         report: &mut LiveReport,
     ) -> Option<LoopEnd> {
         let matrix = *self.matrix.borrow();
-        let fb = &mut tick.fb;
-        // Driver override: disengage within this tick and record the takeover.
-        let reason = match fb.override_reason.take() {
-            Some(reason) => Some(reason),
-            None => match self.commands.as_ref().and_then(|c| c.try_recv().ok()) {
-                Some(LoopCommand::Disengage) => Some("safety driver disengaged".to_string()),
-                Some(LoopCommand::EmergencyStop) => {
-                    let hardest = self.safety.limits().accel_min;
-                    self.controlled_stop(
-                        hardest,
-                        fb.sensed.speed_mps,
-                        fb.sensed.steer_rad,
-                        t,
-                        report,
-                    );
-                    return Some(LoopEnd::EmergencyStop);
+        let rules = self.safety.limits().overrides;
+        let fb = &tick.fb;
+        // The driver's inputs, each with what it takes back. The brake
+        // counts on its rising edge (a pedal already down at engagement is
+        // the node's to refuse); the wheel and the accelerator while held.
+        let brake_edge = fb.brake_pressed && !tick.brake_before;
+        tick.brake_before = fb.brake_pressed;
+        let mut inputs = vec![];
+        if brake_edge {
+            inputs.push((TakeoverKind::Brake, rules.brake, "driver brake pedal"));
+        }
+        if fb.steer_flag || fb.steer_torque {
+            let why = if fb.steer_flag {
+                "driver steering"
+            } else {
+                "driver steering torque"
+            };
+            inputs.push((TakeoverKind::Steering, rules.steering, why));
+        }
+        if fb.accel_pressed {
+            inputs.push((
+                TakeoverKind::Accelerator,
+                rules.accelerator,
+                "driver accelerator pedal",
+            ));
+        }
+        let mut pedals = false;
+        for (kind, yields, why) in inputs {
+            match yields {
+                Yields::All => return Some(self.take_over(t, kind, why, matrix, report)),
+                Yields::Longitudinal => {
+                    pedals = true;
+                    if !tick.driver_pedals {
+                        report.takeovers.push(Takeover {
+                            time_s: t,
+                            kind,
+                            yields,
+                            reason: format!("{why}: the driver has the pedals, we steer"),
+                            matrix,
+                        });
+                    }
                 }
-                None => None,
-            },
-        };
-        if let Some(reason) = reason {
-            if let Ok(f) = self.safety.disengage() {
-                self.send(&[f], t, report);
             }
-            report.takeovers.push(Takeover {
-                time_s: t,
-                reason,
-                matrix,
-            });
-            return Some(LoopEnd::Takeover);
+        }
+        if tick.driver_pedals && !pedals {
+            // The pedal let go: the speed controller starts again from
+            // what the car does now.
+            self.ctrl.resume_longitudinal(0.0);
+        }
+        tick.driver_pedals = pedals;
+        match self.commands.as_ref().and_then(|c| c.try_recv().ok()) {
+            Some(LoopCommand::Disengage) => {
+                return Some(self.take_over(
+                    t,
+                    TakeoverKind::SafetyDriver,
+                    "safety driver disengaged",
+                    matrix,
+                    report,
+                ));
+            }
+            Some(LoopCommand::EmergencyStop) => {
+                let hardest = self.safety.limits().accel_min;
+                let fb = &tick.fb;
+                self.controlled_stop(hardest, fb.sensed.speed_mps, fb.sensed.steer_rad, t, report);
+                return Some(LoopEnd::EmergencyStop);
+            }
+            None => {}
         }
         // Watchdog: no valid feedback for 3 periods -> controlled stop.
         let silent = tick.last_valid.map_or(k, |l| k - l);
         if silent >= WATCHDOG_PERIODS {
             report.watchdog_tick = Some(k);
             report.watchdog_periods = Some(silent);
+            let fb = &tick.fb;
             self.controlled_stop(
                 STOP_DECEL,
                 fb.sensed.speed_mps,
@@ -489,16 +666,99 @@ impl LiveLoop {
             );
             return Some(LoopEnd::WatchdogStop);
         }
+        let fault = self.integrity_fault(k, tick, report)?;
+        tracing::warn!("{fault}; controlled stop");
+        report.stop_reason = Some(fault);
+        let fb = &tick.fb;
+        self.controlled_stop(
+            STOP_DECEL,
+            fb.sensed.speed_mps,
+            fb.sensed.steer_rad,
+            t,
+            report,
+        );
+        Some(LoopEnd::IntegrityStop)
+    }
+
+    /// Disengages, records the takeover; the trip ends.
+    fn take_over(
+        &mut self,
+        t: f64,
+        kind: TakeoverKind,
+        why: &str,
+        matrix: ActionMatrix,
+        report: &mut LiveReport,
+    ) -> LoopEnd {
+        if let Ok(f) = self.safety.disengage() {
+            self.send(&[f], t, report);
+        }
+        report.takeovers.push(Takeover {
+            time_s: t,
+            kind,
+            yields: Yields::All,
+            reason: why.to_string(),
+            matrix,
+        });
+        LoopEnd::Takeover
+    }
+
+    /// The integrity rules past the watchdog, the first broken in words:
+    /// one message's wrong counters over the budget, one message lost past
+    /// its timeout, the speed sources disagreeing.
+    fn integrity_fault(
+        &self,
+        k: u64,
+        tick: &mut Ticking,
+        report: &mut LiveReport,
+    ) -> Option<String> {
+        let name_of = |id: u32| {
+            self.dbc
+                .message_by_id(id)
+                .map_or(format!("{id:#x}"), |m| m.name.clone())
+        };
         if let Some(id) = self.rx.counter_budget_spent() {
-            tracing::warn!("message {id:#x}: too many wrong counters; controlled stop");
-            self.controlled_stop(
-                STOP_DECEL,
-                fb.sensed.speed_mps,
-                fb.sensed.steer_rad,
-                t,
-                report,
-            );
-            return Some(LoopEnd::IntegrityStop);
+            return Some(format!(
+                "{}: {} wrong rolling counters",
+                name_of(id),
+                self.safety.limits().wrong_counter_budget
+            ));
+        }
+        let since = tick.engaged_at.unwrap_or(k);
+        let dt = self.ctrl.period_s();
+        let mut oldest = 0.0f64;
+        for w in &self.watched {
+            let last = tick.seen.get(&w.id).copied().unwrap_or(since).max(since);
+            let silent = k.saturating_sub(last);
+            oldest = oldest.max(silent as f64 * dt);
+            if silent >= w.timeout_ticks {
+                report.lost_messages.push(w.name.clone());
+                return Some(format!(
+                    "{}: no valid frame for {:.2} s (timeout {:.2} s)",
+                    w.name,
+                    silent as f64 * dt,
+                    w.timeout_ticks as f64 * dt
+                ));
+            }
+        }
+        tick.oldest_message_s = oldest;
+        let l = self.safety.limits();
+        if let Some(wheels) = tick.fb.wheel_speed_mps {
+            let v = tick.fb.sensed.speed_mps;
+            let allowed = l
+                .speed_disagreement_mps
+                .max(l.speed_disagreement_ratio * wheels.abs());
+            if (v - wheels).abs() > allowed {
+                tick.speed_run += 1;
+                report.speed_disagreement_periods += 1;
+            } else {
+                tick.speed_run = 0;
+            }
+            if tick.speed_run >= l.speed_disagreement_periods {
+                return Some(format!(
+                    "vehicle speed {v:.2} m/s and the wheels' {wheels:.2} m/s disagree for {} periods",
+                    tick.speed_run
+                ));
+            }
         }
         None
     }
@@ -532,12 +792,24 @@ impl LiveLoop {
         let cmd = self.ctrl.step(&obs, &matrix);
         let envelope_ok = self.envelope.contains(&matrix);
         let speed = tick.fb.sensed.speed_mps;
+        let authority = if tick.driver_pedals {
+            Authority::LateralOnly
+        } else {
+            Authority::Full
+        };
+        // The time since the last command set: one period, or more after
+        // skipped ones (the rate limits are per second of the car's time).
+        let periods = tick
+            .last_control
+            .map_or(1, |last| k.saturating_sub(last).max(1));
+        tick.last_control = Some(k);
         match self.safety.commands(
             cmd.accel,
             cmd.steer,
             speed,
-            self.ctrl.period_s(),
+            self.ctrl.period_s() * periods as f64,
             envelope_ok,
+            authority,
         ) {
             Ok(frames) => self.send(&frames, t, report),
             Err(e) => tracing::warn!("commands refused: {e}"),
@@ -558,6 +830,17 @@ impl LiveLoop {
             frames_sent: report.frames_sent,
             frames_dropped: self.rx.faults.values().sum(),
             feedback_age_periods: k - tick.last_valid.unwrap_or(0),
+            driver_has_pedals: tick.driver_pedals,
+            transition: self.safety.in_transition(),
+            wrong_counters: self
+                .rx
+                .faults
+                .get(&crate::can::FrameFault::StaleCounter)
+                .copied()
+                .unwrap_or(0),
+            oldest_message_s: tick.oldest_message_s,
+            speed_disagreement_run: tick.speed_run,
+            late_periods: report.missed_periods + report.lockstep_timeouts,
             compute_ms,
             period_ms: tick.last_period_ms,
             end: None,
@@ -573,8 +856,9 @@ impl LiveLoop {
             .iter()
             .map(|(k, v)| (format!("{k:?}"), *v))
             .collect();
-        report.period_jitter_p99_ms = p99(tick.jitter);
-        report.compute_p99_ms = p99(tick.compute);
+        report.jitter = Jitter::of(&tick.jitter, self.wall_period.as_secs_f64() * 1e3);
+        report.period_jitter_p99_ms = report.jitter.p99_ms;
+        report.compute_p99_ms = Jitter::of(&tick.compute, f64::INFINITY).p99_ms;
         if let Some(tx) = &self.telemetry {
             tx.send_modify(|t| {
                 t.end = Some(report.end);
@@ -596,4 +880,16 @@ struct Ticking {
     start: Instant,
     last_tick_at: Option<Instant>,
     last_period_ms: f64,
+    /// Per message ID, the tick of its last valid frame.
+    seen: BTreeMap<u32, u64>,
+    engaged_at: Option<u64>,
+    /// The brake pedal as the last tick saw it (overrides on its rising edge).
+    brake_before: bool,
+    /// The driver holds the accelerator: we steer, they have the pedals.
+    driver_pedals: bool,
+    /// Periods in a row with the speed sources disagreeing.
+    speed_run: u32,
+    /// The tick of the last command set sent.
+    last_control: Option<u64>,
+    oldest_message_s: f64,
 }

@@ -2,8 +2,10 @@
 //! command frame passes, and the checks every incoming frame passes.
 
 mod live;
+mod realtime;
 mod safety;
 
-pub use live::{LiveLoop, LiveReport, LoopEnd, Pacing, Takeover, Telemetry};
+pub use live::{LiveLoop, LiveReport, LoopEnd, Pacing, Takeover, TakeoverKind, Telemetry};
 pub(crate) use live::{LoopCommand, WATCHDOG_PERIODS};
-pub use safety::{SafetyError, SafetyLayer, SafetyLimits};
+pub use realtime::{Jitter, RealtimeSettings, RealtimeStatus, enter as enter_realtime};
+pub use safety::{Authority, OverrideRules, SafetyError, SafetyLayer, SafetyLimits, Yields};
