@@ -283,11 +283,6 @@ impl SafetyLayer {
         self.last_accel
     }
 
-    /// The steering angle last commanded (after the limits), rad.
-    pub(crate) fn last_steer(&self) -> f64 {
-        self.last_steer
-    }
-
     pub fn engaged(&self) -> bool {
         self.engaged
     }
