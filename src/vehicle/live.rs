@@ -362,6 +362,12 @@ impl LiveLoop {
         }
     }
 
+    /// A controlled stop from the speed and steering last sensed.
+    fn stop_from(&mut self, tick: &Ticking, decel: f64, t: f64, report: &mut LiveReport) {
+        let (speed, steer) = (tick.fb.sensed.speed_mps, tick.fb.sensed.steer_rad);
+        self.controlled_stop(decel, speed, steer, t, report);
+    }
+
     /// Without feedback: ramp the acceleration down to `STOP_DECEL` at the
     /// safety layer's rate limit, steering held, and keep commanding it until
     /// the last known speed would have reached zero. Nothing is read: there
@@ -645,8 +651,7 @@ impl LiveLoop {
             }
             Some(LoopCommand::EmergencyStop) => {
                 let hardest = self.safety.limits().accel_min;
-                let fb = &tick.fb;
-                self.controlled_stop(hardest, fb.sensed.speed_mps, fb.sensed.steer_rad, t, report);
+                self.stop_from(tick, hardest, t, report);
                 return Some(LoopEnd::EmergencyStop);
             }
             None => {}
@@ -656,27 +661,13 @@ impl LiveLoop {
         if silent >= WATCHDOG_PERIODS {
             report.watchdog_tick = Some(k);
             report.watchdog_periods = Some(silent);
-            let fb = &tick.fb;
-            self.controlled_stop(
-                STOP_DECEL,
-                fb.sensed.speed_mps,
-                fb.sensed.steer_rad,
-                t,
-                report,
-            );
+            self.stop_from(tick, STOP_DECEL, t, report);
             return Some(LoopEnd::WatchdogStop);
         }
         let fault = self.integrity_fault(k, tick, report)?;
         tracing::warn!("{fault}; controlled stop");
         report.stop_reason = Some(fault);
-        let fb = &tick.fb;
-        self.controlled_stop(
-            STOP_DECEL,
-            fb.sensed.speed_mps,
-            fb.sensed.steer_rad,
-            t,
-            report,
-        );
+        self.stop_from(tick, STOP_DECEL, t, report);
         Some(LoopEnd::IntegrityStop)
     }
 
@@ -858,7 +849,7 @@ impl LiveLoop {
             .collect();
         report.jitter = Jitter::of(&tick.jitter, self.wall_period.as_secs_f64() * 1e3);
         report.period_jitter_p99_ms = report.jitter.p99_ms;
-        report.compute_p99_ms = Jitter::of(&tick.compute, f64::INFINITY).p99_ms;
+        report.compute_p99_ms = super::realtime::percentile(&tick.compute, 99);
         if let Some(tx) = &self.telemetry {
             tx.send_modify(|t| {
                 t.end = Some(report.end);

@@ -115,16 +115,24 @@ impl Jitter {
         if errors_ms.is_empty() {
             return Jitter::default();
         }
-        let mut xs = errors_ms.to_vec();
-        xs.sort_by(|a, b| a.total_cmp(b));
-        let at = |q: usize| xs[(xs.len() * q / 100).min(xs.len() - 1)];
         Jitter {
-            p50_ms: at(50),
-            p99_ms: at(99),
-            max_ms: xs[xs.len() - 1],
-            overruns: xs.iter().filter(|e| **e > period_ms).count() as u64,
+            p50_ms: percentile(errors_ms, 50),
+            p99_ms: percentile(errors_ms, 99),
+            max_ms: errors_ms.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            overruns: errors_ms.iter().filter(|e| **e > period_ms).count() as u64,
         }
     }
+}
+
+/// The `q`-th percentile (0-100) of `xs`, the value at rank len·q/100 of
+/// the sorted values; 0 for no values.
+pub(crate) fn percentile(xs: &[f64], q: usize) -> f64 {
+    if xs.is_empty() {
+        return 0.0;
+    }
+    let mut sorted = xs.to_vec();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    sorted[(sorted.len() * q / 100).min(sorted.len() - 1)]
 }
 
 #[cfg(test)]
@@ -138,6 +146,10 @@ mod tests {
         assert_eq!((j.p50_ms, j.p99_ms, j.max_ms), (5.0, 9.9, 9.9));
         assert_eq!(j.overruns, 49);
         assert_eq!(Jitter::of(&[], 20.0), Jitter::default());
+        // Unsorted input, the compute time's p99 (no period to overrun).
+        assert_eq!(percentile(&[3.0, 1.0, 2.0], 50), 2.0);
+        assert_eq!(percentile(&[3.0, 1.0, 2.0], 99), 3.0);
+        assert_eq!(percentile(&[], 99), 0.0);
     }
 
     #[test]
