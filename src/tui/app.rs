@@ -919,6 +919,11 @@ mod tests {
             writes as usize
         );
         assert!(rate > 25.0, "{rate} frames/s");
-        assert!(worst < Duration::from_millis(150), "{worst:?}");
+        // A writer that blocked the loop would cost the frame rate above (100
+        // queued appends of 15-40 ms each). The worst single gap is the
+        // scheduler's as much as ours: alone this test sees ~40 ms, beside the
+        // other unit tests on 2 cores 150 ms was seen once (session 17, with
+        // lance at opt-level 0), so the bound is the rate's plus margin.
+        assert!(worst < Duration::from_millis(300), "{worst:?}");
     }
 }
