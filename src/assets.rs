@@ -76,6 +76,8 @@ pub(crate) const PRESETS: (&str, &str) = (
 );
 pub(crate) const STUDY: (&str, &str) =
     ("eval/study.toml", include_str!("../assets/eval/study.toml"));
+pub(crate) const PAPER: (&str, &str) =
+    ("eval/paper.toml", include_str!("../assets/eval/paper.toml"));
 /// The short prompt of the fine-tuned language model (the compact answer).
 pub(crate) const COMPACT_PROMPT: (&str, &str) = (
     "prompts/compact.md",

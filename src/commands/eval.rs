@@ -29,6 +29,9 @@ pub(crate) enum EvalCommand {
     /// Style hit of the lexicon alone, the learned encoder alone and the two combined, by
     /// directness level, on instruction sets (default: dev and sealed) and on Talk2Car's commands.
     Understanding(super::understanding::EvalArgs),
+    /// The paper's tables and figures in one run, each of our numbers over several seeds
+    /// beside the published one: report.md, results.json and SVG figures in --out.
+    Paper(super::paper::PaperArgs),
 }
 
 #[derive(Args)]
@@ -355,5 +358,6 @@ pub(crate) fn run(cmd: EvalCommand, data_dir: &std::path::Path) -> Result<()> {
             super::study::run(args, data_dir, weather)
         }
         EvalCommand::Understanding(args) => super::understanding::eval_understanding(args),
+        EvalCommand::Paper(args) => super::paper::run(args, data_dir),
     }
 }

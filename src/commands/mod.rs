@@ -11,6 +11,7 @@ pub mod copilot;
 pub mod eval;
 pub mod lm;
 pub mod memory;
+pub mod paper;
 pub mod scene;
 pub mod speech;
 pub mod study;

@@ -7,6 +7,7 @@ pub mod dataset;
 mod drive;
 mod instructions;
 mod metrics;
+mod paper;
 mod passenger;
 mod plot;
 mod score;
@@ -23,6 +24,11 @@ pub use drive::{
 };
 pub use instructions::{Instruction, InstructionError, parse_instructions, read_instructions};
 pub use metrics::{Metric, TripMetrics, min_ttc, trip_metrics, variance};
+pub use paper::{
+    AblationRow, AlignmentRow, FidelityRow, LatencyRow, PaperNumbers, PaperReport, PaperSettings,
+    Provenance, RatingRow, RunSize, Spread, Table1Row, TakeoverRow, percentile, study_tables,
+    table1, trace_figure,
+};
 pub use passenger::{
     Discomfort, PassengerError, Phrases, SimulatedPassenger, StudyInstruction, Tolerance,
 };

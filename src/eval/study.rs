@@ -594,9 +594,24 @@ fn summarise(
 }
 
 impl StudyReport {
-    /// The paper's reference numbers beside ours (Cui et al. 2025, Sec. 5).
+    /// The paper's reference numbers (assets/eval/paper.toml) beside ours.
     pub fn markdown(&self) -> String {
-        let paper = [(1, 19.44, 5.56), (2, 12.12, 6.06), (3, 36.11, 8.33)];
+        let published = super::PaperSettings::shipped().ok().map(|s| s.paper);
+        let show = |x: Option<f64>| x.map_or("-".to_string(), |x| x.to_string());
+        let paper: Vec<(usize, String, String)> = (1..=3)
+            .map(|l| {
+                let at = |v: &[f64; 3]| v[l - 1];
+                (
+                    l,
+                    show(
+                        published
+                            .as_ref()
+                            .map(|p| at(&p.takeover_baseline_by_level)),
+                    ),
+                    show(published.as_ref().map(|p| at(&p.takeover_system_by_level))),
+                )
+            })
+            .collect();
         let mut md = format!(
             "# Simulated-passenger study ({}; {} passengers, {} trips, seed {})\n\n## Takeover rate by directness level\n\n| level | baseline % | system % | reduction % | trips per arm | paper baseline % | paper system % |\n|---|---|---|---|---|---|---|\n",
             self.policy,
@@ -616,13 +631,14 @@ impl StudyReport {
             }
         }
         md += "\n## Memory ablation (takeover rate, all trips)\n\n| arm | ours % | paper % |\n|---|---|---|\n";
+        let p = published.as_ref();
         for (name, paper) in [
-            ("baseline", 44.44),
-            ("without_memory", 24.44),
-            ("with_memory", 6.67),
+            ("baseline", p.map(|p| p.ablation_baseline)),
+            ("without_memory", p.map(|p| p.ablation_without_memory)),
+            ("with_memory", p.map(|p| p.ablation_with_memory)),
         ] {
             if let Some(v) = self.ablation.get(name) {
-                md += &format!("| {name} | {v:.2} | {paper} |\n");
+                md += &format!("| {name} | {v:.2} | {} |\n", show(paper));
             }
         }
         if !self.ratings.is_empty() {
