@@ -170,16 +170,24 @@ fn can_replay_plays_a_candump_log_onto_a_udp_link() {
 /// and is more conservative in adverse weather than in sunshine.
 #[test]
 fn eval_drive_builtin_scores_at_least_the_baseline_in_every_scenario() {
-    let instructions = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/instructions/dev.jsonl");
-    let v = json_output(drivetune("cli").args([
-        "eval",
-        "drive",
-        "--policy",
-        "builtin",
-        "--instructions",
-        instructions,
-        "--json",
-    ]));
+    // Every fourth line of the dev set (175 requests: every scenario, style
+    // and level). The whole set took 937 s of CI here (session 17), the
+    // quarter a fourth of it; the whole set is eval drive's own job.
+    let dev = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/instructions/dev.jsonl"
+    ))
+    .unwrap();
+    let quarter: Vec<&str> = dev.lines().step_by(4).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let instructions = dir.path().join("dev_quarter.jsonl");
+    std::fs::write(&instructions, quarter.join("\n") + "\n").unwrap();
+    let v = json_output(
+        drivetune("cli")
+            .args(["eval", "drive", "--policy", "builtin", "--instructions"])
+            .arg(&instructions)
+            .arg("--json"),
+    );
     let rows = v["rows"].as_array().unwrap();
     let builtin: Vec<_> = rows.iter().filter(|r| r["policy"] == "builtin").collect();
     assert_eq!(builtin.len(), 3, "{rows:?}");
