@@ -149,11 +149,7 @@ fn time_decisions(
     n: usize,
 ) -> LatencyRow {
     let (mut times, mut stages, mut fallbacks) = (vec![], vec![], 0);
-    for ins in instructions
-        .iter()
-        .cycle()
-        .take(n.min(instructions.len().max(1) * 1000))
-    {
+    for ins in instructions.iter().cycle().take(n) {
         let d = policy.decide(
             Some(ins),
             ins.scenario,
