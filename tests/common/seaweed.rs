@@ -8,7 +8,8 @@ use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Credentials the tests give the store (SeaweedFS without an IAM config
 /// accepts any; they are here so the client signs its requests as it would
@@ -33,13 +34,36 @@ fn weed_binary() -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
+/// Eight distinct free loopback ports below Linux's ephemeral range
+/// (32768–60999 by default). A port taken from that range (what binding to
+/// port 0 hands out) can be grabbed by any outgoing connection between the
+/// pick and weed's own bind; CI saw exactly that, with another store's gRPC
+/// client on the S3 gRPC port. Below the range only a deliberate bind can
+/// take it, and the tests' stores each check theirs.
 fn free_ports() -> [u16; 8] {
-    // Held open together, so the eight are distinct.
-    let listeners: Vec<TcpListener> = (0..8)
-        .map(|_| TcpListener::bind("127.0.0.1:0").expect("a free port"))
-        .collect();
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    const LOW: u32 = 20_000;
+    const SPAN: u32 = 12_000;
+    let nanos = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let mut seed = std::process::id().wrapping_mul(2_654_435_761) ^ nanos;
+    // Held open together until all eight are found, so they are distinct.
+    let mut held: Vec<TcpListener> = Vec::new();
+    for _ in 0..SPAN {
+        if held.len() == 8 {
+            break;
+        }
+        seed = seed.wrapping_add(NEXT.fetch_add(1, Ordering::Relaxed).wrapping_add(7_919));
+        let port = (LOW + seed % SPAN) as u16;
+        if let Ok(l) = TcpListener::bind(("127.0.0.1", port)) {
+            held.push(l);
+        }
+    }
+    assert_eq!(held.len(), 8, "eight free loopback ports below 32768");
     let mut ports = [0u16; 8];
-    for (p, l) in ports.iter_mut().zip(&listeners) {
+    for (p, l) in ports.iter_mut().zip(&held) {
         *p = l.local_addr().expect("address").port();
     }
     ports
@@ -82,7 +106,16 @@ impl Seaweed {
             dir: tempfile::tempdir().expect("temp dir"),
             ports: free_ports(),
         };
-        s.restart();
+        // A port can still be lost to a bind elsewhere between the pick and
+        // weed's bind: then the server exits at once, and a fresh set is tried.
+        let mut attempt = 1;
+        while let Err(why) = s.launch() {
+            assert!(attempt < 3, "{why}");
+            attempt += 1;
+            s.ports = free_ports();
+            // The raft state remembers the old master address: start clean.
+            let _ = std::fs::remove_dir_all(s.dir.path().join("data"));
+        }
         s.create_bucket("fleet");
         Some(s)
     }
@@ -100,8 +133,16 @@ impl Seaweed {
         self.dir.path()
     }
 
-    /// (Re)starts the server on the same directory and ports; returns once S3 answers.
+    /// Restarts the server on the same directory and ports; returns once S3 answers.
     pub fn restart(&mut self) {
+        if let Err(why) = self.launch() {
+            panic!("{why}");
+        }
+    }
+
+    /// Starts the server; Ok once S3 answers, Err (with weed's log) when it
+    /// exits first or does not answer within 90 s.
+    fn launch(&mut self) -> Result<(), String> {
         assert!(self.child.is_none(), "the store is already running");
         let weed = weed_binary().expect("weed");
         let p = self.ports;
@@ -147,15 +188,31 @@ impl Seaweed {
             .stderr(Stdio::null())
             .spawn();
         self.child = Some(child);
+        let log_text =
+            |dir: &Path| std::fs::read_to_string(dir.join("weed.log")).unwrap_or_default();
         let start = Instant::now();
         while http(self.s3_port(), "GET", "/") != 200 {
-            assert!(
-                start.elapsed() < Duration::from_secs(90),
-                "SeaweedFS did not answer within 90 s; its log:\n{}",
-                std::fs::read_to_string(self.dir.path().join("weed.log")).unwrap_or_default()
-            );
+            let exited = self
+                .child
+                .as_mut()
+                .and_then(|c| c.try_wait().ok().flatten());
+            if let Some(status) = exited {
+                self.child = None;
+                return Err(format!(
+                    "SeaweedFS exited ({status}) before answering; its log:\n{}",
+                    log_text(self.dir.path())
+                ));
+            }
+            if start.elapsed() > Duration::from_secs(90) {
+                self.kill();
+                return Err(format!(
+                    "SeaweedFS did not answer within 90 s; its log:\n{}",
+                    log_text(self.dir.path())
+                ));
+            }
             std::thread::sleep(Duration::from_millis(200));
         }
+        Ok(())
     }
 
     /// SIGKILL: the store goes away mid-whatever, as in a power cut.
