@@ -217,7 +217,7 @@ impl VehicleSim {
         // The front tyre's lateral force, turned with the wheel, has a component
         // against the motion (cornering resistance): without it a car coasting
         // through a curve gained speed (8.33 -> 9.11 m/s in 8 s on the paper's
-        // left turn), found against CommonRoad's model (tests/commonroad.rs).
+        // left turn), found against CommonRoad's model (tests/small/commonroad.rs).
         let dvx = a_long - fyf * s.steer.sin() / p.mass_kg + s.r * s.vy;
 
         // Kinematic model: slip angle β = atan(lr tanδ / L), yaw rate v cosβ tanδ / L.

@@ -5,8 +5,6 @@
 //! our parameters and the road-wheel angle our actuators delivered
 //! (scripts/commonroad_compare.py).
 
-mod common;
-
 use std::process::Command;
 
 use serde_json::Value;
@@ -29,11 +27,11 @@ fn compare(manoeuvre: &str, equal_axle_stiffness: bool) -> Value {
     if equal_axle_stiffness {
         args.push("--equal-axle-stiffness");
     }
-    let ours = common::stdout_of(Command::new(env!("CARGO_BIN_EXE_drivetune")).args(&args));
+    let ours = crate::common::stdout_of(Command::new(env!("CARGO_BIN_EXE_drivetune")).args(&args));
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run.json");
     std::fs::write(&run, ours).unwrap();
-    let out = common::stdout_of(
+    let out = crate::common::stdout_of(
         Command::new("python3")
             .arg(format!("{root}/scripts/commonroad_compare.py"))
             .arg(&run),

@@ -2,11 +2,9 @@
 //! memory, with a camera frame, with a memory that fails; a `TripRunner`
 //! driving in-process and over UDP.
 
-mod common;
-
 use std::sync::Arc;
 
-use common::{drivetune, json_output};
+use crate::common::{drivetune, json_output};
 
 use drivetune::can::transport::{LinkSpec, open};
 use drivetune::copilot::{

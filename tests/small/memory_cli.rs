@@ -1,8 +1,6 @@
 //! The memory through the `drivetune` binary: export/import, and a process
 //! killed in the middle of writing.
 
-mod common;
-
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -94,7 +92,7 @@ fn export_then_import_round_trips_and_forget_forgets() {
     let es = entries(5);
     std::fs::write(&file, jsonl(&es)).unwrap();
     let run = |args: &[&str]| {
-        let out = common::drivetune("memcli")
+        let out = crate::common::drivetune("memcli")
             .arg("--memory")
             .arg(dir.path().join("mem"))
             .args(args)
@@ -124,7 +122,7 @@ fn export_then_import_round_trips_and_forget_forgets() {
     assert_eq!(run(&["memory", "list", "--user", "pat"]).lines().count(), 4);
     // A bad line imports nothing and says where it is.
     std::fs::write(&file, format!("{}{{not json\n", jsonl(&entries(2)))).unwrap();
-    let out = common::drivetune("memcli")
+    let out = crate::common::drivetune("memcli")
         .arg("--memory")
         .arg(dir.path().join("mem"))
         .args(["memory", "import", "--user", "pat"])

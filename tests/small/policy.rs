@@ -1,11 +1,9 @@
 //! The policy engine as a whole: the built-in model on the shipped instruction
 //! set, scenario alignment, and `drivetune ask` on good and bad input.
 
-mod common;
-
 use std::sync::Arc;
 
-use common::{drivetune, json_output};
+use crate::common::{drivetune, json_output};
 
 use drivetune::eval::{
     DriveContext, DrivePolicy, ModelPolicy, more_conservative, nearest_style, parse_instructions,
@@ -14,7 +12,7 @@ use drivetune::eval::{
 use drivetune::policy::BuiltinModel;
 use drivetune::sim::Weather;
 
-const DEV: &str = include_str!("../assets/instructions/dev.jsonl");
+const DEV: &str = include_str!("../../assets/instructions/dev.jsonl");
 
 #[test]
 fn builtin_meets_the_alignment_floors_on_the_dev_set() {

@@ -3,15 +3,13 @@
 //! fetches it and sets DRIVETUNE_REQUIRE_MODELS=1, so there a missing model
 //! fails instead of skipping.
 
-mod common;
-
 use std::sync::Arc;
 
 use drivetune::memory::{Embedder, MemoryEntry, MemoryStore, MiniLmEmbedder, cosine};
 use drivetune::policy::Ranges;
 
 fn minilm() -> Option<MiniLmEmbedder> {
-    let path = common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm")?;
+    let path = crate::common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm")?;
     Some(MiniLmEmbedder::open(&path).expect("the fetched MiniLM loads"))
 }
 
