@@ -300,9 +300,14 @@ pub(crate) fn run(args: PaperArgs, data_dir: &Path) -> Result<()> {
         started: Instant::now(),
     };
 
+    let driven: Vec<Instruction> = instructions
+        .iter()
+        .step_by(size.table1_every.unwrap_or(1).max(1))
+        .cloned()
+        .collect();
     progress.begin(&format!(
         "Table 1: {} instructions × 5 weathers, {} seeds",
-        instructions.len(),
+        driven.len(),
         seeds.len()
     ));
     let mut drives = vec![];
@@ -310,7 +315,7 @@ pub(crate) fn run(args: PaperArgs, data_dir: &Path) -> Result<()> {
         let opts = DriveOptions {
             scenarios: vec![],
             weathers: vec![],
-            instructions: instructions.clone(),
+            instructions: driven.clone(),
             seed,
             threads: threads(),
         };
@@ -439,6 +444,7 @@ pub(crate) fn run(args: PaperArgs, data_dir: &Path) -> Result<()> {
             seeds: seeds.clone(),
             instructions: size.instructions.clone(),
             instructions_used: instructions.len(),
+            instructions_driven: driven.len(),
             elapsed_s: 0.0,
         },
         paper: settings.paper.clone(),

@@ -50,6 +50,10 @@ pub struct RunSize {
     /// The first this many instructions of each scenario (None: all).
     #[serde(default)]
     pub instructions_per_scenario: Option<usize>,
+    /// Table 1 drives every this-many-th of those instructions (None: all);
+    /// the alignment and latency tables read them all.
+    #[serde(default)]
+    pub table1_every: Option<usize>,
     pub latency_decisions: usize,
     pub study_trips_per_instruction: usize,
     /// The first this many passengers by file name (None: all).
@@ -137,6 +141,8 @@ pub struct Provenance {
     pub seeds: Vec<u64>,
     pub instructions: String,
     pub instructions_used: usize,
+    /// How many of them Table 1 drove (assets/eval/paper.toml's table1_every).
+    pub instructions_driven: usize,
     pub elapsed_s: f64,
 }
 
@@ -430,7 +436,7 @@ impl PaperReport {
         let mut md = String::new();
         let _ = writeln!(
             md,
-            "# drivetune beside the paper (Cui et al., CVPR 2025)\n\nMeasured at commit `{}` on {}, {} UTC{}; seeds {:?}; instructions: `{}` ({} used); {:.0} s in all.\nEach stochastic figure is the mean ± sample standard deviation [lowest, highest] over the seeds.\n",
+            "# drivetune beside the paper (Cui et al., CVPR 2025)\n\nMeasured at commit `{}` on {}, {} UTC{}; seeds {:?}; instructions: `{}` ({} read, {} of them driven for Table 1); {:.0} s in all.\nEach stochastic figure is the mean ± sample standard deviation [lowest, highest] over the seeds.\n",
             p.commit,
             p.machine,
             p.date_utc,
@@ -442,6 +448,7 @@ impl PaperReport {
             p.seeds,
             p.instructions,
             p.instructions_used,
+            p.instructions_driven,
             p.elapsed_s
         );
         md += "## Table 1: driving score, command and scenario alignment\n\nDriving score S: the baseline matrix scores 100 in every context. The paper does not publish its score weights (ours: assets/eval/weights.toml), so S is ours alone; the paper's scenario alignment is 60.9–71.9 % for its on-board model.\n\n| scenario | policy | trips per seed | S | S differs from 100 beyond the seeds' range | command alignment | style hit % | scenario alignment % | paper scenario alignment % |\n|---|---|--:|--:|---|--:|--:|--:|--:|\n";
