@@ -131,6 +131,11 @@ fn show(s: &Option<Spread>, digits: usize) -> String {
     s.as_ref().map_or("-".into(), |s| s.show(digits))
 }
 
+/// Our mean minus the paper's number, signed, for the report's last column.
+fn versus_paper(ours: &Option<Spread>, paper: f64) -> String {
+    ours.map_or("-".into(), |s| format!("{:+.1}", s.mean - paper))
+}
+
 /// Where and when the report was measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct Provenance {
@@ -524,9 +529,7 @@ impl PaperReport {
         md += "\n## Takeover rate by directness level (simulated passengers)\n\n| level | baseline % | system % | arms' ranges overlap | paper baseline % | paper system % | ours − paper (system) |\n|---|--:|--:|---|--:|--:|--:|\n";
         for r in &self.takeover {
             let overlap = r.arms_overlap.map_or("-", |o| if o { "yes" } else { "no" });
-            let diff = r
-                .system
-                .map_or("-".into(), |s| format!("{:+.1}", s.mean - r.paper_system));
+            let diff = versus_paper(&r.system, r.paper_system);
             let _ = writeln!(
                 md,
                 "| {} | {} | {} | {overlap} | {} | {} | {diff} |",
@@ -539,9 +542,7 @@ impl PaperReport {
         }
         md += "\n## Memory ablation (takeover rate over all trips)\n\n| arm | ours % | paper % | ours − paper |\n|---|--:|--:|--:|\n";
         for r in &self.ablation {
-            let diff = r
-                .ours
-                .map_or("-".into(), |s| format!("{:+.1}", s.mean - r.paper));
+            let diff = versus_paper(&r.ours, r.paper);
             let _ = writeln!(
                 md,
                 "| {} | {} | {} | {diff} |",
