@@ -918,12 +918,17 @@ mod tests {
                 .expect("count"),
             writes as usize
         );
-        assert!(rate > 25.0, "{rate} frames/s");
-        // A writer that blocked the loop would cost the frame rate above (100
-        // queued appends of 15-40 ms each). The worst single gap is the
-        // scheduler's as much as ours: alone this test sees ~40 ms, beside the
-        // other unit tests on 2 cores 150 ms was seen once (session 17, with
-        // lance at opt-level 0), so the bound is the rate's plus margin.
-        assert!(worst < Duration::from_millis(300), "{worst:?}");
+        // A writer that held the loop would let through at most one frame
+        // per write: on CI's machine a write took 220 ms (100 in 22.3 s),
+        // which caps such a loop near 4.5 frames/s. A free loop there, beside
+        // the other 148 unit tests on 2 cores, ran 24.8 frames/s of the 30
+        // asked, so the floor is half the screen's rate: far from both, not
+        // a speed goal (that is `cargo bench --bench tui`).
+        assert!(rate > 15.0, "{rate} frames/s");
+        // The worst single gap is the scheduler's as much as ours: alone this
+        // test sees ~40 ms, beside the other unit tests 150-190 ms (sessions
+        // 17 and CI at session 18's stop), so the bound leaves room for that
+        // and still catches a screen frozen for a run of writes.
+        assert!(worst < Duration::from_millis(600), "{worst:?}");
     }
 }
