@@ -167,8 +167,12 @@ fn can_replay_plays_a_candump_log_onto_a_udp_link() {
 
 /// The policy engine's acceptance check (issue 3): on the dev set the built-in
 /// model drives at least as well as the baseline matrix in every scenario,
-/// and is more conservative in adverse weather than in sunshine.
+/// and is more conservative in adverse weather than in sunshine. A long run
+/// (440 s of CI's 2 cores), so outside the default suite: `eval paper`'s full
+/// run measures the same on the sealed set (docs/results/), and
+/// tests/paper.rs drives a few requests per scenario in every suite run.
 #[test]
+#[ignore = "long acceptance run (440 s on 2 cores): cargo test --release --test cli -- --ignored"]
 fn eval_drive_builtin_scores_at_least_the_baseline_in_every_scenario() {
     // Every fourth line of the dev set (175 requests: every scenario, style
     // and level). The whole set took 937 s of CI here (session 17), the
