@@ -28,11 +28,16 @@ fn policy(mode: OutputMode) -> Option<LlmPolicy> {
 /// Every answer parses (no fallback), and every decision is inside the envelope.
 #[test]
 fn smollm2_answers_always_parse_and_stay_in_the_envelope() {
+    let _cores = common::take_the_cores();
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/instructions/dev.jsonl");
     let all = read_instructions(&path).unwrap();
-    // Eight lines spread over the file: all three levels and scenarios, in CI time.
-    let sample: Vec<_> = all.iter().step_by(all.len().div_ceil(8)).collect();
+    // Three lines spread over the file (two scenarios, two levels). The zero-shot model is
+    // slow on CI's 2 cores (a full-mode answer 7-11 s, the first prefill 14 s)
+    // and the grammar, not the sample size, is what makes every answer parse:
+    // eight lines took 140 s here alone. The alignment of many answers is
+    // `eval alignment --policy llm`'s job.
+    let sample: Vec<_> = all.iter().step_by(all.len().div_ceil(3)).collect();
     let env = Envelope::shipped().unwrap();
     for mode in [OutputMode::Style, OutputMode::Full] {
         let Some(p) = policy(mode) else { return };
@@ -82,6 +87,7 @@ fn smollm2_answers_always_parse_and_stay_in_the_envelope() {
 /// random weights answer with schema-valid JSON, and the envelope holds.
 #[test]
 fn the_mtmd_image_path_runs_the_tiny_vlm_on_a_shipped_frame() {
+    let _cores = common::take_the_cores();
     let (Some(text), Some(_mmproj)) = (
         common::fetched_model("tiny-vlm.gguf", "tiny-vlm"),
         common::fetched_model("mmproj-tiny-vlm.gguf", "tiny-vlm"),
@@ -147,6 +153,7 @@ fn the_mtmd_image_path_runs_the_tiny_vlm_on_a_shipped_frame() {
 /// for another base model is refused with a clear error.
 #[test]
 fn a_lora_adapter_changes_the_answers_and_a_mismatched_one_is_refused() {
+    let _cores = common::take_the_cores();
     let (Some(base), Some(_lora)) = (
         common::fetched_model("tiny-vlm.gguf", "tiny-vlm"),
         common::fetched_model("lora-tiny-vlm.gguf", "tiny-vlm"),
@@ -214,6 +221,7 @@ fn a_lora_adapter_changes_the_answers_and_a_mismatched_one_is_refused() {
 /// falls back (and says why), with time the model decides itself.
 #[test]
 fn evaluations_count_the_decisions_a_fallback_made() {
+    let _cores = common::take_the_cores();
     use std::sync::Arc;
 
     use drivetune::eval::{
@@ -263,6 +271,7 @@ fn evaluations_count_the_decisions_a_fallback_made() {
 /// and, when it still runs out of its budget, says so in the JSON.
 #[test]
 fn a_one_shot_ask_prefills_at_load_and_reports_any_fallback() {
+    let _cores = common::take_the_cores();
     let cfg = LlmConfig::shipped().unwrap();
     if common::fetched_model(&cfg.model, "smollm2").is_none() {
         return;
@@ -295,6 +304,7 @@ fn a_one_shot_ask_prefills_at_load_and_reports_any_fallback() {
 /// corrupted copy is refused with its path.
 #[test]
 fn the_fine_tuned_adapter_reads_unseen_requests_and_a_corrupt_one_is_refused() {
+    let _cores = common::take_the_cores();
     let shipped = LlmConfig::shipped().unwrap();
     let Some(base) = common::fetched_model(&shipped.model, "smollm2") else {
         return;
@@ -373,6 +383,7 @@ fn the_fine_tuned_adapter_reads_unseen_requests_and_a_corrupt_one_is_refused() {
 /// teacher without retraining fails here.
 #[test]
 fn the_shipped_adapter_was_trained_on_todays_corpus_and_prompt() {
+    let _cores = common::take_the_cores();
     use sha2::{Digest, Sha256};
     let cfg = LlmConfig::shipped().unwrap();
     let Some(base) = common::fetched_model(&cfg.model, "smollm2") else {

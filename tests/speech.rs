@@ -8,22 +8,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{drivetune, fetched_model, json_output, skip_when_missing};
+use common::{drivetune, fetched_model, json_output, skip_when_missing, take_the_cores};
 use drivetune::domain::ScenarioKind;
 use drivetune_speech::{normalised_words, word_error_rate};
-
-/// The model tests take turns. ggml's worker threads spin while they wait for
-/// each other, so four whisper/llama runs sharing CI's two cores slowed one
-/// another about tenfold (the llama test: 6 s alone, over its 60 s budget
-/// beside the other three on CI). Each measures a model, not the scheduler.
-static MODEL_CORES: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn take_the_cores() -> std::sync::MutexGuard<'static, ()> {
-    // A test that failed while holding the cores poisoned nothing it owns.
-    MODEL_CORES
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
-}
 
 const JFK: &str = "And so my fellow Americans ask not what your country can do for you ask what you can do for your country.";
 

@@ -97,9 +97,10 @@ fn style_of(model: &BuiltinModel, text: &str, scenario: ScenarioKind) -> Style {
 
 /// `drivetune train understanding` on the shipped corpus gives the shipped
 /// head: same corpus hash, same encoder, weights equal up to the last bits a
-/// different CPU's kernels may change, the same answers on the dev set.
+/// different CPU's kernels may change, the same answers on a seventh of the dev set.
 #[test]
 fn the_shipped_head_retrains_to_itself() {
+    let _cores = common::take_the_cores();
     let Some(path) = common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm") else {
         return;
     };
@@ -155,7 +156,12 @@ fn the_shipped_head_retrains_to_itself() {
     let enc = understanding_encoder().unwrap();
     let u1 = Understanding::new(enc.clone(), shipped).unwrap();
     let u2 = Understanding::new(enc, again).unwrap();
-    let dev = examples("assets/instructions/dev.jsonl");
+    // Every seventh dev line (100): the weights above are the real check, and
+    // each line read costs two encoder passes (the whole dev set: 43 s of CI).
+    let dev: Vec<Example> = examples("assets/instructions/dev.jsonl")
+        .into_iter()
+        .step_by(7)
+        .collect();
     let a = read_all(&u1, &lexicon, &dev).unwrap();
     let b = read_all(&u2, &lexicon, &dev).unwrap();
     let differ = a
@@ -164,12 +170,13 @@ fn the_shipped_head_retrains_to_itself() {
         .zip(&b.combined)
         .filter(|(x, y)| x != y)
         .count();
-    assert!(differ <= 1, "{differ} dev answers differ");
+    assert!(differ <= 1, "{differ} of {} dev answers differ", dev.len());
 }
 
 /// A request and its negation ask for opposite styles.
 #[test]
 fn negated_requests_come_out_opposite() {
+    let _cores = common::take_the_cores();
     let Some(m) = learned_model() else { return };
     for (plain, negated, scenario) in [
         ("Hurry", "Don't hurry", ScenarioKind::Acceleration),
@@ -210,6 +217,7 @@ fn negated_requests_come_out_opposite() {
 /// list are read by the learned reader.
 #[test]
 fn navigation_is_moderate_and_situations_are_understood() {
+    let _cores = common::take_the_cores();
     let Some(m) = learned_model() else { return };
     for text in [
         "pass this vehicle when it is safe to do so",
@@ -259,6 +267,7 @@ impl SentenceEncoder for OtherEncoder {
 
 #[test]
 fn a_missing_or_mismatched_encoder_falls_back_to_the_lexicon() {
+    let _cores = common::take_the_cores();
     let head = HeadFile::shipped().unwrap();
     let err = Understanding::new(
         Arc::new(OtherEncoder {
@@ -321,6 +330,7 @@ fn a_missing_or_mismatched_encoder_falls_back_to_the_lexicon() {
 /// Whatever the reader makes of a request, the matrix stays inside the envelope.
 #[test]
 fn every_decision_stays_inside_the_envelope() {
+    let _cores = common::take_the_cores();
     let Some(m) = learned_model() else { return };
     let env = Envelope::shipped().unwrap();
     let mut texts: Vec<(String, ScenarioKind)> = examples("assets/instructions/sealed.jsonl")
@@ -348,6 +358,7 @@ fn every_decision_stays_inside_the_envelope() {
 /// change that loses them fails here.
 #[test]
 fn the_combination_keeps_its_figures() {
+    let _cores = common::take_the_cores();
     let Some(enc) = understanding_encoder() else {
         return;
     };

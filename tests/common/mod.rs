@@ -53,4 +53,18 @@ pub fn fetched_model(file: &str, fetch: &str) -> Option<std::path::PathBuf> {
     None
 }
 
+/// The model tests of one binary take turns. ggml's worker threads spin
+/// while they wait for each other, so four whisper/llama runs sharing CI's two
+/// cores slowed one another about tenfold (a llama test: 6 s alone, over its
+/// 60 s budget beside the other three on CI). Each measures a model, not the
+/// scheduler.
+static MODEL_CORES: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+pub fn take_the_cores() -> std::sync::MutexGuard<'static, ()> {
+    // A test that failed while holding the cores poisoned nothing it owns.
+    MODEL_CORES
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 pub mod seaweed;
