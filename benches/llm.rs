@@ -37,7 +37,16 @@ fn bench(c: &mut Criterion) {
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(30));
-    for mode in [OutputMode::Compact, OutputMode::Style, OutputMode::Full] {
+    // Under `cargo test` (no `--bench`) only the default mode, to check the
+    // bench runs: the zero-shot modes each prefill a ~940-token system
+    // message, 14 s apiece on CI's 2 cores.
+    let full = std::env::args().any(|a| a == "--bench");
+    let modes: &[OutputMode] = if full {
+        &[OutputMode::Compact, OutputMode::Style, OutputMode::Full]
+    } else {
+        &[OutputMode::Compact]
+    };
+    for &mode in modes {
         let mut cfg = LlmConfig::shipped().unwrap();
         cfg.use_mode(mode);
         cfg.fallback_to_builtin = false;

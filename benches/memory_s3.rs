@@ -143,7 +143,10 @@ fn memory_s3(c: &mut Criterion) {
                 )
             })
         });
-        let warm: Vec<f64> = (0..300)
+        // Under `cargo test` a tenth: the percentiles are the bench's, the
+        // test run only checks every search answers.
+        let searches = if full { 300 } else { 30 };
+        let warm: Vec<f64> = (0..searches)
             .map(|i| {
                 let (n, ms) = timed_search(&rt, &store, "pat", &queries[i % queries.len()]);
                 assert_eq!(n, 5);
@@ -151,7 +154,9 @@ fn memory_s3(c: &mut Criterion) {
             })
             .collect();
         let (p50, p99) = percentiles(warm);
-        println!("memory_{name}_top5_warm_{rows}: p50 {p50:.1} ms, p99 {p99:.1} ms (300 searches)");
+        println!(
+            "memory_{name}_top5_warm_{rows}: p50 {p50:.1} ms, p99 {p99:.1} ms ({searches} searches)"
+        );
         let cold: Vec<f64> = (0..if full { 30 } else { 3 })
             .map(|i| {
                 let fresh = rt.block_on(open(location));
@@ -183,7 +188,7 @@ fn memory_s3(c: &mut Criterion) {
         }
         let search = |label: &str| {
             let fresh = rt.block_on(open(location));
-            let ms: Vec<f64> = (0..50)
+            let ms: Vec<f64> = (0..if full { 50 } else { 10 })
                 .map(|i| timed_search(&rt, &fresh, "hk", &queries[i % queries.len()]).1)
                 .collect();
             let (p50, p99) = percentiles(ms);
