@@ -12,7 +12,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use super::eval::{open_model, threads};
+use drivetune::control::RoadEstimate;
 use drivetune::copilot::{Camera, Situation};
+use drivetune::domain::ActionMatrix;
 use drivetune::domain::ScenarioKind;
 use drivetune::eval::{
     AlignmentRow, DriveContext, DriveOptions, DrivePolicy, FidelityRow, Instruction, LatencyRow,
@@ -239,27 +241,50 @@ fn traces(
         weather: None,
         group: None,
     };
+    // Decided in order first; the ten trips are independent, so they share
+    // the cores (one at a time they took 61-80 s of a quick run's figures).
     let camera = Camera::simulated();
-    let mut out = vec![];
-    for w in Weather::ALL {
-        let road = camera.road(&Situation::new(Some(scenario), Some(w)));
-        let drive = |matrix| {
-            run_trip(&TripSetup {
-                road,
-                scenario: sc,
-                weather: w,
-                effects: ctx.weather.get(w),
-                matrix,
-                vehicle: &ctx.vehicle,
-                controller: &ctx.controller,
-                seed,
+    let jobs: Vec<(Weather, RoadEstimate, ActionMatrix)> = Weather::ALL
+        .into_iter()
+        .flat_map(|w| {
+            let road = camera.road(&Situation::new(Some(scenario), Some(w)));
+            let decided = policy.decide(Some(&ins), scenario, w).matrix;
+            [
+                (w, road, ctx.envelope.ranges().default_matrix()),
+                (w, road, decided),
+            ]
+        })
+        .collect();
+    let drive = |&(weather, road, matrix): &(Weather, RoadEstimate, ActionMatrix)| {
+        run_trip(&TripSetup {
+            road,
+            scenario: sc,
+            weather,
+            effects: ctx.weather.get(weather),
+            matrix,
+            vehicle: &ctx.vehicle,
+            controller: &ctx.controller,
+            seed,
+        })
+    };
+    let per_thread = jobs.len().div_ceil(threads().max(1));
+    let logs = std::thread::scope(|scope| {
+        let running: Vec<_> = jobs
+            .chunks(per_thread)
+            .map(|part| scope.spawn(move || part.iter().map(drive).collect::<Vec<_>>()))
+            .collect();
+        running
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .map_err(|_| anyhow::anyhow!("a traced trip of {} panicked", scenario.name()))
             })
-        };
-        let decided = policy.decide(Some(&ins), scenario, w);
-        out.push((
-            drive(ctx.envelope.ranges().default_matrix()),
-            drive(decided.matrix),
-        ));
+            .collect::<Result<Vec<_>>>()
+    })?;
+    let mut logs = logs.into_iter().flatten();
+    let mut out = vec![];
+    while let (Some(baseline), Some(policy)) = (logs.next(), logs.next()) {
+        out.push((baseline, policy));
     }
     Ok(out)
 }
