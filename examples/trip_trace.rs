@@ -4,7 +4,7 @@
 
 use drivetune::eval::DriveContext;
 use drivetune::policy::ActionMatrix;
-use drivetune::sim::{TripSetup, Weather, run_trip};
+use drivetune::sim::{Weather, run_trip};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -20,16 +20,8 @@ fn main() -> anyhow::Result<()> {
     let weather: Weather = weather.parse().map_err(|e: String| anyhow::anyhow!(e))?;
     let matrix: ActionMatrix = matrix.parse()?;
     let at = drivetune::copilot::Situation::new(Some(sc.kind), Some(weather));
-    let log = run_trip(&TripSetup {
-        road: drivetune::copilot::Camera::simulated().road(&at),
-        scenario: sc,
-        weather,
-        effects: ctx.weather.get(weather),
-        matrix,
-        vehicle: &ctx.vehicle,
-        controller: &ctx.controller,
-        seed: 1,
-    });
+    let road = drivetune::copilot::Camera::simulated().road(&at);
+    let log = run_trip(&ctx.trip_setup(sc, weather, road, matrix, 1));
     println!("t,s,vx,v_ref,ax,accel_cmd,ay,steer,steer_cmd,e_y,lead_gap,closing");
     for p in &log.samples {
         println!(

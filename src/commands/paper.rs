@@ -19,13 +19,13 @@ use drivetune::domain::ScenarioKind;
 use drivetune::eval::{
     AlignmentRow, DriveContext, DriveOptions, DrivePolicy, FidelityRow, Instruction, LatencyRow,
     ModelPolicy, PaperReport, PaperSettings, Provenance, RunSize, SimulatedPassenger, StudyOptions,
-    StudySystem, nearest_style, read_instructions, run_alignment, run_drive, run_study,
-    study_tables, table1, trace_figure,
+    StudySystem, map_on_threads, nearest_style, read_instructions, run_alignment, run_drive,
+    run_study, study_tables, table1, trace_figure,
 };
 use drivetune::llm::OutputMode;
 use drivetune::onboard::Backend;
 use drivetune::policy::PolicyModel;
-use drivetune::sim::{Manoeuvre, TripLog, TripSetup, Weather, run_trip};
+use drivetune::sim::{Manoeuvre, TripLog, Weather, run_trip};
 
 #[derive(Args)]
 pub(crate) struct PaperArgs {
@@ -255,33 +255,10 @@ fn traces(
             ]
         })
         .collect();
-    let drive = |&(weather, road, matrix): &(Weather, RoadEstimate, ActionMatrix)| {
-        run_trip(&TripSetup {
-            road,
-            scenario: sc,
-            weather,
-            effects: ctx.weather.get(weather),
-            matrix,
-            vehicle: &ctx.vehicle,
-            controller: &ctx.controller,
-            seed,
-        })
-    };
-    let per_thread = jobs.len().div_ceil(threads().max(1));
-    let logs = std::thread::scope(|scope| {
-        let running: Vec<_> = jobs
-            .chunks(per_thread)
-            .map(|part| scope.spawn(move || part.iter().map(drive).collect::<Vec<_>>()))
-            .collect();
-        running
-            .into_iter()
-            .map(|h| {
-                h.join()
-                    .map_err(|_| anyhow::anyhow!("a traced trip of {} panicked", scenario.name()))
-            })
-            .collect::<Result<Vec<_>>>()
-    })?;
-    let mut logs = logs.into_iter().flatten();
+    let logs = map_on_threads(&jobs, threads(), |_, &(weather, road, matrix)| {
+        run_trip(&ctx.trip_setup(sc, weather, road, matrix, seed))
+    });
+    let mut logs = logs.into_iter();
     let mut out = vec![];
     while let (Some(baseline), Some(policy)) = (logs.next(), logs.next()) {
         out.push((baseline, policy));

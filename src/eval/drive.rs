@@ -18,7 +18,7 @@ use crate::control::RoadEstimate;
 use crate::copilot::{AppContext, Camera, Situation};
 use crate::domain::{ScenarioKind, UnknownScenario};
 use crate::policy::{ActionMatrix, Envelope, Style};
-use crate::sim::{ScenarioError, TripEnd, TripSetup, Weather, run_trip};
+use crate::sim::{Scenario, ScenarioError, TripEnd, TripSetup, Weather, run_trip};
 
 /// What a policy proposes for one (instruction, scenario, weather).
 #[derive(Debug, Clone)]
@@ -97,6 +97,59 @@ impl DriveContext {
             weights: ScoreWeights::shipped()?,
         })
     }
+
+    /// One simulated trip of `scenario` in `weather` with this context's
+    /// car, controller and weather effects.
+    pub fn trip_setup<'a>(
+        &'a self,
+        scenario: &'a Scenario,
+        weather: Weather,
+        road: RoadEstimate,
+        matrix: ActionMatrix,
+        seed: u64,
+    ) -> TripSetup<'a> {
+        TripSetup {
+            road,
+            scenario,
+            weather,
+            effects: self.weather.get(weather),
+            matrix,
+            vehicle: &self.vehicle,
+            controller: &self.controller,
+            seed,
+        }
+    }
+}
+
+/// `f` over every item on up to `threads` workers, each taking the next
+/// item when it is free (trips differ in length); the results in the items'
+/// order. A worker's panic is the caller's, as `std::thread::scope` makes it.
+pub fn map_on_threads<T: Sync, R: Send>(
+    items: &[T],
+    threads: usize,
+    f: impl Fn(usize, &T) -> R + Sync,
+) -> Vec<R> {
+    let next = AtomicUsize::new(0);
+    let done = Mutex::new(Vec::with_capacity(items.len()));
+    std::thread::scope(|scope| {
+        for _ in 0..threads.clamp(1, items.len().max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(item) = items.get(i) else { break };
+                    let r = f(i, item);
+                    done.lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner)
+                        .push((i, r));
+                }
+            });
+        }
+    });
+    let mut done = done
+        .into_inner()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    done.sort_by_key(|(i, _)| *i);
+    done.into_iter().map(|(_, r)| r).collect()
 }
 
 impl std::ops::Deref for DriveContext {
@@ -363,9 +416,6 @@ fn drive_all(
     keys: &[TripKey],
     opts: &DriveOptions,
 ) -> HashMap<TripKey, crate::sim::TripLog> {
-    let next = AtomicUsize::new(0);
-    let out = Mutex::new(HashMap::new());
-    let threads = opts.threads.max(1).min(keys.len().max(1));
     // Every car, baseline or policy, plans with what its camera shows: one
     // reading per scenario × weather, shared by all its trips.
     let camera = Camera::simulated();
@@ -378,34 +428,19 @@ fn drive_all(
             ((si, w), camera.road(&at))
         })
         .collect();
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&k) = keys.get(i) else { break };
-                    let (si, w, bits) = k;
-                    let sc = &ctx.scenarios[si];
-                    let m = bits.map(f64::from_bits);
-                    let setup = TripSetup {
-                        road: roads[&(si, w)],
-                        scenario: sc,
-                        weather: w,
-                        effects: ctx.weather.get(w),
-                        matrix: ActionMatrix::from_fn(|p| m[p as usize]),
-                        vehicle: &ctx.vehicle,
-                        controller: &ctx.controller,
-                        seed: trip_seed(opts.seed, sc.kind, w),
-                    };
-                    let log = run_trip(&setup);
-                    if let Ok(mut map) = out.lock() {
-                        map.insert(k, log);
-                    }
-                }
-            });
-        }
+    let logs = map_on_threads(keys, opts.threads, |_, &(si, w, bits)| {
+        let sc = &ctx.scenarios[si];
+        let m = bits.map(f64::from_bits);
+        let matrix = ActionMatrix::from_fn(|p| m[p as usize]);
+        run_trip(&ctx.trip_setup(
+            sc,
+            w,
+            roads[&(si, w)],
+            matrix,
+            trip_seed(opts.seed, sc.kind, w),
+        ))
     });
-    out.into_inner().unwrap_or_default()
+    keys.iter().copied().zip(logs).collect()
 }
 
 /// Share of (command, adverse weather) pairs whose matrix is more conservative

@@ -20,7 +20,7 @@ pub use alignment_eval::{
 };
 pub use drive::{
     Decided, DriveContext, DriveOptions, DrivePolicy, DriveReport, FixedPolicy, TableRow,
-    TripRecord, run_drive,
+    TripRecord, map_on_threads, run_drive,
 };
 pub use instructions::{Instruction, InstructionError, parse_instructions, read_instructions};
 pub use metrics::{Metric, TripMetrics, min_ttc, trip_metrics, variance};

@@ -262,9 +262,6 @@ fn remember(
     .map_err(|e| StudyError::Memory(e.to_string()))
 }
 
-/// One passenger's trips, by the passenger's index.
-type PassengerTrips = (usize, Result<Vec<StudyTrip>, StudyError>);
-
 /// One rating aspect: its name and how to read it.
 type Aspect = (&'static str, fn(&Ratings) -> u8);
 
@@ -296,28 +293,11 @@ pub fn run_study(
         .map(|p| p.instructions.len() * opts.trips_per_instruction.max(1) * arms.len())
         .sum();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: Mutex<Vec<PassengerTrips>> = Mutex::new(vec![]);
-    std::thread::scope(|scope| {
-        for _ in 0..opts.threads.clamp(1, passengers.len().max(1)) {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(p) = passengers.get(i) else { break };
-                    let r = ride_passenger(p, i, system, &arms, &ctx, &config, opts, &done, total);
-                    if let Ok(mut all) = results.lock() {
-                        all.push((i, r));
-                    }
-                }
-            });
-        }
+    let results = super::map_on_threads(passengers, opts.threads, |i, p| {
+        ride_passenger(p, i, system, &arms, &ctx, &config, opts, &done, total)
     });
-    let mut results = results
-        .into_inner()
-        .map_err(|_| StudyError::Setup("a passenger thread panicked".into()))?;
-    results.sort_by_key(|(i, _)| *i);
     let mut trips = Vec::with_capacity(total);
-    for (_, r) in results {
+    for r in results {
         trips.extend(r?);
     }
     Ok(summarise(
