@@ -133,12 +133,22 @@ fn drive(scenario: &str, faults: Faults) -> (LiveReport, NodeRun) {
         rx,
         SPEEDUP,
     );
+    // A tick without the node's step counts as a silent period; the wait is
+    // long enough that a loaded host's stall (CI's 2 cores, the other
+    // tests' threads beside these two) does not pass for one.
     let mut live = live.with_pacing(Pacing::Lockstep {
-        timeout: Duration::from_millis(200),
+        timeout: Duration::from_millis(500),
     });
     let report = live.run(3000);
     drop(live);
     (report, node_thread.join().unwrap())
+}
+
+/// How long the trip ran, from the vehicle's confirmed engagement to the
+/// loop's last tick, s.
+fn trip_seconds(report: &LiveReport) -> f64 {
+    let began = report.trip_began_tick.expect("the trip began");
+    (report.ticks - began) as f64 * 0.02
 }
 
 /// One test, run one flow after another (each flow has two threads).
@@ -228,9 +238,9 @@ fn a_lost_message_stops_the_car_after_its_timeout() {
     assert_eq!(report.end, LoopEnd::IntegrityStop, "{report:?}");
     assert_eq!(report.lost_messages, ["INS_POSITION"]);
     // 10 periods of 20 ms, floored at 0.2 s (assets/vehicle/safety.toml):
-    // the stop comes 0.2 s after the last frame, plus the engage handshake.
-    let stopped_at = report.ticks as f64 * 0.02;
-    assert!(stopped_at > 3.19 && stopped_at < 3.4, "{stopped_at}");
+    // the stop comes 0.2 s after the last frame.
+    let stopped_at = trip_seconds(&report);
+    assert!((stopped_at - 3.2).abs() < 0.03, "{stopped_at}");
     assert!(report.stop_commands > 0);
     assert!(
         report
@@ -259,8 +269,8 @@ fn disagreeing_speed_sources_stop_the_car() {
         "{report:?}"
     );
     // Five periods in a row after 3 s.
-    let stopped_at = report.ticks as f64 * 0.02;
-    assert!(stopped_at > 3.0 && stopped_at < 3.3, "{stopped_at}");
+    let stopped_at = trip_seconds(&report);
+    assert!((stopped_at - 3.1).abs() < 0.03, "{stopped_at}");
     assert_eq!(report.speed_disagreement_periods, 5);
     // Without the bias the sensor's noise never counts as disagreement.
     let (clean, _) = drive("acceleration", Faults::default());
@@ -277,10 +287,10 @@ fn a_stuck_counter_revokes_control_with_a_controlled_stop() {
         },
     );
     assert_eq!(report.end, LoopEnd::IntegrityStop, "{report:?}");
-    // Five wrong counters on one message take five periods after 3 s (the
-    // ticks also count the engage handshake).
-    let stopped_at = report.ticks as f64 * 0.02;
-    assert!(stopped_at > 3.0 && stopped_at < 3.4, "{stopped_at}");
+    // Five wrong counters on one message take five periods after 3 s, the
+    // stop the period after.
+    let stopped_at = trip_seconds(&report);
+    assert!((stopped_at - 3.12).abs() < 0.03, "{stopped_at}");
     assert!(report.stop_commands > 0, "the stop is commanded");
     assert!(
         report
@@ -302,13 +312,14 @@ fn left_turn_over_can_matches_the_in_process_simulation() {
     );
     let reference = in_process("left_turn");
     eprintln!(
-        "over CAN: lateral error {:.3} m, time {:.2} s; in-process: {:.3} m, {:.2} s; jitter p99 {:.3} ms, compute p99 {:.3} ms",
+        "over CAN: lateral error {:.3} m, time {:.2} s; in-process: {:.3} m, {:.2} s; jitter p99 {:.3} ms, compute p99 {:.3} ms, lock-step timeouts {}",
         node.max_lateral_error,
         node.time,
         reference.max_lateral_error,
         reference.trip_time,
         report.period_jitter_p99_ms,
-        report.compute_p99_ms
+        report.compute_p99_ms,
+        report.lockstep_timeouts
     );
     // Same physics and controller, a CAN link in between (one period of
     // latency, signal quantisation, noise on the INS pose instead of on the

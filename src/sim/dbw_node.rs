@@ -5,7 +5,7 @@
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use super::world::{ROUTE_END_MARGIN_M, World};
+use super::world::{ROUTE_END_MARGIN_M, Readings, World};
 use super::{Actuators, Sample, Scenario, TripEnd, TripLog, VehicleParams, VehicleState};
 use super::{Weather, WeatherEffects};
 use crate::can::transport::CanTransport;
@@ -109,6 +109,10 @@ pub struct SimVehicleNode {
     pub max_lateral_error: f64,
     /// Ground truth per step, for the same metrics as `eval drive`.
     pub samples: Vec<Sample>,
+    /// What the sensors read at the current instant: a step that runs no
+    /// time reports these again, so the noise the trip sees does not depend
+    /// on how many such steps the engage handshake took.
+    readings_now: Option<Readings>,
 }
 
 impl SimVehicleNode {
@@ -139,6 +143,7 @@ impl SimVehicleNode {
             s: 0.0,
             max_lateral_error: 0.0,
             samples: Vec::new(),
+            readings_now: None,
         }
     }
 
@@ -285,7 +290,11 @@ impl SimVehicleNode {
         if dt > 0.0 {
             self.samples.push(self.world.sample(&truth, cmd, 0.0));
         }
-        let readings = self.world.sense(&truth);
+        let readings = match self.readings_now {
+            Some(r) if dt == 0.0 => r,
+            _ => self.world.sense(&truth),
+        };
+        self.readings_now = Some(readings);
         let mut frames = self.feedback(&truth.state, &readings)?;
         if self.inject_faults {
             let status = frames.pop();
@@ -326,11 +335,7 @@ impl SimVehicleNode {
 
     /// This period's feedback frames; DBW_STATUS comes last: in lock-step
     /// co-simulation it closes the step.
-    fn feedback(
-        &self,
-        st: &VehicleState,
-        r: &super::world::Readings,
-    ) -> Result<Vec<CanFrame>, DbcError> {
+    fn feedback(&self, st: &VehicleState, r: &Readings) -> Result<Vec<CanFrame>, DbcError> {
         let override_now = self.overriding();
         let flag = |k: OverrideKind| if override_now == Some(k) { 1.0 } else { 0.0 };
         let dbc = &self.dbc;
@@ -493,7 +498,12 @@ pub fn run_lockstep(
                 Ok(Some(f)) => {
                     last_heard = Instant::now();
                     node.handle(&f);
-                    if f.id == steer_cmd {
+                    // A step closes on the controller's steering command, or
+                    // on its engage request: the step that answers it runs no
+                    // time, so that the first period the car drives is the
+                    // first one commanded (a period driven on the patience
+                    // timer would depend on which end the host ran first).
+                    if f.id == steer_cmd || (!engaged && node.engaged()) {
                         break;
                     }
                 }
@@ -507,7 +517,7 @@ pub fn run_lockstep(
                 break;
             }
         }
-        let dt = if engaged || node.engaged() { 0.02 } else { 0.0 };
+        let dt = if engaged { 0.02 } else { 0.0 };
         if options.real_time && dt > 0.0 {
             next_step += Duration::from_secs_f64(dt);
             std::thread::sleep(next_step.saturating_duration_since(Instant::now()));

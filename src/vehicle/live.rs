@@ -54,6 +54,8 @@ pub enum TakeoverKind {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Takeover {
+    /// Into the trip: since the vehicle confirmed the engagement, s (the
+    /// car's time; the engage handshake's length depends on the host).
     pub time_s: f64,
     pub kind: TakeoverKind,
     /// What it took back: everything (the trip ended) or the pedals only.
@@ -98,6 +100,10 @@ pub struct LiveReport {
     pub missed_periods: u64,
     /// Lock-step: ticks in which the node's step did not come in time.
     pub lockstep_timeouts: u64,
+    /// The tick the trip began (the vehicle confirmed the engagement):
+    /// `ticks` less this is the trip's length in periods, without the
+    /// handshake, whose length depends on the host.
+    pub trip_began_tick: Option<u64>,
     pub dropped_frames: BTreeMap<String, u64>,
     pub frames_sent: u64,
     pub frames_received: u64,
@@ -166,6 +172,8 @@ struct Feedback {
     accel_pressed: bool,
     steer_flag: bool,
     steer_torque: bool,
+    /// The node says it is engaged (DBW_STATUS's ENGAGED).
+    node_engaged: bool,
     /// Mean of the four wheel speeds, m/s.
     wheel_speed_mps: Option<f64>,
     have_pose: bool,
@@ -330,6 +338,7 @@ impl LiveLoop {
             }
             "DBW_STATUS" => {
                 fb.ready = get("DBW_READY") > 0.5;
+                fb.node_engaged = get("ENGAGED") > 0.5;
                 fb.brake_pressed = get("OVERRIDE_BRAKE") > 0.5;
                 fb.accel_pressed = get("OVERRIDE_ACCEL") > 0.5;
                 fb.steer_flag = get("OVERRIDE_STEER") > 0.5;
@@ -420,6 +429,7 @@ impl LiveLoop {
             speed_disagreement_periods: 0,
             missed_periods: 0,
             lockstep_timeouts: 0,
+            trip_began_tick: None,
             dropped_frames: BTreeMap::new(),
             frames_sent: 0,
             frames_received: 0,
@@ -449,6 +459,8 @@ impl LiveLoop {
             speed_run: 0,
             last_control: None,
             oldest_message_s: 0.0,
+            node_confirmed: self.pacing == Pacing::RealTime,
+            trip_began: None,
         };
         let ready_ticks = (self.safety.limits().ready_wait_s / self.ctrl.period_s()).ceil() as u64;
         let mut k = 0;
@@ -462,12 +474,24 @@ impl LiveLoop {
                 // In lock-step a tick without the node's step sends nothing:
                 // a second command set would queue behind the first and put
                 // every later command a period late (it counts as silent).
+                tick.node_confirmed |= tick.fb.node_engaged;
+                if tick.node_confirmed {
+                    tick.trip_began.get_or_insert(k);
+                }
                 self.trip_ends(k, t, &mut tick, &mut report).or_else(|| {
-                    if stepped {
-                        self.control(k, t, &mut tick, &mut report)
-                    } else {
+                    if !stepped {
                         report.lockstep_timeouts += 1;
                         None
+                    } else if tick.node_confirmed {
+                        self.control(k, t, &mut tick, &mut report)
+                    } else {
+                        // The node refuses (a driver input at engagement)
+                        // or never reads the request.
+                        let since = k - tick.engaged_at.unwrap_or(k);
+                        (since > ready_ticks).then(|| {
+                            tracing::warn!("the vehicle never confirmed the engagement");
+                            LoopEnd::NeverReady
+                        })
                     }
                 })
             };
@@ -590,6 +614,9 @@ impl LiveLoop {
     ) -> Option<LoopEnd> {
         let matrix = *self.matrix.borrow();
         let rules = self.safety.limits().overrides;
+        let trip_t = tick
+            .trip_began
+            .map_or(0.0, |b| k.saturating_sub(b) as f64 * self.ctrl.period_s());
         let fb = &tick.fb;
         // The driver's inputs, each with what it takes back. The brake
         // counts on its rising edge (a pedal already down at engagement is
@@ -618,12 +645,14 @@ impl LiveLoop {
         let mut pedals = false;
         for (kind, yields, why) in inputs {
             match yields {
-                Yields::All => return Some(self.take_over(t, kind, why, matrix, report)),
+                Yields::All => {
+                    return Some(self.take_over((t, trip_t), kind, why, matrix, report));
+                }
                 Yields::Longitudinal => {
                     pedals = true;
                     if !tick.driver_pedals {
                         report.takeovers.push(Takeover {
-                            time_s: t,
+                            time_s: trip_t,
                             kind,
                             yields,
                             reason: format!("{why}: the driver has the pedals, we steer"),
@@ -642,7 +671,7 @@ impl LiveLoop {
         match self.commands.as_ref().and_then(|c| c.try_recv().ok()) {
             Some(LoopCommand::Disengage) => {
                 return Some(self.take_over(
-                    t,
+                    (t, trip_t),
                     TakeoverKind::SafetyDriver,
                     "safety driver disengaged",
                     matrix,
@@ -671,10 +700,11 @@ impl LiveLoop {
         Some(LoopEnd::IntegrityStop)
     }
 
-    /// Disengages, records the takeover; the trip ends.
+    /// Disengages, records the takeover; the trip ends. `(t, trip_t)`: the
+    /// loop's clock and the time into the trip.
     fn take_over(
         &mut self,
-        t: f64,
+        (t, trip_t): (f64, f64),
         kind: TakeoverKind,
         why: &str,
         matrix: ActionMatrix,
@@ -684,7 +714,7 @@ impl LiveLoop {
             self.send(&[f], t, report);
         }
         report.takeovers.push(Takeover {
-            time_s: t,
+            time_s: trip_t,
             kind,
             yields: Yields::All,
             reason: why.to_string(),
@@ -841,6 +871,7 @@ impl LiveLoop {
 
     /// The trip's totals into the report, and the end onto the telemetry.
     fn finish(&mut self, tick: Ticking, report: &mut LiveReport) {
+        report.trip_began_tick = tick.trip_began;
         report.dropped_frames = self
             .rx
             .faults
@@ -883,4 +914,11 @@ struct Ticking {
     /// The tick of the last command set sent.
     last_control: Option<u64>,
     oldest_message_s: f64,
+    /// Lock-step: the node has answered our engage request. Until then a
+    /// status is one the node sent before it read the request (it drove
+    /// no period for it), so no command answers it: a command per such
+    /// status would leave every later command a period or more behind.
+    node_confirmed: bool,
+    /// The tick the trip began: the vehicle confirmed the engagement.
+    trip_began: Option<u64>,
 }
