@@ -479,6 +479,8 @@ fn a_trip_over_udp_with_the_simulator_in_another_process_matches_in_process() {
 
 #[test]
 fn killing_the_simulator_process_mid_trip_stops_the_car_within_three_periods() {
+    // Wall-clock timing: not beside the loaded test's busy processes.
+    let _cores = common::take_the_cores();
     let data = tempfile::tempdir().unwrap();
     // The simulator keeps wall-clock time, so the trip is still under way
     // when it dies.
@@ -514,6 +516,8 @@ fn killing_the_simulator_process_mid_trip_stops_the_car_within_three_periods() {
 
 #[test]
 fn an_override_asked_for_on_demand_disengages_within_one_tick() {
+    // Wall-clock timing: not beside the loaded test's busy processes.
+    let _cores = common::take_the_cores();
     let data = tempfile::tempdir().unwrap();
     let (mut sim, addr) = spawn_sim(data.path(), "left_turn", &["--real-time"]);
     let log = data.path().join("override.log");
@@ -546,6 +550,8 @@ fn an_override_asked_for_on_demand_disengages_within_one_tick() {
 /// trip goes on to the end of the route.
 #[test]
 fn the_accelerator_over_udp_is_a_longitudinal_takeover_and_the_trip_goes_on() {
+    // Wall-clock timing: not beside the loaded test's busy processes.
+    let _cores = common::take_the_cores();
     let data = tempfile::tempdir().unwrap();
     let (mut sim, addr) = spawn_sim(data.path(), "left_turn", &["--real-time"]);
     let log = data.path().join("accel.log");
@@ -566,6 +572,97 @@ fn the_accelerator_over_udp_is_a_longitudinal_takeover_and_the_trip_goes_on() {
     assert!(
         sim_json["override_began_s"].as_f64().unwrap() > 0.5,
         "{sim_json}"
+    );
+}
+
+/// Processes that keep every core busy until dropped (the load an on-board
+/// language model puts on the car's computer, at its worst).
+struct BusyCores(Vec<Child>);
+
+impl BusyCores {
+    fn start(n: usize) -> BusyCores {
+        BusyCores(
+            (0..n)
+                .map(|_| {
+                    Command::new("sh")
+                        .args(["-c", "while :; do :; done"])
+                        .spawn()
+                        .unwrap()
+                })
+                .collect(),
+        )
+    }
+}
+
+impl Drop for BusyCores {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Issue 19's case, as on the screen: the simulated car on the wall clock,
+/// the night lane change with an aggressive matrix, both cores kept busy by
+/// two other processes. Before the lock-step fix a loaded host left the
+/// commands periods behind the car (braking at -5 m/s^2, 1.9 m off the
+/// lane); now the loaded trip drives as the unloaded, flat-out one.
+#[test]
+fn a_wall_clock_trip_with_both_cores_busy_drives_as_the_unloaded_one() {
+    let _cores = common::take_the_cores();
+    let data = tempfile::tempdir().unwrap();
+    let drive = |wall_clock: bool| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_drivetune"));
+        cmd.arg("--data-dir").arg(data.path()).args([
+            "drive",
+            "--sim",
+            "--scenario",
+            "lane_change",
+            "--weather",
+            "night",
+            "--matrix",
+            "1.55,0.21,0.129,1.68,0.315,0.385",
+            "--json",
+            "--log",
+        ]);
+        cmd.arg(data.path().join(format!("wall-{wall_clock}.log")));
+        if wall_clock {
+            cmd.arg("--wall-clock");
+        }
+        json_of(
+            cmd.stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let unloaded = drive(false);
+    let loaded = {
+        let _load = BusyCores::start(2);
+        drive(true)
+    };
+    eprintln!("unloaded: {unloaded}\nloaded: {loaded}");
+    for report in [&unloaded, &loaded] {
+        assert_eq!(report["end"], "route_done", "{report}");
+    }
+    let (a, b) = (&unloaded["metrics"], &loaded["metrics"]);
+    let close = |name: &str, rel: f64, floor: f64| {
+        let (x, y) = (a[name].as_f64().unwrap(), b[name].as_f64().unwrap());
+        assert!(
+            (x - y).abs() <= (rel * x.abs()).max(floor),
+            "{name}: unloaded {x}, loaded {y}"
+        );
+    };
+    // Lock-step under load is the same trip; a tick that waited past the
+    // lock-step timeout (500 ms) would change a rate limit, hence the slack.
+    close("trip_time", 0.01, 0.0);
+    close("max_lateral_error", 0.05, 0.01);
+    close("mean_abs_ax", 0.05, 0.01);
+    close("mean_abs_ay", 0.05, 0.01);
+    assert!(
+        b["max_lateral_error"].as_f64().unwrap() < 0.5,
+        "the car stays in its lane: {loaded}"
     );
 }
 
