@@ -5,11 +5,12 @@
 # LOAD busy processes beside them (default 2: both cores of this machine
 # kept busy, as an on-board language model would). Prints one JSON line per
 # mode with the jitter (p50/p99/max ms, overruns), the skipped periods and
-# the trip's metrics. Needs `cargo build --release` first.
+# the trip's metrics. Needs `cargo build --release` first (the binary is
+# looked for in $CARGO_TARGET_DIR, else target/).
 #   scripts/measure_jitter.sh [SCENARIO] [LOAD]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bin=target/release/drivetune
+bin=${CARGO_TARGET_DIR:-target}/release/drivetune
 scenario=${1:-lane_change}
 load=${2:-2}
 data=$(mktemp -d)
