@@ -125,7 +125,7 @@ fn type_drive_rate_and_find_the_rating_in_memory() {
     let data = tempfile::tempdir().unwrap();
     let session = format!("drivetune-test-{}", std::process::id());
     let cmd = format!(
-        "{} --data-dir {} --scenario left_turn; sleep 2",
+        "{} --data-dir {} --scenario left_turn --realtime; sleep 2",
         env!("CARGO_BIN_EXE_drivetune"),
         data.path().display()
     );
@@ -175,6 +175,9 @@ fn type_drive_rate_and_find_the_rating_in_memory() {
         fps = read_fps(&screen);
     }
     assert!(fps >= 20.0, "{fps} fps:\n{screen}");
+    // `--realtime`: the monitor says what the loop's thread got (granted
+    // or refused, depending on the machine's limits).
+    assert!(screen.contains("real-time  "), "{screen}");
     tmux(&["send-keys", "-t", &session, "F2"]);
     // The left turn takes about 13 s of real time.
     wait_for(&session, "Rate this trip", 60);

@@ -52,6 +52,10 @@ pub(crate) struct CopilotArgs {
     /// No push-to-talk: neither the microphone nor the speech process is started.
     #[arg(long)]
     no_speech: bool,
+    /// Run the control loop at a real-time priority with memory locked (Linux; as far as the
+    /// system allows: the monitor's loop line says what it got).
+    #[arg(long)]
+    realtime: bool,
 }
 
 pub(crate) fn run(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> Result<()> {
@@ -77,6 +81,7 @@ pub(crate) fn run(args: &CopilotArgs, memory: &MemoryArgs, data_dir: &Path) -> R
         k: 3,
         model: args.model,
         speech: !args.no_speech,
+        realtime: args.realtime,
     };
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(drivetune::tui::run(cfg))?;

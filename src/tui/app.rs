@@ -60,6 +60,10 @@ pub struct AppConfig {
     pub model: Backend,
     /// Push-to-talk: open the microphone and start the speech process.
     pub speech: bool,
+    /// Run the control loop's thread in the real-time mode (SCHED_FIFO,
+    /// locked memory) as far as the system allows; the monitor says what
+    /// it got.
+    pub realtime: bool,
 }
 
 /// The six numbers with their band and change, for the screen.
@@ -350,6 +354,7 @@ fn start_trip(
     TripRunner::new(ctx, scenario, vehicle, matrix_rx)
         .map_err(|e| TuiError::Other(e.to_string()))?
         .with_road(Some(road))
+        .realtime(cfg.realtime)
         .with_telemetry(tel_tx)
         .with_commands(cmd_rx)
         .spawn(move |r| {

@@ -375,6 +375,17 @@ fn draw_monitor(f: &mut Frame, area: Rect, s: &AppState, theme: &Theme) {
             "loop       {:.1} ms, compute {:.2} ms, {} late",
             t.period_ms, t.compute_ms, t.late_periods
         )),
+    ];
+    // Asked for with `--realtime`: what the loop's thread got.
+    if let Some(got) = t.realtime {
+        let shown = match got {
+            (true, true) => "SCHED_FIFO, memory locked",
+            (true, false) => "SCHED_FIFO, not locked",
+            (false, _) => "refused: normal priority",
+        };
+        lines.push(Line::from(format!("real-time  {shown}")));
+    }
+    lines.extend([
         Line::from(format!(
             "speed      {:.1} km/h, cmd {:+.2} m/s2",
             t.speed_mps * 3.6,
@@ -392,7 +403,7 @@ fn draw_monitor(f: &mut Frame, area: Rect, s: &AppState, theme: &Theme) {
         )),
         Line::from(format!("clamps     {}", s.clamps.len())),
         Line::from(format!("takeovers  {}", s.takeovers.len())),
-    ];
+    ]);
     for tk in s.takeovers.iter().rev().take(3) {
         lines.push(Line::from(format!("  {:.2} s {}", tk.time_s, tk.reason)));
     }

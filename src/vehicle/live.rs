@@ -150,6 +150,9 @@ pub struct Telemetry {
     pub late_periods: u64,
     pub compute_ms: f64,
     pub period_ms: f64,
+    /// The real-time mode, when it was asked for: whether the loop's thread
+    /// got its priority, and whether memory is locked.
+    pub realtime: Option<(bool, bool)>,
     pub end: Option<LoopEnd>,
 }
 
@@ -864,6 +867,10 @@ impl LiveLoop {
             late_periods: report.missed_periods + report.lockstep_timeouts,
             compute_ms,
             period_ms: tick.last_period_ms,
+            realtime: report
+                .realtime
+                .as_ref()
+                .map(|r| (r.priority.is_ok(), r.memory_locked.is_ok())),
             end: None,
         });
         None

@@ -121,6 +121,16 @@ fn monitor_view_shows_link_health_loop_timing_and_takeovers() {
             has(&screen, "lateral error m");
         }
     }
+    // `--realtime`: the loop line says what the loop's thread got.
+    assert!(!render(&s, 200, 60).contains("real-time"));
+    for (got, shown) in [
+        ((true, true), "real-time  SCHED_FIFO, memory locked"),
+        ((true, false), "real-time  SCHED_FIFO, not locked"),
+        ((false, false), "real-time  refused: normal priority"),
+    ] {
+        s.telemetry.realtime = Some(got);
+        has(&render(&s, 200, 60), shown);
+    }
 }
 
 #[test]
