@@ -137,6 +137,39 @@ mod tests {
         encode_counted(dbc, "VEHICLE_SPEED", &[("VEHICLE_SPEED", 10.0)], counter).unwrap()
     }
 
+    /// Known answers worked by hand from the rule in `checksum`'s comment: a
+    /// checksum that is wrong but agrees with itself on both ends would pass
+    /// every round-trip test (cargo-mutants found 12 such mutants).
+    #[test]
+    fn the_checksum_has_known_answers() {
+        // 0x04 + 0x02 + 0x03 + 0x05 = 0x0E, NOT: 0xF1; the checksum byte's
+        // own content does not count.
+        assert_eq!(checksum(0x204, &[0x03, 0x05, 0x00], 2), 0xF1);
+        assert_eq!(checksum(0x204, &[0x03, 0x05, 0x77], 2), 0xF1);
+        // 0xFF + 0x01 + 0xFF + 0xFF + 0x20 = 0x31E, modulo 256 0x1E, NOT: 0xE1.
+        assert_eq!(checksum(0x1FF, &[0xFF, 0xFF, 0xAA, 0x20], 2), 0xE1);
+    }
+
+    /// The checksum goes where the DBC puts CHECKSUM, and every dropped
+    /// frame is counted by its fault.
+    #[test]
+    fn a_counted_frame_carries_its_checksum_in_the_dbc_byte() {
+        let dbc = Dbc::shipped().unwrap();
+        // DBW_STATUS, 516 = 0x204: DBW_READY bit 0, COUNTER bits 8-11,
+        // CHECKSUM byte 2. 0x04 + 0x02 + 0x01 + 0x03 = 0x0A, NOT: 0xF5.
+        let f = encode_counted(&dbc, "DBW_STATUS", &[("DBW_READY", 1.0)], 3).unwrap();
+        assert_eq!(f.data, [0x01, 0x03, 0xF5]);
+        let mut rx = RxChecker::new(dbc);
+        let mut bad = f.clone();
+        bad.data[0] ^= 0x02;
+        assert_eq!(rx.check(&bad), FrameCheck::Dropped(FrameFault::BadChecksum));
+        assert_eq!(rx.check(&bad), FrameCheck::Dropped(FrameFault::BadChecksum));
+        assert!(matches!(rx.check(&f), FrameCheck::Accepted(_)));
+        assert_eq!(rx.check(&f), FrameCheck::Dropped(FrameFault::StaleCounter));
+        assert_eq!(rx.faults.get(&FrameFault::BadChecksum), Some(&2));
+        assert_eq!(rx.faults.get(&FrameFault::StaleCounter), Some(&1));
+    }
+
     #[test]
     fn a_stuck_counter_spends_the_budget_and_sporadic_ones_do_not() {
         let dbc = Dbc::shipped().unwrap();
