@@ -462,7 +462,6 @@ impl LiveLoop {
             speed_run: 0,
             last_control: None,
             oldest_message_s: 0.0,
-            node_confirmed: self.pacing == Pacing::RealTime,
             trip_began: None,
         };
         let ready_ticks = (self.safety.limits().ready_wait_s / self.ctrl.period_s()).ceil() as u64;
@@ -477,15 +476,16 @@ impl LiveLoop {
                 // In lock-step a tick without the node's step sends nothing:
                 // a second command set would queue behind the first and put
                 // every later command a period late (it counts as silent).
-                tick.node_confirmed |= tick.fb.node_engaged;
-                if tick.node_confirmed {
+                // In real time the node's own clock runs: a command before
+                // its confirmation is only ignored, not answered late.
+                if tick.fb.node_engaged || self.pacing == Pacing::RealTime {
                     tick.trip_began.get_or_insert(k);
                 }
                 self.trip_ends(k, t, &mut tick, &mut report).or_else(|| {
                     if !stepped {
                         report.lockstep_timeouts += 1;
                         None
-                    } else if tick.node_confirmed {
+                    } else if tick.trip_began.is_some() {
                         self.control(k, t, &mut tick, &mut report)
                     } else {
                         // The node refuses (a driver input at engagement)
@@ -921,11 +921,10 @@ struct Ticking {
     /// The tick of the last command set sent.
     last_control: Option<u64>,
     oldest_message_s: f64,
-    /// Lock-step: the node has answered our engage request. Until then a
+    /// The tick the trip began: the vehicle confirmed the engagement (in
+    /// real time, the first engaged tick). Until then, in lock-step, a
     /// status is one the node sent before it read the request (it drove
     /// no period for it), so no command answers it: a command per such
     /// status would leave every later command a period or more behind.
-    node_confirmed: bool,
-    /// The tick the trip began: the vehicle confirmed the engagement.
     trip_began: Option<u64>,
 }
