@@ -240,12 +240,6 @@ impl SafetyLayer {
         &self.limits
     }
 
-    /// The steering bounds the layer enforces once past the engage
-    /// transition (what the MPC plans with).
-    pub fn steering(&self) -> SteeringLimits {
-        self.steering
-    }
-
     /// Whether the engage transition's tighter limits hold now.
     pub fn in_transition(&self) -> bool {
         self.engaged && self.engaged_s < self.limits.engage_transition_s
@@ -538,10 +532,83 @@ mod tests {
             SafetyError::NonFinite("steering")
         );
         assert_eq!(
+            s.commands(0.0, 0.0, f64::NAN, 0.02, true, Authority::Full)
+                .unwrap_err(),
+            SafetyError::NonFinite("speed")
+        );
+        assert_eq!(
             s.commands(0.0, 0.0, 0.0, 0.02, false, Authority::Full)
                 .unwrap_err(),
             SafetyError::EnvelopeViolated
         );
+    }
+
+    /// A limits file that breaks one of its rules is refused, naming the
+    /// rule, instead of driving the car under a limit nobody meant.
+    #[test]
+    fn a_limits_file_that_breaks_a_rule_is_refused_naming_it() {
+        let shipped = SafetyLimits::shipped().unwrap();
+        assert_eq!(shipped.validate(), Ok(()));
+        let refused = |change: &dyn Fn(&mut SafetyLimits)| {
+            let mut l = shipped.clone();
+            change(&mut l);
+            l.validate().unwrap_err()
+        };
+        for change in [
+            &(|l: &mut SafetyLimits| l.accel_max = 0.0) as &dyn Fn(&mut SafetyLimits),
+            &|l| l.lateral_accel_max = f64::NAN,
+            &|l| l.lateral_jerk_max = Some(-1.0),
+            &|l| l.accel_min = 0.5,
+            &|l| l.engage_accel_min = 0.0,
+            &|l| l.engage_transition_s = -0.1,
+            &|l| l.message_timeout_min_s = -1.0,
+            &|l| l.speed_disagreement_periods = 0,
+            &|l| l.wrong_counter_budget = 0,
+        ] {
+            assert!(refused(change).starts_with("limits must be positive"));
+        }
+        // No lateral-jerk limit at all is allowed (the rate limit alone then).
+        let mut no_jerk = shipped.clone();
+        no_jerk.lateral_jerk_max = None;
+        assert_eq!(no_jerk.validate(), Ok(()));
+        assert!(
+            refused(&|l| {
+                l.accel_max_by_speed.pop();
+            })
+            .contains("of one length")
+        );
+        assert!(
+            refused(&|l| {
+                l.accel_speed_points_mps.clear();
+                l.accel_min_by_speed.clear();
+                l.accel_max_by_speed.clear();
+            })
+            .contains("non-empty")
+        );
+        assert!(
+            refused(&|l| l.accel_speed_points_mps[1] = l.accel_speed_points_mps[0])
+                .contains("must rise")
+        );
+        let last = shipped.accel_max_by_speed.len() - 1;
+        for change in [
+            &(move |l: &mut SafetyLimits| l.accel_max_by_speed[last] = l.accel_max + 0.1)
+                as &dyn Fn(&mut SafetyLimits),
+            &|l| l.accel_min_by_speed[0] = l.accel_min - 0.1,
+            &|l| l.accel_min_by_speed[0] = 0.0,
+            &|l| l.accel_max_by_speed[0] = 0.0,
+        ] {
+            assert!(refused(change).contains("bracket 0"));
+        }
+    }
+
+    #[test]
+    fn interpolation_is_flat_beyond_the_ends_and_zero_without_points() {
+        let (xs, ys) = ([0.0, 10.0, 20.0], [-5.0, -4.0, -3.5]);
+        assert_eq!(interpolate(&xs, &ys, -1.0), -5.0);
+        assert_eq!(interpolate(&xs, &ys, 5.0), -4.5);
+        assert_eq!(interpolate(&xs, &ys, 15.0), -3.75);
+        assert_eq!(interpolate(&xs, &ys, 30.0), -3.5);
+        assert_eq!(interpolate(&[], &[], 3.0), 0.0);
     }
 
     #[test]
