@@ -91,9 +91,10 @@ fn brute_force(rows: &[Vec<f32>], q: &[f32]) -> [usize; 5] {
     best.map(|(_, i)| i)
 }
 
-fn percentiles(mut ms: Vec<f64>) -> (f64, f64) {
-    ms.sort_by(|a, b| a.total_cmp(b));
-    (ms[ms.len() / 2], ms[ms.len() * 99 / 100])
+/// p50 and p99 (nearest rank, as every report of the project).
+fn percentiles(ms: Vec<f64>) -> (f64, f64) {
+    let at = |q| drivetune::domain::percentile(&ms, q).unwrap_or(f64::NAN);
+    (at(0.5), at(0.99))
 }
 
 /// Milliseconds each query takes through `f`, in order.

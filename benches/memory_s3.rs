@@ -76,9 +76,9 @@ async fn open(location: &MemoryLocation) -> MemoryStore {
         .with_settings(settings)
 }
 
-fn percentiles(mut ms: Vec<f64>) -> (f64, f64) {
-    ms.sort_by(f64::total_cmp);
-    let at = |q: f64| ms[((ms.len() as f64 - 1.0) * q).round() as usize];
+/// p50 and p99 (nearest rank, as every report of the project).
+fn percentiles(ms: Vec<f64>) -> (f64, f64) {
+    let at = |q| drivetune::domain::percentile(&ms, q).unwrap_or(f64::NAN);
     (at(0.5), at(0.99))
 }
 

@@ -3,11 +3,13 @@
 //! importing nothing of the project.
 
 mod matrix;
+mod percentile;
 mod scenario;
 mod style;
 mod weather;
 
 pub use matrix::{ActionMatrix, Param, ParseMatrixError};
+pub use percentile::percentile;
 pub use scenario::{ScenarioKind, UnknownScenario};
 pub use style::Style;
 pub use weather::Weather;

@@ -26,8 +26,8 @@ pub use instructions::{Instruction, InstructionError, parse_instructions, read_i
 pub use metrics::{Metric, TripMetrics, min_ttc, trip_metrics, variance};
 pub use paper::{
     AblationRow, AlignmentRow, FidelityRow, LatencyRow, PaperNumbers, PaperReport, PaperSettings,
-    Provenance, RatingRow, RunSize, Spread, Table1Row, TakeoverRow, percentile, study_tables,
-    table1, trace_figure,
+    Provenance, RatingRow, RunSize, Spread, Table1Row, TakeoverRow, study_tables, table1,
+    trace_figure,
 };
 pub use passenger::{
     Discomfort, PassengerError, Phrases, SimulatedPassenger, StudyInstruction, Tolerance,

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::plot::{BarGroup, Line, Panel, bar_chart_svg, panel_grid_svg};
 use super::{DriveReport, StudyReport};
 use crate::assets::{self, AssetError};
-use crate::domain::ScenarioKind;
+use crate::domain::{ScenarioKind, percentile};
 use crate::sim::TripLog;
 
 /// assets/eval/paper.toml.
@@ -271,17 +271,6 @@ impl LatencyRow {
             skipped: Some(why.to_string()),
         }
     }
-}
-
-/// The nearest-rank percentile (q in 0..=1) of `xs`.
-pub fn percentile(xs: &[f64], q: f64) -> Option<f64> {
-    let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let rank = ((q.clamp(0.0, 1.0) * v.len() as f64).ceil() as usize).clamp(1, v.len());
-    Some(v[rank - 1])
 }
 
 /// The takeover rate of one directness level, over seeds.
@@ -736,16 +725,6 @@ mod tests {
         assert!(s.overlaps(&Spread::of(&[2.9]).unwrap()));
         assert!(Spread::of(&[]).is_none());
         assert_eq!(s.show(1), "2.0 ± 1.0 [1.0, 3.0]");
-    }
-
-    #[test]
-    fn percentiles_are_nearest_rank() {
-        let xs: Vec<f64> = (1..=100).map(f64::from).collect();
-        assert_eq!(percentile(&xs, 0.5), Some(50.0));
-        assert_eq!(percentile(&xs, 0.95), Some(95.0));
-        assert_eq!(percentile(&xs, 1.0), Some(100.0));
-        assert_eq!(percentile(&[7.0], 0.95), Some(7.0));
-        assert_eq!(percentile(&[], 0.5), None);
     }
 
     #[test]

@@ -887,7 +887,7 @@ impl LiveLoop {
             .collect();
         report.jitter = Jitter::of(&tick.jitter, self.wall_period.as_secs_f64() * 1e3);
         report.period_jitter_p99_ms = report.jitter.p99_ms;
-        report.compute_p99_ms = super::realtime::percentile(&tick.compute, 99);
+        report.compute_p99_ms = crate::domain::percentile(&tick.compute, 0.99).unwrap_or(0.0);
         if let Some(tx) = &self.telemetry {
             tx.send_modify(|t| {
                 t.end = Some(report.end);

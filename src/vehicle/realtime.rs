@@ -7,6 +7,8 @@
 
 use serde::Serialize;
 
+use crate::domain::percentile;
+
 /// What was asked for, from `assets/vehicle/safety.toml` (`[realtime]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
 pub struct RealtimeSettings {
@@ -116,23 +118,12 @@ impl Jitter {
             return Jitter::default();
         }
         Jitter {
-            p50_ms: percentile(errors_ms, 50),
-            p99_ms: percentile(errors_ms, 99),
+            p50_ms: percentile(errors_ms, 0.5).unwrap_or(0.0),
+            p99_ms: percentile(errors_ms, 0.99).unwrap_or(0.0),
             max_ms: errors_ms.iter().copied().fold(f64::NEG_INFINITY, f64::max),
             overruns: errors_ms.iter().filter(|e| **e > period_ms).count() as u64,
         }
     }
-}
-
-/// The `q`-th percentile (0-100) of `xs`, the value at rank len·q/100 of
-/// the sorted values; 0 for no values.
-pub(crate) fn percentile(xs: &[f64], q: usize) -> f64 {
-    if xs.is_empty() {
-        return 0.0;
-    }
-    let mut sorted = xs.to_vec();
-    sorted.sort_by(|a, b| a.total_cmp(b));
-    sorted[(sorted.len() * q / 100).min(sorted.len() - 1)]
 }
 
 #[cfg(test)]
@@ -143,13 +134,13 @@ mod tests {
     fn jitter_percentiles_and_overruns() {
         let errors: Vec<f64> = (0..100).map(|i| i as f64 * 0.1).collect();
         let j = Jitter::of(&errors, 5.0);
-        assert_eq!((j.p50_ms, j.p99_ms, j.max_ms), (5.0, 9.9, 9.9));
+        // Nearest rank: the 50th and the 99th of the hundred values.
+        assert_eq!(
+            (j.p50_ms, j.p99_ms, j.max_ms),
+            (errors[49], errors[98], errors[99])
+        );
         assert_eq!(j.overruns, 49);
         assert_eq!(Jitter::of(&[], 20.0), Jitter::default());
-        // Unsorted input, the compute time's p99 (no period to overrun).
-        assert_eq!(percentile(&[3.0, 1.0, 2.0], 50), 2.0);
-        assert_eq!(percentile(&[3.0, 1.0, 2.0], 99), 3.0);
-        assert_eq!(percentile(&[], 99), 0.0);
     }
 
     #[test]
