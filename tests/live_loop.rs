@@ -44,6 +44,8 @@ struct Faults {
     silence: Option<(f64, &'static str)>,
     /// The driver presses this from the first time, lets go at the second.
     press: Option<(OverrideKind, f64, Option<f64>)>,
+    /// The driver is already pressing this when the trip is to begin.
+    pressed_at_engagement: Option<OverrideKind>,
 }
 
 /// The same trip in-process (baseline matrix, sunny, seed 42), for comparison.
@@ -82,6 +84,9 @@ fn drive(scenario: &str, faults: Faults) -> (LiveReport, NodeRun) {
     }
     if let Some((t, name)) = faults.silence {
         node.silence_from(t, name);
+    }
+    if let Some(kind) = faults.pressed_at_engagement {
+        node.press(kind);
     }
     let observer = faults.press.map(|(kind, from, until)| {
         let mut state = 0;
@@ -162,6 +167,42 @@ fn live_loop_flows() {
     steering_torque_ends_everything();
     a_lost_message_stops_the_car_after_its_timeout();
     disagreeing_speed_sources_stop_the_car();
+    a_vehicle_that_refuses_the_engagement_is_never_commanded();
+}
+
+/// The node refuses to engage while the driver brakes (as a real DBW
+/// system does): the loop asks, waits the ready wait (5 s), and ends as
+/// "never ready" without one command frame on the bus.
+fn a_vehicle_that_refuses_the_engagement_is_never_commanded() {
+    let (report, node) = drive(
+        "left_turn",
+        Faults {
+            pressed_at_engagement: Some(OverrideKind::Brake),
+            ..Faults::default()
+        },
+    );
+    assert_eq!(report.end, LoopEnd::NeverReady, "{report:?}");
+    assert_eq!(report.trip_began_tick, None);
+    assert!(report.takeovers.is_empty(), "{:?}", report.takeovers);
+    // 5 s of 20 ms periods, then the end.
+    assert!((250..=252).contains(&report.ticks), "{}", report.ticks);
+    // The trip's log (both directions): engage requests, no command.
+    let dbc = Dbc::shipped().unwrap();
+    let logged: Vec<String> = report
+        .candump
+        .iter()
+        .filter_map(|l| drivetune::can::parse_line(l).ok())
+        .filter_map(|l| dbc.decode(&l.frame).ok().map(|(m, _)| m.name.clone()))
+        .collect();
+    assert!(
+        logged.iter().any(|m| m == "DBW_ENABLE"),
+        "the engagement was asked for"
+    );
+    for command in ["ACCEL_CMD", "BRAKE_CMD", "STEER_CMD"] {
+        assert!(!logged.iter().any(|m| m == command), "{command} went out");
+    }
+    assert!(!node.engaged_at_end);
+    assert_eq!(node.time, 0.0, "the car never drove");
 }
 
 fn the_accelerator_takes_the_pedals_and_leaves_us_the_steering() {
