@@ -558,7 +558,7 @@ mod tests {
             &(|l: &mut SafetyLimits| l.accel_max = 0.0) as &dyn Fn(&mut SafetyLimits),
             &|l| l.lateral_accel_max = f64::NAN,
             &|l| l.lateral_jerk_max = Some(-1.0),
-            &|l| l.accel_min = 0.5,
+            &|l| l.accel_min = 0.0,
             &|l| l.engage_accel_min = 0.0,
             &|l| l.engage_transition_s = -0.1,
             &|l| l.message_timeout_min_s = -1.0,
@@ -567,10 +567,17 @@ mod tests {
         ] {
             assert!(refused(change).starts_with("limits must be positive"));
         }
-        // No lateral-jerk limit at all is allowed (the rate limit alone then).
-        let mut no_jerk = shipped.clone();
-        no_jerk.lateral_jerk_max = None;
-        assert_eq!(no_jerk.validate(), Ok(()));
+        // Allowed at their edges: no lateral-jerk limit (the rate limit
+        // alone then), no engage transition, no floor under the timeouts.
+        for change in [
+            &(|l: &mut SafetyLimits| l.lateral_jerk_max = None) as &dyn Fn(&mut SafetyLimits),
+            &|l| l.engage_transition_s = 0.0,
+            &|l| l.message_timeout_min_s = 0.0,
+        ] {
+            let mut l = shipped.clone();
+            change(&mut l);
+            assert_eq!(l.validate(), Ok(()));
+        }
         assert!(
             refused(&|l| {
                 l.accel_max_by_speed.pop();
@@ -599,6 +606,50 @@ mod tests {
         ] {
             assert!(refused(change).contains("bracket 0"));
         }
+    }
+
+    /// The layer's own angle and rate caps hold even on a car whose
+    /// actuator could do more, and the actuator's where it can do less.
+    #[test]
+    fn the_tighter_of_the_actuator_and_the_layer_bounds_the_steering() {
+        let limits = SafetyLimits::shipped().unwrap();
+        let chassis = crate::sim::VehicleParams::shipped().unwrap().chassis();
+        let bounds = |c: &Chassis| limits.steering(c).at(0.0);
+        let strong = Chassis {
+            max_steer_rad: 2.0 * limits.steer_max,
+            max_steer_rate: 2.0 * limits.steer_rate_max,
+            ..chassis
+        };
+        let b = bounds(&strong);
+        assert_eq!(
+            (b.angle_rad, b.rate_rad_s),
+            (limits.steer_max, limits.steer_rate_max)
+        );
+        let weak = Chassis {
+            max_steer_rad: 0.5 * limits.steer_max,
+            max_steer_rate: 0.5 * limits.steer_rate_max,
+            ..chassis
+        };
+        let b = bounds(&weak);
+        assert_eq!(
+            (b.angle_rad, b.rate_rad_s),
+            (weak.max_steer_rad, weak.max_steer_rate)
+        );
+    }
+
+    /// Ten periods of the message, never under the 0.2 s floor (openpilot's
+    /// max(10 periods, 1 s), with our floor).
+    #[test]
+    fn a_message_times_out_after_ten_of_its_periods_or_the_floor() {
+        let l = SafetyLimits::shipped().unwrap();
+        assert_eq!(
+            (l.message_timeout_periods, l.message_timeout_min_s),
+            (10.0, 0.2)
+        );
+        assert!((l.message_timeout_s(0.1) - 1.0).abs() < 1e-12);
+        assert!((l.message_timeout_s(0.05) - 0.5).abs() < 1e-12);
+        assert_eq!(l.message_timeout_s(0.02), 0.2);
+        assert_eq!(l.message_timeout_s(0.01), 0.2);
     }
 
     #[test]
@@ -630,6 +681,60 @@ mod tests {
         assert_eq!(counters[..3], [1, 2, 3]);
         assert!(counters.contains(&0), "wraps at 16");
         assert!(rx.faults.is_empty());
+    }
+
+    /// The DBW_ENABLE frames (heartbeats, the engage request, the
+    /// disengage request) take their turn in the same rolling counter.
+    #[test]
+    fn every_frame_the_layer_sends_takes_the_next_counter() {
+        let mut s = layer();
+        let mut counters = vec![];
+        for _ in 0..9 {
+            counters.push(decoded(&s.heartbeat().unwrap())["COUNTER"] as u8);
+        }
+        s.on_status(true, 0.0);
+        counters.push(decoded(&s.engage().unwrap())["COUNTER"] as u8);
+        for _ in 0..9 {
+            counters.push(decoded(&s.disengage().unwrap())["COUNTER"] as u8);
+        }
+        let expected: Vec<u8> = (0..19).map(|i| i % 16).collect();
+        assert_eq!(counters, expected);
+    }
+
+    /// Before the engagement the rate limit starts from the steering the
+    /// car has; once engaged, from the layer's own last command (a status
+    /// must not reset it), and a non-finite reading never becomes either.
+    #[test]
+    fn the_steering_rate_limit_starts_where_it_should() {
+        let rate = |s: &SafetyLayer| s.steer_limits_at(5.0).rate_rad_s * 0.02;
+        let steer_sent = |s: &mut SafetyLayer, ask: f64| {
+            decoded(
+                &s.commands(0.0, ask, 5.0, 0.02, true, Authority::Full)
+                    .unwrap()[2],
+            )["STEER_ANGLE_CMD"]
+        };
+        let mut s = layer();
+        s.on_status(true, 0.1);
+        s.on_status(true, f64::NAN);
+        s.engage().unwrap();
+        let r = rate(&s);
+        // From the car's 0.1 rad, one step towards 0.
+        let first = steer_sent(&mut s, 0.0);
+        assert!((first - (0.1 - r)).abs() < 2e-3, "{first} vs {}", 0.1 - r);
+        // Engaged: the car's reading does not move the start.
+        s.on_status(true, -0.3);
+        let second = steer_sent(&mut s, 0.0);
+        assert!(
+            (second - (first - r)).abs() < 2e-3,
+            "{second} vs {}",
+            first - r
+        );
+        // The acceleration the layer last allowed is what the stop ramps from.
+        let f = s
+            .commands(2.0, 0.0, 5.0, 0.02, true, Authority::Full)
+            .unwrap();
+        let sent = decoded(&f[0])["ACCEL_CMD"];
+        assert!(sent > 0.0 && (s.last_accel() - sent).abs() < 2e-3, "{sent}");
     }
 
     #[test]
@@ -757,6 +862,20 @@ mod tests {
         }
         let (_, hi) = l.accel_bounds_at(10.0);
         assert!((later - hi).abs() < 1e-3, "{later} vs {hi}");
+        // The transition is over at its length exactly (quarter-second
+        // steps add up to 1 s without rounding).
+        assert_eq!(l.engage_transition_s, 1.0);
+        let mut s = layer();
+        s.on_status(true, 0.0);
+        s.engage().unwrap();
+        for _ in 0..3 {
+            s.commands(0.0, 0.0, 10.0, 0.25, true, Authority::Full)
+                .unwrap();
+        }
+        assert!(s.in_transition());
+        s.commands(0.0, 0.0, 10.0, 0.25, true, Authority::Full)
+            .unwrap();
+        assert!(!s.in_transition());
     }
 
     #[test]
