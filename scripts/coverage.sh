@@ -32,7 +32,11 @@ if [ ! -d "$CARGO_TARGET_DIR/release" ] && [ -d "$normal/release" ]; then
 fi
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-cat >"$work/wrap" <<'SH'
+# The wrapper's path is part of cargo's fingerprint: a stable one, so that a
+# second run rebuilds nothing.
+wrap="$CARGO_TARGET_DIR/coverage-rustc-wrapper"
+mkdir -p "$CARGO_TARGET_DIR"
+cat >"$wrap" <<'SH'
 #!/usr/bin/env bash
 rustc="$1"; shift
 for a in "$@"; do
@@ -40,14 +44,18 @@ for a in "$@"; do
 done
 exec "$rustc" "$@"
 SH
-chmod +x "$work/wrap"
-export RUSTC_WORKSPACE_WRAPPER="$work/wrap"
+chmod +x "$wrap"
+export RUSTC_WORKSPACE_WRAPPER="$wrap"
 bins=$(cargo test --release -p drivetune --lib --test live_loop --test small --no-run 2>&1 |
   sed -n 's/.*Executable [^(]*(\(.*\))/\1/p')
 export LLVM_PROFILE_FILE="$work/%p-%m.profraw"
 objects=()
 for b in $bins; do
-  "$b" -q >"$work/$(basename "$b").out" 2>&1 || echo "(some tests of $(basename "$b") failed; coverage counts what ran)" >&2
+  if ! "$b" -q >"$work/$(basename "$b").out" 2>&1; then
+    echo "(tests of $(basename "$b") failed, coverage counts what ran:" >&2
+    grep -E "^    [a-z_:]+$|panicked at" "$work/$(basename "$b").out" >&2 || true
+    echo ")" >&2
+  fi
   objects+=(-object "$b")
 done
 objects+=(-object "$CARGO_TARGET_DIR/release/drivetune")
@@ -55,4 +63,4 @@ objects+=(-object "$CARGO_TARGET_DIR/release/drivetune")
 "$cov" report "${objects[@]:1}" -instr-profile="$work/all.profdata" "${files[@]}"
 echo "lines never run:"
 "$cov" show "${objects[@]:1}" -instr-profile="$work/all.profdata" "${files[@]}" |
-  awk '/^\/.*:$/ { file = $0 } /^ *[0-9]+\| *0\|/ { print file, $0 }' | head -80
+  awk '/^\/.*:$/ { file = $0 } /^ *[0-9]+\| *0\|/ { print file, $0 }' | head -80 || true
