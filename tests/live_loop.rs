@@ -459,6 +459,11 @@ fn spawn_sim_as(mut sim: Command, data: &Path, scenario: &str, extra: &[&str]) -
 
 /// `drivetune drive` against a simulator at `addr`, lock-step, in the background.
 fn spawn_drive(data: &Path, addr: &str, scenario: &str, log: &Path) -> Child {
+    spawn_drive_paced(data, addr, scenario, log, "--lockstep")
+}
+
+/// `spawn_drive` with the pacing flag given (`--lockstep`, `--realtime`).
+fn spawn_drive_paced(data: &Path, addr: &str, scenario: &str, log: &Path, pacing: &str) -> Child {
     Command::new(env!("CARGO_BIN_EXE_drivetune"))
         .args(["--data-dir"])
         .arg(data)
@@ -468,7 +473,7 @@ fn spawn_drive(data: &Path, addr: &str, scenario: &str, log: &Path) -> Child {
             &format!("udp:{addr}"),
             "--scenario",
             scenario,
-            "--lockstep",
+            pacing,
             "--json",
             "--log",
         ])
@@ -902,25 +907,13 @@ fn a_real_time_trip_over_udp_while_the_language_model_decides_matches_lock_step(
         Command::new(env!("CARGO_BIN_EXE_drivetune"))
     };
     let (sim, addr) = spawn_sim_as(node, data.path(), scenario, &["--real-time"]);
-    let realtime = json_of(
-        Command::new(env!("CARGO_BIN_EXE_drivetune"))
-            .arg("--data-dir")
-            .arg(data.path())
-            .args([
-                "drive",
-                "--can",
-                &format!("udp:{addr}"),
-                "--scenario",
-                scenario,
-                "--realtime",
-            ])
-            .args(["--json", "--log"])
-            .arg(data.path().join("realtime.log"))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
+    let realtime = json_of(spawn_drive_paced(
+        data.path(),
+        &addr,
+        scenario,
+        &data.path().join("realtime.log"),
+        "--realtime",
+    ));
     let realtime_sim = json_of(sim);
     let decisions = load.finish();
     eprintln!(

@@ -614,26 +614,21 @@ mod tests {
     fn the_tighter_of_the_actuator_and_the_layer_bounds_the_steering() {
         let limits = SafetyLimits::shipped().unwrap();
         let chassis = crate::sim::VehicleParams::shipped().unwrap().chassis();
-        let bounds = |c: &Chassis| limits.steering(c).at(0.0);
-        let strong = Chassis {
-            max_steer_rad: 2.0 * limits.steer_max,
-            max_steer_rate: 2.0 * limits.steer_rate_max,
-            ..chassis
+        // The standstill bounds of a car whose actuator does `k` times the
+        // layer's limits.
+        let bounds = |k: f64| {
+            let actuator = Chassis {
+                max_steer_rad: k * limits.steer_max,
+                max_steer_rate: k * limits.steer_rate_max,
+                ..chassis
+            };
+            let b = limits.steering(&actuator).at(0.0);
+            (b.angle_rad, b.rate_rad_s)
         };
-        let b = bounds(&strong);
+        assert_eq!(bounds(2.0), (limits.steer_max, limits.steer_rate_max));
         assert_eq!(
-            (b.angle_rad, b.rate_rad_s),
-            (limits.steer_max, limits.steer_rate_max)
-        );
-        let weak = Chassis {
-            max_steer_rad: 0.5 * limits.steer_max,
-            max_steer_rate: 0.5 * limits.steer_rate_max,
-            ..chassis
-        };
-        let b = bounds(&weak);
-        assert_eq!(
-            (b.angle_rad, b.rate_rad_s),
-            (weak.max_steer_rad, weak.max_steer_rate)
+            bounds(0.5),
+            (0.5 * limits.steer_max, 0.5 * limits.steer_rate_max)
         );
     }
 
