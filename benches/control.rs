@@ -126,6 +126,7 @@ fn control_tick(c: &mut Criterion) {
 
 fn scenario_run(c: &mut Criterion) {
     let cfg = ControllerConfig::shipped().unwrap();
+    let safety = drivetune::vehicle::SafetyLimits::shipped().unwrap();
     let vp = VehicleParams::shipped().unwrap();
     let weather = WeatherTable::shipped().unwrap();
     let m = Ranges::shipped().unwrap().default_matrix();
@@ -144,6 +145,7 @@ fn scenario_run(c: &mut Criterion) {
                     vehicle: &vp,
                     controller: &cfg,
                     seed: 1,
+                    steering: Some(safety.steering(&vp.chassis())),
                 };
                 black_box(run_trip(&setup).samples.len())
             })

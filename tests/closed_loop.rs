@@ -23,8 +23,16 @@ fn drive(name: &str, weather: Weather, m: ActionMatrix) -> (Scenario, TripLog) {
         vehicle: &vp,
         controller: &cfg,
         seed: 42,
+        steering: Some(steering(&vp)),
     });
     (sc, log)
+}
+
+/// The safety layer's steering bounds, as the car over CAN has them.
+fn steering(vp: &VehicleParams) -> drivetune::control::SteeringLimits {
+    drivetune::vehicle::SafetyLimits::shipped()
+        .unwrap()
+        .steering(&vp.chassis())
 }
 
 fn baseline() -> ActionMatrix {
@@ -151,20 +159,23 @@ fn the_matrix_changes_how_the_car_drives() {
     let (_, b) = drive("left_turn", Weather::Sunny, sharp);
     let (ma, mb) = (trip_metrics(&a, None), trip_metrics(&b, None));
     // Tighter tracking with the aggressive weights, smoother steering with the
-    // conservative ones. Tracking is compared inside the arc (it spans s = 30 …
-    // 67.5 m): at the arc's entry and exit the stiffer steering rings, and its
-    // peak error there is the larger one (README, "Known gaps").
+    // conservative ones. Tracking is compared on the curve's circular part (s =
+    // 40 … 67.5 m, between its 10 m clothoids): in the clothoids the stiffer
+    // steering overshoots, and its peak error there is the larger one. Since
+    // the clothoids (session 22) the curve asks no curvature step, and the
+    // difference is a fifth (sunny, seed 42: 0.031 vs 0.039 m; before, with
+    // the step, the aggressive error was under half the conservative one).
     let arc_error = |log: &TripLog| {
         let e: Vec<f64> = log
             .samples
             .iter()
-            .filter(|s| s.s > 40.0 && s.s < 60.0)
+            .filter(|s| s.s > 40.0 && s.s < 67.5)
             .map(|s| s.e_y.abs())
             .collect();
         e.iter().sum::<f64>() / e.len() as f64
     };
     assert!(
-        arc_error(&b) < 0.5 * arc_error(&a),
+        arc_error(&b) < 0.9 * arc_error(&a),
         "{} vs {}",
         arc_error(&b),
         arc_error(&a)
@@ -274,5 +285,76 @@ fn baseline_over_every_scenario_and_weather_is_physically_sensible() {
             .rows
             .iter()
             .all(|r| (r.driving_score - 100.0).abs() < 1e-9)
+    );
+}
+
+/// Every style at every intensity, in every weather, over five seeds (675
+/// trips): each completes, within 0.35 m of its path and 1.1 times the
+/// safety layer's lateral jerk (averaged over 0.1 s, as the sine test does).
+/// Session 22 chose the roads' shapes and the estimator's process noise on
+/// this sweep, so it is a dev set: 856 s of 2 cores, outside the default
+/// suite (`cargo test --release --test closed_loop -- --ignored`).
+#[test]
+#[ignore = "long sweep (856 s on 2 cores): cargo test --release --test closed_loop -- --ignored"]
+fn every_matrix_in_every_weather_stays_on_its_path_within_the_jerk_cap() {
+    let r = Ranges::shipped().unwrap();
+    let cfg = ControllerConfig::shipped().unwrap();
+    let vp = VehicleParams::shipped().unwrap();
+    let table = WeatherTable::shipped().unwrap();
+    let cap = drivetune::vehicle::SafetyLimits::shipped()
+        .unwrap()
+        .lateral_jerk_max
+        .unwrap();
+    let scenarios = Scenario::all().unwrap();
+    let mut cases = vec![];
+    for sc in &scenarios {
+        for style in [Style::Conservative, Style::Moderate, Style::Aggressive] {
+            for intensity in [0.0, 0.5, 1.0] {
+                for weather in Weather::ALL {
+                    for seed in 1..=5u64 {
+                        cases.push((sc, style, intensity, weather, seed));
+                    }
+                }
+            }
+        }
+    }
+    let results =
+        drivetune::eval::map_on_threads(&cases, 2, |_, &(sc, style, k, weather, seed)| {
+            let log = run_trip(&TripSetup {
+                road: drivetune::scene::SceneDescription::from_weather(weather).road(),
+                scenario: sc,
+                weather,
+                effects: table.get(weather),
+                matrix: r.style_matrix(style, Some(sc.kind), k),
+                vehicle: &vp,
+                controller: &cfg,
+                seed,
+                steering: Some(steering(&vp)),
+            });
+            let ay: Vec<f64> = log.samples.iter().map(|s| s.ay).collect();
+            let peak_jerk = (10..=ay.len())
+                .map(|n| {
+                    let now: f64 = ay[n - 5..n].iter().sum::<f64>() / 5.0;
+                    let before: f64 = ay[n - 10..n - 5].iter().sum::<f64>() / 5.0;
+                    ((now - before) / (5.0 * log.period_s)).abs()
+                })
+                .fold(0.0, f64::max);
+            (
+                log.end,
+                trip_metrics(&log, None).max_lateral_error,
+                peak_jerk,
+            )
+        });
+    let (mut worst_error, mut worst_jerk) = (0.0f64, 0.0f64);
+    for (&(sc, style, k, weather, seed), &(end, error, jerk)) in cases.iter().zip(&results) {
+        let case = format!("{} {style:?} {k} {weather:?} seed {seed}", sc.name());
+        assert_eq!(end, TripEnd::Completed, "{case}");
+        assert!(error < 0.35, "{case}: {error} m");
+        assert!(jerk <= 1.1 * cap, "{case}: {jerk} m/s3");
+        worst_error = worst_error.max(error);
+        worst_jerk = worst_jerk.max(jerk);
+    }
+    eprintln!(
+        "worst peak lateral error {worst_error:.3} m, peak lateral jerk {worst_jerk:.2} m/s3"
     );
 }

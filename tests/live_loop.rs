@@ -62,6 +62,7 @@ fn in_process(scenario: &str) -> drivetune::eval::TripMetrics {
         vehicle: &vp,
         controller: &cfg,
         seed: 42,
+        steering: Some(SafetyLimits::shipped().unwrap().steering(&vp.chassis())),
     });
     drivetune::eval::trip_metrics(&log, None)
 }

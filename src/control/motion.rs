@@ -72,12 +72,11 @@ impl MotionController {
 
     /// Plans the steering within these bounds (the safety layer's, so
     /// that what the MPC plans is what the car may do). The first command's
-    /// rate bound is one MPC step's, as before the bounds moved with speed:
-    /// bounding it to one control period as well made the aggressive
-    /// matrix's arc tracking no better than the conservative one's (0.033 vs
-    /// 0.038 m mean error in tests/closed_loop.rs; the actuator's own lag
-    /// and rate limit already shape the command), so that is left for when
-    /// the planner shapes the path by lateral jerk (assets/vehicle/safety.toml).
+    /// rate bound is one MPC step's: bounding it to one control period (the
+    /// layer's per-frame rate) changed nothing measurable on the paper's
+    /// scenarios under the lateral-jerk cap (session 22, tests/closed_loop.rs
+    /// trips: peak errors within 0.01 m), and the actuator's lag and rate
+    /// limit shape the command anyway.
     pub fn with_steering_limits(mut self, limits: SteeringLimits) -> MotionController {
         let step = self.mpc.step_s();
         self.mpc = self.mpc.with_limits(limits, step);

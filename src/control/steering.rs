@@ -31,6 +31,17 @@ pub struct SteerBounds {
     pub rate_rad_s: f64,
 }
 
+impl SteerBounds {
+    /// `ask` within these bounds, `dt` s after the angle was `last`: the
+    /// rate first, then the angle, so that where the speed has grown past
+    /// what the last angle allows the angle limit wins (a lateral
+    /// acceleration over the limit is the worse of the two).
+    pub fn limit(&self, last: f64, ask: f64, dt: f64) -> f64 {
+        ask.clamp(last - self.rate_rad_s * dt, last + self.rate_rad_s * dt)
+            .clamp(-self.angle_rad, self.angle_rad)
+    }
+}
+
 /// The steering bounds of one car: its actuator, and (where given) the
 /// lateral limits through its geometry.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -117,6 +117,7 @@ impl DriveContext {
             vehicle: &self.vehicle,
             controller: &self.controller,
             seed,
+            steering: Some(self.safety.steering(&self.vehicle.chassis())),
         }
     }
 }

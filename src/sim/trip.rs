@@ -7,7 +7,7 @@ use std::time::Duration;
 use super::vehicle::Actuators;
 use super::world::{Perception, World};
 use super::{Sample, Scenario, TripEnd, VehicleParams, Weather, WeatherEffects};
-use crate::control::{ControllerConfig, MotionController, RoadEstimate};
+use crate::control::{ControllerConfig, MotionController, RoadEstimate, SteeringLimits};
 use crate::domain::{ActionMatrix, ScenarioKind};
 
 #[derive(Debug, Clone)]
@@ -22,6 +22,10 @@ pub struct TripSetup<'a> {
     /// What the car believes of the road (from its camera's scene reading),
     /// the planner's input; the weather's true friction drives the tyres.
     pub road: RoadEstimate,
+    /// The safety layer's steering bounds, as a trip over CAN has them: the
+    /// MPC plans within them and every command is held to them. None: the
+    /// actuator's own limits only.
+    pub steering: Option<SteeringLimits>,
 }
 
 #[derive(Debug, Clone)]
@@ -41,6 +45,9 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
     let vp = setup.vehicle;
     let mut world = World::new(sc.clone(), vp.clone(), setup.effects, setup.seed);
     let mut ctrl = MotionController::new(setup.controller, &vp.chassis());
+    if let Some(limits) = setup.steering {
+        ctrl = ctrl.with_steering_limits(limits);
+    }
     ctrl.reset(0.0, 0.0);
     let perception = Perception {
         scenario: sc,
@@ -57,14 +64,23 @@ pub fn run_trip(setup: &TripSetup<'_>) -> TripLog {
     // Where the car is at the end of one period is where the next starts:
     // projected once per period.
     let mut truth = world.truth();
+    let mut last_steer = 0.0;
     for _ in 0..steps {
         let readings = world.sense(&truth);
         let seen = perception.observe(&readings, &ctrl, &mut hint);
         let cmd = ctrl.step(&seen.observation, &setup.matrix);
         solve_max = solve_max.max(cmd.mpc_solve_time);
+        let steer = match setup.steering {
+            Some(limits) => {
+                let bounds = limits.at(seen.observation.speed_mps);
+                bounds.limit(last_steer, cmd.steer, dt)
+            }
+            None => cmd.steer,
+        };
+        last_steer = steer;
         let actuators = Actuators {
             accel: cmd.accel,
-            steer: cmd.steer,
+            steer,
         };
         world.advance(actuators, dt);
         truth = world.truth();

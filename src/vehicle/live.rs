@@ -230,6 +230,7 @@ impl LiveLoop {
         speedup: f64,
     ) -> LiveLoop {
         let interface = link.describe();
+        let steering = safety.limits().steering(&vehicle.chassis());
         let status_id = dbc.message("DBW_STATUS").map_or(u32::MAX, |m| m.id);
         let period = controller.control_period_s;
         // Every periodic message the DBW node sends: what we do not send
@@ -259,12 +260,11 @@ impl LiveLoop {
                 .with_counter_budget(safety.limits().wrong_counter_budget),
             dbc,
             safety,
-            // The MPC plans with the actuator's limits and the layer
-            // clips: planning with the layer's speed-dependent bounds was
-            // tried (MotionController::with_steering_limits) and made the
-            // aggressive matrix track no better than the conservative one
-            // (README, "Safety layer").
-            ctrl: MotionController::new(controller, &vehicle.chassis()),
+            // The MPC plans within the layer's speed-dependent bounds, so
+            // that what it plans is what the layer lets through (the
+            // in-process trip does the same: sim::TripSetup::steering).
+            ctrl: MotionController::new(controller, &vehicle.chassis())
+                .with_steering_limits(steering),
             watched,
             realtime: false,
             envelope,

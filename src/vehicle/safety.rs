@@ -396,15 +396,7 @@ impl SafetyLayer {
         let a = wanted
             .clamp(self.last_accel - rate * dt, self.last_accel + rate * dt)
             .clamp(accel_lo, accel_hi);
-        // The rate first, then the angle: where the speed has grown past
-        // what the last angle allows, the angle limit wins (a lateral
-        // acceleration over the limit is the worse of the two).
-        let s = steer
-            .clamp(
-                self.last_steer - steer_bounds.rate_rad_s * dt,
-                self.last_steer + steer_bounds.rate_rad_s * dt,
-            )
-            .clamp(-steer_bounds.angle_rad, steer_bounds.angle_rad);
+        let s = steer_bounds.limit(self.last_steer, steer, dt);
         self.last_accel = a;
         self.last_steer = s;
         self.engaged_s += dt;
