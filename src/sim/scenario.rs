@@ -19,8 +19,18 @@ pub enum ScenarioError {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase")]
 pub enum Segment {
-    Straight { length_m: f64 },
-    Arc { radius_m: f64, angle_deg: f64 },
+    Straight {
+        length_m: f64,
+    },
+    /// A curve of this radius turning this angle; with `transition_m`, it
+    /// is reached and left through clothoids of that length (the curvature
+    /// grows linearly, as road design does it), which count in the angle.
+    Arc {
+        radius_m: f64,
+        angle_deg: f64,
+        #[serde(default)]
+        transition_m: f64,
+    },
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -126,7 +136,14 @@ impl Scenario {
                 Segment::Arc {
                     radius_m,
                     angle_deg,
-                } => *radius_m > 1.0 && angle_deg.abs() <= 360.0,
+                    transition_m,
+                } => {
+                    // The two clothoids turn transition / radius between them.
+                    *radius_m > 1.0
+                        && angle_deg.abs() <= 360.0
+                        && *transition_m >= 0.0
+                        && *transition_m / radius_m <= angle_deg.to_radians().abs()
+                }
             };
             if !ok {
                 return Err(bad(format!("invalid segment {seg:?}")));
@@ -211,14 +228,31 @@ fn centreline(segments: &[Segment]) -> Vec<(f64, f64)> {
             Segment::Arc {
                 radius_m,
                 angle_deg,
+                transition_m,
             } => {
                 let angle = angle_deg.to_radians();
-                let length = radius_m * angle.abs();
+                let kappa = angle.signum() / radius_m;
+                // The circular part is shorter by the clothoids' share of the angle.
+                let circular = radius_m * angle.abs() - transition_m;
+                let length = circular + 2.0 * transition_m;
                 let n = (length / PATH_DS).ceil() as usize;
-                let dpsi = angle / n as f64;
-                // Exact chord steps along the circle.
-                let chord = 2.0 * radius_m * (dpsi.abs() / 2.0).sin();
-                for _ in 0..n {
+                let d = length / n as f64;
+                let curvature = |s: f64| {
+                    let ramp = if transition_m > 0.0 {
+                        (s / transition_m).min((length - s) / transition_m).min(1.0)
+                    } else {
+                        1.0
+                    };
+                    kappa * ramp
+                };
+                for i in 0..n {
+                    // Each step an arc of its middle's curvature: its chord.
+                    let dpsi = curvature((i as f64 + 0.5) * d) * d;
+                    let chord = if dpsi.abs() > 1e-12 {
+                        d * (dpsi / 2.0).sin() / (dpsi / 2.0)
+                    } else {
+                        d
+                    };
                     let mid = psi + dpsi / 2.0;
                     x += chord * mid.cos();
                     y += chord * mid.sin();
@@ -231,11 +265,17 @@ fn centreline(segments: &[Segment]) -> Vec<(f64, f64)> {
     pts
 }
 
-/// Quintic smoothstep: zero slope and curvature at both ends, so the lane
-/// change has no steering step.
-fn smoothstep(t: f64) -> f64 {
+/// The lane change's lateral profile over its length, 0 → 1: a sine of
+/// lateral acceleration (a cycloid). Zero slope and curvature at both ends,
+/// so no steering step, and at a constant speed the smallest peak lateral
+/// jerk of the usual profiles: 4π² D/T³ (D the offset, T the duration)
+/// against the quintic's 60 D/T³, which minimises the *integral* of the
+/// squared jerk. A 3.6 m lane change over 50 m at 50 km/h asks 3.05 m/s³
+/// where the quintic asked 4.63 (the shipped one is 70 m: 1.1 m/s³).
+fn lane_change_profile(t: f64) -> f64 {
     let t = t.clamp(0.0, 1.0);
-    t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+    let tau = 2.0 * std::f64::consts::PI;
+    t - (tau * t).sin() / tau
 }
 
 fn lane_offset(s: f64, changes: &[LaneChange], width: f64) -> f64 {
@@ -246,7 +286,7 @@ fn lane_offset(s: f64, changes: &[LaneChange], width: f64) -> f64 {
         if t <= 0.0 {
             break;
         }
-        lane += (target - lane) * smoothstep(t);
+        lane += (target - lane) * lane_change_profile(t);
     }
     lane * width
 }
@@ -315,6 +355,59 @@ mod tests {
         assert!((lc.reference_offset(150.0) - lc.lane_width_m).abs() < 1e-9);
         assert_eq!(lc.reference_offset(300.0), 0.0);
         assert_eq!(lc.reference_offset(10.0), 0.0);
+    }
+
+    /// The lateral jerk a path asks of a car that follows it exactly at a
+    /// constant speed v: v³ dκ/ds, the curvature's slope taken over 4 m
+    /// (the sampled path's curvature is a numerical derivative).
+    fn peak_path_jerk(path: &Path, v: f64) -> f64 {
+        let p = path.points();
+        let k = 10; // 2 m at PATH_DS
+        (k..p.len() - k)
+            .map(|i| {
+                v.powi(3) * (p[i + k].kappa - p[i - k].kappa).abs() / (p[i + k].s - p[i - k].s)
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_paths_ask_less_lateral_jerk_than_the_safety_layer_allows() {
+        let cap = crate::vehicle::SafetyLimits::shipped()
+            .unwrap()
+            .lateral_jerk_max
+            .unwrap();
+        let turn = Scenario::by_name("left_turn").unwrap();
+        let lc = Scenario::by_name("lane_change").unwrap();
+        let (j_turn, j_lc) = (
+            peak_path_jerk(&turn.reference, turn.target_speed_mps),
+            peak_path_jerk(&lc.reference, lc.target_speed_mps),
+        );
+        // v³ / (R L) = 2.42 for the turn's 10 m clothoids; 4π² D v³ / L³ =
+        // 1.11 for the 70 m lane change.
+        assert!((j_turn - 2.42).abs() < 0.1, "{j_turn}");
+        assert!((j_lc - 1.11).abs() < 0.1, "{j_lc}");
+        assert!(j_turn < 0.7 * cap && j_lc < 0.7 * cap);
+        // Without the clothoids the curvature steps at the arc's ends: an
+        // unbounded jerk, which the 4 m slope reads as 6 m/s³.
+        let text = crate::assets::SCENARIOS[ScenarioKind::LeftTurn.index()]
+            .1
+            .replace("transition_m = 10.0", "transition_m = 0.0");
+        let stepped = Scenario::parse(("left_turn.toml", &text)).unwrap();
+        assert!(peak_path_jerk(&stepped.reference, turn.target_speed_mps) > 1.5 * cap);
+        // The clothoid's curvature grows linearly from the arc's start.
+        let quarter = turn.reference.at(32.5).kappa;
+        assert!((quarter - 0.25 / 23.89).abs() < 2e-3, "{quarter}");
+    }
+
+    #[test]
+    fn an_arc_whose_clothoids_turn_more_than_its_angle_is_refused() {
+        let text = crate::assets::SCENARIOS[ScenarioKind::LeftTurn.index()]
+            .1
+            .replace("transition_m = 10.0", "transition_m = 40.0");
+        let e = Scenario::parse(("left_turn.toml", &text))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("invalid segment"), "{e}");
     }
 
     #[test]
