@@ -67,10 +67,6 @@ impl SteeringLimits {
         }
     }
 
-    pub fn lateral(&self) -> Option<LateralLimits> {
-        self.lateral
-    }
-
     /// The same car with other lateral limits (the engage transition's).
     pub fn with_lateral(&self, lateral: LateralLimits) -> SteeringLimits {
         SteeringLimits::new(&self.chassis, lateral)
@@ -109,6 +105,27 @@ impl SteeringLimits {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A known answer, worked by hand, with an understeer gradient large
+    /// enough that the rate's kinematic angle (δ − K a, not δ + K a or
+    /// δ − K / a) shows: at 5 m/s with a = j = 3.59 and K = 0.01,
+    /// δ = atan(2.79 · 3.59 / 25) + 0.0359 = 0.416961, δ′ = 0.381061, and
+    /// the rate (2.79 cos²δ′ / 25 + 0.01) · 3.59 = 0.381129 rad/s (δ + K a
+    /// would give 0.3598, δ − K / a 0.3717).
+    #[test]
+    fn the_rate_uses_the_kinematic_part_of_the_angle() {
+        let c = Chassis {
+            understeer_gradient: 0.01,
+            ..rx450h()
+        };
+        let lat = LateralLimits {
+            accel_mps2: 3.59,
+            jerk_mps3: Some(3.59),
+        };
+        let b = SteeringLimits::new(&c, lat).at(5.0);
+        assert!((b.angle_rad - 0.416961).abs() < 1e-6, "{b:?}");
+        assert!((b.rate_rad_s - 0.381129).abs() < 1e-6, "{b:?}");
+    }
 
     fn rx450h() -> Chassis {
         crate::sim::VehicleParams::shipped().unwrap().chassis()
