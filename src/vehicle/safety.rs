@@ -447,6 +447,14 @@ mod tests {
         )
     }
 
+    /// A layer whose car reported ready at a straight wheel, engaged.
+    fn engaged_layer() -> SafetyLayer {
+        let mut s = layer();
+        s.on_status(true, 0.0);
+        s.engage().unwrap();
+        s
+    }
+
     fn decoded(f: &CanFrame) -> BTreeMap<String, f64> {
         Dbc::shipped().unwrap().decode(f).unwrap().1
     }
@@ -470,9 +478,7 @@ mod tests {
 
     #[test]
     fn limits_value_and_rate_of_every_command() {
-        let mut s = layer();
-        s.on_status(true, 0.0);
-        s.engage().unwrap();
+        let mut s = engaged_layer();
         // A wild request: 50 m/s^2 and 2 rad of steering in one 20 ms period.
         let frames = s
             .commands(50.0, 2.0, 0.0, 0.02, true, Authority::Full)
@@ -510,9 +516,7 @@ mod tests {
 
     #[test]
     fn refuses_non_finite_and_envelope_violations() {
-        let mut s = layer();
-        s.on_status(true, 0.0);
-        s.engage().unwrap();
+        let mut s = engaged_layer();
         assert_eq!(
             s.commands(f64::NAN, 0.0, 0.0, 0.02, true, Authority::Full)
                 .unwrap_err(),
@@ -651,9 +655,7 @@ mod tests {
 
     #[test]
     fn counter_rolls_and_checksums_verify() {
-        let mut s = layer();
-        s.on_status(true, 0.0);
-        s.engage().unwrap();
+        let mut s = engaged_layer();
         let mut rx = RxChecker::new(Dbc::shipped().unwrap());
         let mut counters = vec![];
         for _ in 0..20 {
@@ -726,9 +728,7 @@ mod tests {
 
     #[test]
     fn bad_frames_are_dropped_and_counted() {
-        let mut s = layer();
-        s.on_status(true, 0.0);
-        s.engage().unwrap();
+        let mut s = engaged_layer();
         let mut rx = RxChecker::new(Dbc::shipped().unwrap());
         let good = s
             .commands(0.5, 0.0, 0.0, 0.02, true, Authority::Full)
@@ -818,9 +818,7 @@ mod tests {
 
     #[test]
     fn engaging_holds_the_transition_limits_for_their_time() {
-        let mut s = layer();
-        s.on_status(true, 0.0);
-        s.engage().unwrap();
+        let mut s = engaged_layer();
         assert!(s.in_transition());
         let l = s.limits().clone();
         let ticks = (l.engage_transition_s / 0.02).round() as usize;
@@ -852,9 +850,7 @@ mod tests {
         // The transition is over at its length exactly (quarter-second
         // steps add up to 1 s without rounding).
         assert_eq!(l.engage_transition_s, 1.0);
-        let mut s = layer();
-        s.on_status(true, 0.0);
-        s.engage().unwrap();
+        let mut s = engaged_layer();
         for _ in 0..3 {
             s.commands(0.0, 0.0, 10.0, 0.25, true, Authority::Full)
                 .unwrap();
@@ -867,9 +863,7 @@ mod tests {
 
     #[test]
     fn lateral_only_sends_the_pedals_disabled_and_ramps_back() {
-        let mut s = layer();
-        s.on_status(true, 0.0);
-        s.engage().unwrap();
+        let mut s = engaged_layer();
         for _ in 0..200 {
             s.commands(1.5, 0.0, 10.0, 0.02, true, Authority::Full)
                 .unwrap();
@@ -899,9 +893,7 @@ mod tests {
 
     #[test]
     fn a_stop_may_brake_harder_than_the_speed_allows_but_never_accelerates() {
-        let mut s = layer();
-        s.on_status(true, 0.0);
-        s.engage().unwrap();
+        let mut s = engaged_layer();
         let mut last = 0.0;
         for _ in 0..200 {
             let f = s.stop_commands(-5.0, 0.0, 30.0, 0.02).unwrap();
@@ -929,9 +921,7 @@ mod tests {
         let mut worst = vec![];
         for v in [6.0, 10.0, 20.0, 30.0] {
             for hz in [0.25, 1.0] {
-                let mut s = layer();
-                s.on_status(true, 0.0);
-                s.engage().unwrap();
+                let mut s = engaged_layer();
                 let start = VehicleState {
                     vx: v,
                     ..VehicleState::default()
@@ -990,9 +980,7 @@ mod tests {
             asks in proptest::collection::vec((-50.0f64..50.0, -3.0f64..3.0, 0.0f64..40.0, proptest::bool::ANY), 1..120),
             cut in 0usize..120,
         ) {
-            let mut s = layer();
-            s.on_status(true, 0.0);
-            s.engage().unwrap();
+            let mut s = engaged_layer();
             let dbc = Dbc::shipped().unwrap();
             let decoded = |f: &CanFrame| dbc.decode(f).unwrap().1;
             for (i, (accel, steer, v, pedals_ours)) in asks.into_iter().enumerate() {
@@ -1029,9 +1017,7 @@ mod tests {
             asks in proptest::collection::vec((-50.0f64..50.0, -3.0f64..3.0, -0.3f64..0.3), 1..200),
             v0 in 0.0f64..40.0,
         ) {
-            let mut s = layer();
-            s.on_status(true, 0.0);
-            s.engage().unwrap();
+            let mut s = engaged_layer();
             let l = s.limits().clone();
             let dbc = Dbc::shipped().unwrap();
             let decoded = |f: &CanFrame| dbc.decode(f).unwrap().1;
