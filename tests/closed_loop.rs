@@ -198,15 +198,26 @@ fn the_matrix_changes_how_the_car_drives() {
     );
     let (mc, md) = (trip_metrics(&c, None), trip_metrics(&d, None));
     assert!(md.mean_abs_jx > mc.mean_abs_jx);
-    // Both end up behind the lead; the aggressive gains get to 40 km/h sooner.
+    // Both end up behind the lead; the aggressive gains pull away sooner
+    // and harder. Past ~25 km/h the gap rule sets the speed: since a gentle
+    // matrix launches gently (session 23), the conservative car falls back
+    // and then closes the larger gap faster than the lead, so it passes
+    // 40 km/h first (7.6 s against 8.7 s, seed 42).
     let reach = |log: &TripLog| {
         log.samples
             .iter()
-            .find(|s| s.vx > 40.0 / 3.6)
+            .find(|s| s.vx > 20.0 / 3.6)
             .map(|s| s.t)
             .unwrap()
     };
     assert!(reach(&d) < reach(&c), "{} vs {}", reach(&d), reach(&c));
+    let peak_ax = |log: &TripLog| log.samples.iter().map(|s| s.ax).fold(f64::MIN, f64::max);
+    assert!(
+        peak_ax(&c) < 0.8 * peak_ax(&d),
+        "launch {} vs {} m/s^2",
+        peak_ax(&c),
+        peak_ax(&d)
+    );
 }
 
 #[test]

@@ -91,6 +91,14 @@ impl ControllerConfig {
         {
             return Err(bad("pid acceleration and jerk limits must bracket zero"));
         }
+        if !(c.pid.gentle_below_kp > 0.0
+            && c.pid.gentle_accel_floor > 0.0
+            && c.pid.gentle_jerk_floor > 0.0)
+        {
+            return Err(bad(
+                "pid gentle_below_kp and the gentle floors must be positive",
+            ));
+        }
         let look = c.planner.lead_accel_lookahead_s;
         if !(look.is_finite() && (0.0..=5.0).contains(&look)) {
             return Err(bad("planner lead_accel_lookahead_s must be in [0, 5] s"));

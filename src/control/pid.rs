@@ -13,8 +13,27 @@ pub struct PidSettings {
     pub accel_max: f64,
     pub jerk_min: f64,
     pub jerk_max: f64,
+    /// Below this Kp the acceleration and jerk ceilings scale with
+    /// Kp / `gentle_below_kp` (assets/control/controller.toml says why).
+    pub gentle_below_kp: f64,
+    pub gentle_accel_floor: f64,
+    pub gentle_jerk_floor: f64,
     pub derivative_filter_tau_s: f64,
     pub integral_term_limit: f64,
+}
+
+impl PidSettings {
+    /// The acceleration and jerk ceilings (m/s^2, m/s^3) for a matrix with
+    /// this Kp: the full limits from `gentle_below_kp` up, scaled down
+    /// below it, never under the floors nor over the full limits.
+    pub fn ceilings(&self, kp: f64) -> (f64, f64) {
+        let k = (kp / self.gentle_below_kp).clamp(0.0, 1.0);
+        let scale = |full: f64, floor: f64| (full * k).max(floor.min(full));
+        (
+            scale(self.accel_max, self.gentle_accel_floor),
+            scale(self.jerk_max, self.gentle_jerk_floor),
+        )
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -67,9 +86,10 @@ impl SpeedPid {
         let i_term =
             |integral: f64| (m.ki * integral).clamp(-s.integral_term_limit, s.integral_term_limit);
         let unclamped = m.kp * e + i_term(candidate_integral) + m.kd * self.derivative;
-        let saturated = unclamped.clamp(s.accel_min, s.accel_max);
+        let (accel_max, jerk_max) = s.ceilings(m.kp);
+        let saturated = unclamped.clamp(s.accel_min, accel_max);
         let lo = self.last_command + s.jerk_min * dt;
-        let hi = self.last_command + s.jerk_max * dt;
+        let hi = self.last_command + jerk_max * dt;
         let command = saturated.clamp(lo, hi);
         // Anti-windup: integrate only while the output is not limited in the
         // direction the error pushes; and never let the stored integral exceed
@@ -189,6 +209,53 @@ mod tests {
             t_reach(crate::policy::Style::Aggressive),
         );
         assert!(a < c, "aggressive {a} s vs conservative {c} s");
+    }
+
+    #[test]
+    fn the_ceilings_scale_with_kp_below_the_moderate_band_only() {
+        let s = pid().settings().clone();
+        // The shipped file: 0.8, floors 1.3 m/s^2 and 1.0 m/s^3, full 3.0 and 2.0.
+        assert_eq!(s.ceilings(0.8), (3.0, 2.0));
+        assert_eq!(s.ceilings(2.5), (3.0, 2.0));
+        let (a, j) = s.ceilings(0.6);
+        assert!(
+            (a - 2.25).abs() < 1e-12 && (j - 1.5).abs() < 1e-12,
+            "{a} {j}"
+        );
+        assert_eq!(s.ceilings(0.3), (1.3, 1.0));
+        assert_eq!(s.ceilings(0.0), (1.3, 1.0));
+    }
+
+    /// Pulling away with a large speed error every matrix saturates; a
+    /// gentle one now saturates lower, and brakes as hard as any.
+    #[test]
+    fn a_gentle_matrix_pulls_away_gently_and_still_brakes_fully() {
+        let s = pid().settings().clone();
+        let matrix = |kp| ActionMatrix {
+            kp,
+            ki: 0.05,
+            kd: 0.0,
+            w_lat: 1.0,
+            w_heading: 0.1,
+            w_steer: 1.0,
+        };
+        let peaks = |m: &ActionMatrix, v0, v_ref| {
+            let (_, cmds) = step_response(m, v0, v_ref, 20.0);
+            let up = cmds.iter().cloned().fold(f64::MIN, f64::max);
+            let down = cmds.iter().cloned().fold(f64::MAX, f64::min);
+            let rate = cmds
+                .windows(2)
+                .map(|w| (w[1] - w[0]) / 0.02)
+                .fold(f64::MIN, f64::max);
+            (up, down, rate)
+        };
+        let (up, _, rate) = peaks(&matrix(0.4), 0.0, 13.89);
+        assert!((up - 1.5).abs() < 1e-9, "gentle launch peaks at {up}");
+        assert!((rate - 1.0).abs() < 1e-9, "gentle launch jerk {rate}");
+        let (up, _, rate) = peaks(&matrix(1.0), 0.0, 13.89);
+        assert!((up - s.accel_max).abs() < 1e-9 && (rate - s.jerk_max).abs() < 1e-9);
+        let (_, down, _) = peaks(&matrix(0.4), 25.0, 0.0);
+        assert!((down - s.accel_min).abs() < 1e-9, "gentle braking {down}");
     }
 
     #[test]
