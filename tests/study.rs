@@ -83,13 +83,13 @@ fn on_passengers_never_seen_the_system_cuts_takeovers_and_memory_cuts_more() {
 }
 
 /// The shipped seven are the passengers `eval paper` runs over five seeds;
-/// this one-seed check took 420 s of the suite on 2 cores (session 18), so
-/// it is the long acceptance run: `cargo test --release --test study --
-/// --ignored`. The four unseen passengers above hold the same orderings in
-/// every suite run.
+/// this one-seed check took 420 s of the suite on 2 cores (session 18; 197 s
+/// in session 23), so it is the long acceptance run: `cargo test --release
+/// --test study -- --ignored`. The four unseen passengers above are held to
+/// the strict orderings in every suite run.
 #[test]
-#[ignore = "long acceptance run (420 s on 2 cores): cargo test --release --test study -- --ignored"]
-fn on_the_shipped_seven_the_system_cuts_takeovers_and_memory_cuts_more() {
+#[ignore = "long acceptance run (200 s on 2 cores): cargo test --release --test study -- --ignored"]
+fn on_the_shipped_seven_the_system_cuts_takeovers_and_memory_never_raises_them() {
     let out = tempfile::tempdir().unwrap();
     let v = study_json("profiles/study", out.path());
     eprintln!(
