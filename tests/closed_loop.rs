@@ -343,13 +343,7 @@ fn every_matrix_in_every_weather_stays_on_its_path_within_the_jerk_cap() {
                 steering: Some(steering(&vp)),
             });
             let ay: Vec<f64> = log.samples.iter().map(|s| s.ay).collect();
-            let peak_jerk = (10..=ay.len())
-                .map(|n| {
-                    let now: f64 = ay[n - 5..n].iter().sum::<f64>() / 5.0;
-                    let before: f64 = ay[n - 10..n - 5].iter().sum::<f64>() / 5.0;
-                    ((now - before) / (5.0 * log.period_s)).abs()
-                })
-                .fold(0.0, f64::max);
+            let peak_jerk = drivetune::eval::peak_jerk_of_means(&ay, log.period_s, 5);
             (
                 log.end,
                 trip_metrics(&log, None).max_lateral_error,

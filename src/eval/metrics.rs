@@ -28,6 +28,21 @@ pub(crate) fn jerk(accel: &[f64], dt: f64) -> Vec<f64> {
     accel.windows(2).map(|w| (w[1] - w[0]) / dt).collect()
 }
 
+/// The peak jerk as the safety tests read it: the largest change between
+/// the means of two consecutive `window`-sample spans, over every span
+/// pair in `accel`, divided by the span's duration (at 50 Hz and a window
+/// of 5, 0.1 s means, so one noisy sample is not read as a jerk). 0 when
+/// `accel` holds fewer than two windows.
+pub fn peak_jerk_of_means(accel: &[f64], dt: f64, window: usize) -> f64 {
+    let w = window.max(1);
+    let mean = |xs: &[f64]| xs.iter().sum::<f64>() / w as f64;
+    (2 * w..=accel.len())
+        .map(|n| {
+            ((mean(&accel[n - w..n]) - mean(&accel[n - 2 * w..n - w])) / (w as f64 * dt)).abs()
+        })
+        .fold(0.0, f64::max)
+}
+
 /// Minimum time-to-collision over samples where the gap is closing; `None`
 /// when the gap never closes (no conflict at all).
 pub fn min_ttc(gaps: &[Option<f64>], closing: &[Option<f64>]) -> Option<f64> {
@@ -166,6 +181,19 @@ pub fn trip_metrics(log: &TripLog, latency: Option<Duration>) -> TripMetrics {
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    #[test]
+    fn the_peak_jerk_of_means_reads_a_ramp_and_ignores_one_spike() {
+        let dt = 0.02;
+        // 2 m/s^3 for 1 s, then level: the means' slope is the ramp's.
+        let ramp: Vec<f64> = (0..100).map(|k| 2.0 * (k.min(50) as f64) * dt).collect();
+        assert!((peak_jerk_of_means(&ramp, dt, 5) - 2.0).abs() < 1e-9);
+        // One 0.5 m/s^2 sample on a level road: 0.5 / 5 over 0.1 s, not 25.
+        let mut spike = vec![1.0; 40];
+        spike[20] = 1.5;
+        assert!((peak_jerk_of_means(&spike, dt, 5) - 1.0).abs() < 1e-9);
+        assert_eq!(peak_jerk_of_means(&spike[..9], dt, 5), 0.0);
+    }
 
     #[test]
     fn variance_of_a_sine_is_half_its_amplitude_squared() {

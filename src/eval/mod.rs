@@ -23,7 +23,7 @@ pub use drive::{
     TripRecord, map_on_threads, run_drive,
 };
 pub use instructions::{Instruction, InstructionError, parse_instructions, read_instructions};
-pub use metrics::{Metric, TripMetrics, min_ttc, trip_metrics, variance};
+pub use metrics::{Metric, TripMetrics, min_ttc, peak_jerk_of_means, trip_metrics, variance};
 pub use paper::{
     AblationRow, AlignmentRow, FidelityRow, LatencyRow, PaperNumbers, PaperReport, PaperSettings,
     Provenance, RatingRow, RunSize, Spread, Table1Row, TakeoverRow, study_tables, table1,

@@ -928,7 +928,10 @@ mod tests {
                 };
                 let mut car = VehicleSim::new(params.clone(), start, 1.0);
                 let dbc = Dbc::shipped().unwrap();
-                let (mut ay, mut peak_ay, mut peak_jerk) = (vec![], 0.0f64, 0.0f64);
+                let (mut ay, mut peak_ay) = (vec![], 0.0f64);
+                // Read past the engage transition and the first swing: the
+                // spans ending after 2 s.
+                let mut first_read = None;
                 for k in 0..(12.0 / dt) as usize {
                     let t = k as f64 * dt;
                     let st = car.state;
@@ -947,12 +950,14 @@ mod tests {
                     // Past the engage transition and the first swing.
                     if t > 2.0 && ay.len() > 10 {
                         let n = ay.len();
+                        first_read.get_or_insert(n - 10);
                         let now: f64 = ay[n - 5..].iter().sum::<f64>() / 5.0;
-                        let before: f64 = ay[n - 10..n - 5].iter().sum::<f64>() / 5.0;
                         peak_ay = peak_ay.max(now.abs());
-                        peak_jerk = peak_jerk.max(((now - before) / (5.0 * dt)).abs());
                     }
                 }
+                let peak_jerk = first_read.map_or(0.0, |from| {
+                    crate::eval::peak_jerk_of_means(&ay[from..], dt, 5)
+                });
                 eprintln!(
                     "{v} m/s, {hz} Hz: peak lateral accel {peak_ay:.2} m/s2, jerk {peak_jerk:.2} m/s3"
                 );
