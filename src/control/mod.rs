@@ -99,6 +99,17 @@ impl ControllerConfig {
                 "pid gentle_below_kp and the gentle floors must be positive",
             ));
         }
+        let pl = &c.planner;
+        if !(pl.time_headway_s > 0.0
+            && pl.relaxed_time_headway_s >= pl.time_headway_s
+            && pl.relaxed_below_kp > pl.relaxed_at_kp
+            && pl.relaxed_at_kp >= 0.0)
+        {
+            return Err(bad(
+                "planner headways must be > 0 with the relaxed one >= the standard, \
+                 and relaxed_below_kp > relaxed_at_kp >= 0",
+            ));
+        }
         let look = c.planner.lead_accel_lookahead_s;
         if !(look.is_finite() && (0.0..=5.0).contains(&look)) {
             return Err(bad("planner lead_accel_lookahead_s must be in [0, 5] s"));

@@ -128,6 +128,7 @@ impl MotionController {
             obs.speed_mps,
             lead,
             obs.visibility_m,
+            self.planner.time_headway(m.kp),
         );
         let accel = self.pid.step(v_ref, obs.speed_mps, m, self.period_s);
         let (e_y, e_psi) = self.estimator.update(

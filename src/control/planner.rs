@@ -7,6 +7,11 @@ use serde::Deserialize;
 #[derive(Debug, Clone, Deserialize)]
 pub struct PlannerSettings {
     pub time_headway_s: f64,
+    /// The headway a gentle matrix keeps (openpilot's "relaxed"), s: reached
+    /// at `relaxed_at_kp` and below, blended in from `relaxed_below_kp`.
+    pub relaxed_time_headway_s: f64,
+    pub relaxed_below_kp: f64,
+    pub relaxed_at_kp: f64,
     pub standstill_gap_m: f64,
     pub gap_gain: f64,
     pub visibility_decel: f64,
@@ -57,9 +62,27 @@ impl SpeedPlanner {
         SpeedPlanner { settings }
     }
 
-    /// Gap the planner wants behind a lead at ego speed `v`.
-    pub(crate) fn desired_gap(&self, v: f64) -> f64 {
-        self.settings.standstill_gap_m + self.settings.time_headway_s * v.max(0.0)
+    /// Time headway for a matrix with this Kp: the standard one from
+    /// `relaxed_below_kp` up, the relaxed one at `relaxed_at_kp` and below,
+    /// linear between (a gentle launch falls back from the lead; a gentle
+    /// passenger wants the larger gap anyway, so the car need not close it).
+    pub(crate) fn time_headway(&self, kp: f64) -> f64 {
+        let s = &self.settings;
+        s.time_headway_s + self.relaxed(kp) * (s.relaxed_time_headway_s - s.time_headway_s)
+    }
+
+    /// How relaxed a matrix with this Kp drives: 0 from `relaxed_below_kp`
+    /// up, 1 at `relaxed_at_kp` and below.
+    fn relaxed(&self, kp: f64) -> f64 {
+        let s = &self.settings;
+        let r =
+            ((s.relaxed_below_kp - kp) / (s.relaxed_below_kp - s.relaxed_at_kp)).clamp(0.0, 1.0);
+        if r.is_finite() { r } else { 0.0 }
+    }
+
+    /// Gap the planner wants behind a lead at ego speed `v` with this headway.
+    pub(crate) fn desired_gap(&self, v: f64, headway_s: f64) -> f64 {
+        self.settings.standstill_gap_m + headway_s * v.max(0.0)
     }
 
     /// Highest speed now from which every curve in the preview can be taken
@@ -107,20 +130,22 @@ impl SpeedPlanner {
         }
     }
 
-    /// Reference speed, m/s.
+    /// Reference speed, m/s, keeping `headway_s` behind the lead.
     pub fn reference(
         &self,
         target_mps: f64,
         ego_mps: f64,
         lead: Option<LeadObservation>,
         visibility_m: f64,
+        headway_s: f64,
     ) -> f64 {
         let s = &self.settings;
         // Stop within what can be seen: v^2 / (2 a) <= visible range.
         let v_visible = (2.0 * s.visibility_decel * visibility_m.max(0.0)).sqrt();
         let mut v = target_mps.min(v_visible);
         if let Some(lead) = lead {
-            let follow = lead.speed_mps + s.gap_gain * (lead.gap_m - self.desired_gap(ego_mps));
+            let follow =
+                lead.speed_mps + s.gap_gain * (lead.gap_m - self.desired_gap(ego_mps, headway_s));
             v = v.min(follow.max(0.0));
         }
         v.max(0.0)
@@ -154,20 +179,45 @@ mod tests {
         assert!(p.anticipate(lead, -2.0).speed_mps < 5.0);
         assert_eq!(p.anticipate(lead, -100.0).speed_mps, 0.0);
         assert_eq!(p.anticipate(lead, f64::NAN).speed_mps, 5.0);
-        let slow = p.reference(20.0, 8.0, Some(p.anticipate(lead, -2.0)), 200.0);
-        assert!(slow < p.reference(20.0, 8.0, Some(lead), 200.0));
+        let slow = p.reference(20.0, 8.0, Some(p.anticipate(lead, -2.0)), 200.0, 1.5);
+        assert!(slow < p.reference(20.0, 8.0, Some(lead), 200.0, 1.5));
+    }
+
+    #[test]
+    fn a_gentle_matrix_keeps_the_relaxed_headway() {
+        let p = planner();
+        let s = ControllerConfig::shipped().unwrap().planner;
+        assert_eq!(p.time_headway(1.0), s.time_headway_s);
+        assert_eq!(p.time_headway(s.relaxed_below_kp), s.time_headway_s);
+        assert_eq!(p.time_headway(s.relaxed_at_kp), s.relaxed_time_headway_s);
+        assert_eq!(p.time_headway(0.3), s.relaxed_time_headway_s);
+        let half = 0.5 * (s.relaxed_below_kp + s.relaxed_at_kp);
+        let mid = 0.5 * (s.time_headway_s + s.relaxed_time_headway_s);
+        assert!((p.time_headway(half) - mid).abs() < 1e-12);
+        // At the same gap and speeds the relaxed headway asks a lower speed.
+        let lead = LeadObservation {
+            gap_m: 30.0,
+            speed_mps: 10.0,
+        };
+        let standard = p.reference(20.0, 10.0, Some(lead), 200.0, p.time_headway(1.0));
+        let relaxed = p.reference(20.0, 10.0, Some(lead), 200.0, p.time_headway(0.5));
+        let expected = s.gap_gain * 10.0 * (s.relaxed_time_headway_s - s.time_headway_s);
+        assert!(
+            (standard - relaxed - expected).abs() < 1e-9,
+            "{standard} {relaxed}"
+        );
     }
 
     #[test]
     fn free_road_gives_the_target() {
-        assert_eq!(planner().reference(13.89, 5.0, None, 200.0), 13.89);
+        assert_eq!(planner().reference(13.89, 5.0, None, 200.0, 1.5), 13.89);
     }
 
     #[test]
     fn follows_a_lead_at_the_time_headway() {
         let p = planner();
         let v = 12.5;
-        let gap = p.desired_gap(v);
+        let gap = p.desired_gap(v, 1.5);
         let r = p.reference(
             13.89,
             v,
@@ -176,6 +226,7 @@ mod tests {
                 speed_mps: v,
             }),
             200.0,
+            1.5,
         );
         assert!((r - v).abs() < 1e-12);
         let closer = p.reference(
@@ -186,6 +237,7 @@ mod tests {
                 speed_mps: v,
             }),
             200.0,
+            1.5,
         );
         assert!((closer - (v - 3.0)).abs() < 1e-9);
         let stopped = p.reference(
@@ -196,6 +248,7 @@ mod tests {
                 speed_mps: 0.0,
             }),
             200.0,
+            1.5,
         );
         assert_eq!(stopped, 0.0);
     }
@@ -245,7 +298,7 @@ mod tests {
     #[test]
     fn low_visibility_caps_speed() {
         // sqrt(2 * 3 * 20) = 10.95 m/s
-        let r = planner().reference(13.89, 10.0, None, 20.0);
+        let r = planner().reference(13.89, 10.0, None, 20.0, 1.5);
         assert!((r - (120.0f64).sqrt()).abs() < 1e-9);
     }
 }
