@@ -426,3 +426,90 @@ fn the_shipped_adapter_was_trained_on_todays_corpus_and_prompt() {
     let base_sha = format!("{:x}", Sha256::digest(std::fs::read(base).unwrap()));
     assert_eq!(base_sha, recorded("drivetune.base_sha256"));
 }
+
+/// The co-pilot screen shows the zero-shot model's reasoning while the model
+/// writes it, token by token, and keeps drawing at its rate meanwhile: the
+/// screen's side of `tui::app` (a 30 Hz frame, the partial answers applied
+/// to the state as they come), rendered with ratatui's TestBackend.
+#[test]
+fn the_screen_streams_the_reasoning_while_the_model_writes_it() {
+    use drivetune::copilot::{Passenger, Session, Situation};
+    use drivetune::tui::{AppState, draw, matrix_shown};
+    use ratatui::Terminal;
+    use ratatui::backend::TestBackend;
+    use std::sync::Arc;
+    use std::time::Duration;
+
+    let _cores = common::take_the_cores();
+    let Some(p) = policy(OutputMode::Style) else {
+        return;
+    };
+    let env = Envelope::shipped().unwrap();
+    let r = env.ranges().clone();
+    let current = r.default_matrix();
+    let scenario = ScenarioKind::LeftTurn;
+    let session = Session::new(Passenger::new("pat", "Pat"), Arc::new(p), env);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async move {
+        let (tx, mut partials) = tokio::sync::mpsc::unbounded_channel::<String>();
+        let at = Situation::new(Some(scenario), Some(Weather::Rain));
+        let decision = tokio::spawn(async move {
+            session
+                .decide_streaming("My knee hurts, go easy", &at, &current, move |so_far| {
+                    let _ = tx.send(so_far.to_string());
+                })
+                .await
+        });
+        let mut s = AppState::new(
+            "pat",
+            "Pat",
+            scenario,
+            matrix_shown(&r, Some(scenario), current, None, None),
+        );
+        s.thinking = true;
+        let mut term = Terminal::new(TestBackend::new(100, 30)).unwrap();
+        let mut frame = tokio::time::interval(Duration::from_secs_f64(1.0 / 30.0));
+        frame.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let (mut frames, mut shown) = (0u32, Vec::<String>::new());
+        let started = Instant::now();
+        while !decision.is_finished() {
+            frame.tick().await;
+            while let Ok(so_far) = partials.try_recv() {
+                s.show_partial(&so_far);
+            }
+            term.draw(|f| draw(f, &s)).unwrap();
+            frames += 1;
+            let buf = term.backend().buffer().clone();
+            let screen: String = buf.content().iter().map(|c| c.symbol()).collect();
+            if screen.contains("the model is writing") && shown.last() != Some(&s.reasoning) {
+                shown.push(s.reasoning.clone());
+            }
+        }
+        let elapsed = started.elapsed().as_secs_f64();
+        let d = decision.await.unwrap().expect("a decision");
+        assert!(d.policy.fallback.is_none(), "{:?}", d.policy.fallback);
+        let rate = frames as f64 / elapsed;
+        eprintln!(
+            "{} partial readings on screen in {elapsed:.2} s at {rate:.1} frames/s; final: {}",
+            shown.len(),
+            d.policy.reasoning
+        );
+        // Several different partial readings reached the screen before the
+        // decision: it streamed, not one update at the end.
+        assert!(shown.len() >= 3, "{shown:?}");
+        let flat = d.policy.reasoning.replace(['\n', '\r', '\t'], " ");
+        for partial in &shown {
+            assert!(
+                flat.starts_with(partial.as_str()),
+                "{partial:?} vs {flat:?}"
+            );
+        }
+        // Decoding on the other threads does not hold the screen's loop: the
+        // floor is half the asked 30 frames/s, as for the memory writer's test.
+        assert!(rate > 15.0, "{rate} frames/s");
+    });
+}

@@ -11,7 +11,8 @@ use super::{Camera, Situation};
 use crate::domain::ScenarioKind;
 use crate::memory::{MemoryEntry, MemoryError, MemoryStore, Outcome, Retrieved};
 use crate::policy::{
-    ActionMatrix, Envelope, PolicyDecision, PolicyError, PolicyInput, PolicyModel, system_message,
+    ActionMatrix, Envelope, Partial, PolicyDecision, PolicyError, PolicyInput, PolicyModel,
+    system_message,
 };
 use crate::scene::SceneDescription;
 
@@ -180,12 +181,25 @@ impl Session {
         at: &Situation,
         current: &ActionMatrix,
     ) -> Result<Decision, SessionError> {
+        self.decide_streaming(text, at, current, |_| {}).await
+    }
+
+    /// `decide`, telling `partial` what the model's answer says so far while
+    /// it is written (a language model's reasoning, token by token).
+    pub async fn decide_streaming(
+        &self,
+        text: &str,
+        at: &Situation,
+        current: &ActionMatrix,
+        partial: impl Fn(&str) + Send + Sync + 'static,
+    ) -> Result<Decision, SessionError> {
         let (retrieved, note) = self.recall(text, at).await;
         let (this, text, at, current) = (self.clone(), text.to_string(), at.clone(), *current);
-        let mut d =
-            tokio::task::spawn_blocking(move || this.decide_with(&text, &at, &current, retrieved))
-                .await
-                .map_err(|e| SessionError::Task(e.to_string()))??;
+        let mut d = tokio::task::spawn_blocking(move || {
+            this.decide_with_partial(&text, &at, &current, retrieved, &partial)
+        })
+        .await
+        .map_err(|e| SessionError::Task(e.to_string()))??;
         d.memory_note = note;
         Ok(d)
     }
@@ -199,6 +213,17 @@ impl Session {
         at: &Situation,
         current: &ActionMatrix,
         retrieved: Vec<Retrieved>,
+    ) -> Result<Decision, SessionError> {
+        self.decide_with_partial(text, at, current, retrieved, &|_| {})
+    }
+
+    fn decide_with_partial(
+        &self,
+        text: &str,
+        at: &Situation,
+        current: &ActionMatrix,
+        retrieved: Vec<Retrieved>,
+        partial: Partial<'_>,
     ) -> Result<Decision, SessionError> {
         let frame = self.camera.frame(at);
         let (scene, scene_from_frame) = self.look(at);
@@ -218,7 +243,13 @@ impl Session {
             history: &history,
             scenario: at.scenario,
         };
-        let policy = crate::policy::decide(self.model.as_ref(), &self.envelope, current, &input)?;
+        let policy = crate::policy::decide_streaming(
+            self.model.as_ref(),
+            &self.envelope,
+            current,
+            &input,
+            partial,
+        )?;
         Ok(Decision {
             policy,
             retrieved,

@@ -64,6 +64,32 @@ pub(crate) fn answer_format(mode: OutputMode) -> &'static str {
     }
 }
 
+/// What the screen can show of an answer still being written: the JSON
+/// modes' reasoning so far (it comes first, so it streams as the model thinks),
+/// or the compact line so far. None until there is something to read.
+pub fn partial_answer(mode: OutputMode, so_far: &str) -> Option<String> {
+    if mode == OutputMode::Compact {
+        let line = so_far.trim();
+        return (!line.is_empty()).then(|| line.to_string());
+    }
+    let after_key = so_far.split_once("\"reasoning\":")?.1.trim_start();
+    let mut chars = after_key.strip_prefix('"')?.chars();
+    let mut text = String::new();
+    while let Some(c) = chars.next() {
+        match c {
+            '"' => break,
+            '\\' => match chars.next() {
+                Some('n' | 'r' | 't') => text.push(' '),
+                Some('b' | 'f') => {}
+                Some(other) => text.push(other),
+                None => break, // the escape is not written yet
+            },
+            c => text.push(c),
+        }
+    }
+    (!text.trim().is_empty()).then_some(text)
+}
+
 #[derive(Deserialize)]
 struct RawMatrix {
     kp: f64,
@@ -154,6 +180,37 @@ mod tests {
 
     fn ranges() -> Ranges {
         Ranges::shipped().unwrap()
+    }
+
+    #[test]
+    fn a_partial_answer_shows_the_reasoning_written_so_far() {
+        let style = OutputMode::Style;
+        assert_eq!(partial_answer(style, ""), None);
+        assert_eq!(partial_answer(style, "{\"reason"), None);
+        assert_eq!(partial_answer(style, "{\"reasoning\": \""), None);
+        assert_eq!(
+            partial_answer(style, "{\"reasoning\": \"The passenger is la").as_deref(),
+            Some("The passenger is la")
+        );
+        // Escapes decoded, a half-written one left out, the string's end respected.
+        assert_eq!(
+            partial_answer(style, r#"{"reasoning":"say \"slow\" \"#).as_deref(),
+            Some("say \"slow\" ")
+        );
+        let done = r#"{"reasoning": "late\nso quick", "style": "aggressive"}"#;
+        assert_eq!(
+            partial_answer(style, done).as_deref(),
+            Some("late so quick")
+        );
+        assert_eq!(
+            partial_answer(OutputMode::Full, done).as_deref(),
+            Some("late so quick")
+        );
+        assert_eq!(
+            partial_answer(OutputMode::Compact, "aggressive 1.5").as_deref(),
+            Some("aggressive 1.5")
+        );
+        assert_eq!(partial_answer(OutputMode::Compact, " "), None);
     }
 
     #[test]

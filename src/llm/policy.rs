@@ -24,9 +24,11 @@ use llama_cpp_2::token::data_array::LlamaTokenDataArray;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::answer::{OutputMode, answer_format, grammar, parse_answer};
+use super::answer::{OutputMode, answer_format, grammar, parse_answer, partial_answer};
 use crate::assets::{self, AssetError};
-use crate::policy::{BuiltinModel, PolicyError, PolicyInput, PolicyModel, Proposal, Ranges};
+use crate::policy::{
+    BuiltinModel, Partial, PolicyError, PolicyInput, PolicyModel, Proposal, Ranges,
+};
 use crate::scene::SceneDescription;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -348,26 +350,31 @@ impl LlmPolicy {
         prompt: &str,
         frame: Option<&image::RgbImage>,
         timing: &mut StageTiming,
+        partial: Partial<'_>,
     ) -> Result<String, String> {
         let started = Instant::now();
+        let run = Answering {
+            started,
+            timing,
+            partial,
+        };
         let tokens = self.prompt_tokens(prompt)?;
         let mut guard = self.session()?;
         let session = guard.as_mut().ok_or("no model session")?;
         if let (Some(vision), Some(frame)) = (&self.vision, frame) {
-            return self.generate_with_image(session, vision, frame, prompt, started, timing);
+            return self.generate_with_image(session, vision, frame, prompt, run);
         }
         let n_tokens = tokens.len();
         let (mut batch, common) = session.feed(tokens, self.cfg.context_tokens as usize)?;
-        timing.prompt_tokens = n_tokens - common;
-        timing.prefill_ms = ms(started.elapsed());
+        run.timing.prompt_tokens = n_tokens - common;
+        run.timing.prefill_ms = ms(started.elapsed());
         let last_logits = batch.n_tokens() - 1;
         self.decode_answer(
             &mut session.ctx,
             &mut batch,
             n_tokens as i32,
             last_logits,
-            started,
-            timing,
+            run,
         )
     }
 
@@ -511,8 +518,7 @@ impl LlmPolicy {
         vision: &Mutex<MtmdContext>,
         frame: &image::RgbImage,
         prompt: &str,
-        started: Instant,
-        timing: &mut StageTiming,
+        run: Answering<'_>,
     ) -> Result<String, String> {
         let room = self.cfg.context_tokens as usize;
         session.cached.clear();
@@ -551,10 +557,10 @@ impl LlmPolicy {
                 true,
             )
             .map_err(|e| format!("encoding the image prompt: {e}"))?;
-        timing.prompt_tokens = n;
-        timing.prefill_ms = ms(started.elapsed());
+        run.timing.prompt_tokens = n;
+        run.timing.prefill_ms = ms(run.started.elapsed());
         let mut batch = LlamaBatch::new(room, 1);
-        self.decode_answer(&mut session.ctx, &mut batch, n_past, -1, started, timing)
+        self.decode_answer(&mut session.ctx, &mut batch, n_past, -1, run)
     }
 
     /// Samples the answer under the grammar from position `n_past`, the
@@ -565,9 +571,13 @@ impl LlmPolicy {
         batch: &mut LlamaBatch,
         n_past: i32,
         logits_at: i32,
-        started: Instant,
-        timing: &mut StageTiming,
+        run: Answering<'_>,
     ) -> Result<String, String> {
+        let Answering {
+            started,
+            timing,
+            partial,
+        } = run;
         let budget = Duration::from_millis(self.cfg.budget_ms);
         let gbnf = grammar(self.cfg.mode);
         let compact = self.cfg.mode == OutputMode::Compact;
@@ -600,6 +610,10 @@ impl LlmPolicy {
             }
             out.extend(self.model.vocab().token_to_piece(tok, false, None));
             timing.answer_tokens += 1;
+            // A token may end mid-character; the lossy text shows what is whole.
+            if let Some(shown) = partial_answer(self.cfg.mode, &String::from_utf8_lossy(&out)) {
+                partial(&shown);
+            }
             if started.elapsed() > budget {
                 timing.decode_ms = ms(decode_began.elapsed());
                 return Err(format!(
@@ -658,13 +672,14 @@ impl LlmPolicy {
         &self,
         input: &PolicyInput<'_>,
         timing: &mut StageTiming,
+        partial: Partial<'_>,
     ) -> Result<Proposal, String> {
         let t0 = Instant::now();
         let scene = input.scene();
         let prompt = self.prompt(input, &scene)?;
         timing.prompt_ms = ms(t0.elapsed());
         let frame = if self.sees(input) { input.frame } else { None };
-        let text = self.generate(&prompt, frame, timing)?;
+        let text = self.generate(&prompt, frame, timing, partial)?;
         let t1 = Instant::now();
         let answer = parse_answer(&text, self.cfg.mode, &self.ranges, input.scenario)
             .map_err(|e| format!("{e}: {}", around_error(&text, &e.to_string())))?;
@@ -677,6 +692,14 @@ impl LlmPolicy {
             fallback: None,
         })
     }
+}
+
+/// One answer under way: when it began (the budget counts from there),
+/// where its time goes, and who is told what it says so far.
+struct Answering<'a> {
+    started: Instant,
+    timing: &'a mut StageTiming,
+    partial: Partial<'a>,
 }
 
 /// The part of an unusable answer worth showing: its start, and the stretch
@@ -709,8 +732,16 @@ impl PolicyModel for LlmPolicy {
     }
 
     fn propose(&self, input: &PolicyInput<'_>) -> Result<Proposal, PolicyError> {
+        self.propose_streaming(input, &|_| {})
+    }
+
+    fn propose_streaming(
+        &self,
+        input: &PolicyInput<'_>,
+        partial: Partial<'_>,
+    ) -> Result<Proposal, PolicyError> {
         let mut timing = StageTiming::default();
-        let result = self.try_propose(input, &mut timing);
+        let result = self.try_propose(input, &mut timing, partial);
         if let Ok(mut t) = self.last_timing.lock() {
             *t = timing;
         }

@@ -16,7 +16,8 @@ pub use builtin::BuiltinModel;
 pub use envelope::{Clamp, ClampReason, Envelope, EnvelopeOutcome};
 pub(crate) use model::MAX_INSTRUCTION_CHARS;
 pub use model::{
-    HistoryEntry, PolicyDecision, PolicyError, PolicyInput, PolicyModel, Proposal, decide,
+    HistoryEntry, Partial, PolicyDecision, PolicyError, PolicyInput, PolicyModel, Proposal, decide,
+    decide_streaming,
 };
 pub use placement::Placement;
 pub use prompt::system_message;

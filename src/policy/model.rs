@@ -93,9 +93,23 @@ pub enum PolicyError {
     Model(String),
 }
 
+/// Told what a backend's answer says so far, as it is written (the screen
+/// shows a language model's reasoning while it decodes).
+pub type Partial<'a> = &'a (dyn Fn(&str) + Sync);
+
 pub trait PolicyModel: Send + Sync {
     fn name(&self) -> &str;
     fn propose(&self, input: &PolicyInput<'_>) -> Result<Proposal, PolicyError>;
+    /// `propose`, telling `partial` what the answer says so far while it is
+    /// written. A backend that answers at once need not override it.
+    fn propose_streaming(
+        &self,
+        input: &PolicyInput<'_>,
+        partial: Partial<'_>,
+    ) -> Result<Proposal, PolicyError> {
+        let _ = partial;
+        self.propose(input)
+    }
     /// Where the latest proposal's time went, for backends that measure it.
     fn last_stages(&self) -> Option<serde_json::Value> {
         None
@@ -110,11 +124,22 @@ pub fn decide(
     current: &ActionMatrix,
     input: &PolicyInput<'_>,
 ) -> Result<PolicyDecision, PolicyError> {
+    decide_streaming(model, envelope, current, input, &|_| {})
+}
+
+/// `decide`, telling `partial` what the backend's answer says so far.
+pub fn decide_streaming(
+    model: &dyn PolicyModel,
+    envelope: &Envelope,
+    current: &ActionMatrix,
+    input: &PolicyInput<'_>,
+    partial: Partial<'_>,
+) -> Result<PolicyDecision, PolicyError> {
     if input.instruction.trim().is_empty() {
         return Err(PolicyError::EmptyInstruction);
     }
     let started = Instant::now();
-    let p = model.propose(input)?;
+    let p = model.propose_streaming(input, partial)?;
     let checked = envelope.apply(current, &p.matrix);
     let mut reasoning = p.reasoning;
     if !checked.clamps.is_empty() {

@@ -103,6 +103,8 @@ enum Event2 {
     SpeechReady(Box<SpeechParts>),
     SpeechStatus(String),
     Decided(Result<(Box<Decision>, String), String>),
+    /// What the model has written so far of the decision under way.
+    Partial(String),
     TripOver(Box<(LiveReport, Option<String>)>),
     ModelLoaded(Result<Arc<dyn PolicyModel>, String>),
     Memory(Result<Vec<MemoryEntry>, String>),
@@ -590,9 +592,13 @@ impl App {
             self.s.matrix.matrix,
             self.events.clone(),
         );
+        let partial_tx = tx.clone();
         tokio::spawn(async move {
+            let partial = move |so_far: &str| {
+                let _ = partial_tx.send(Event2::Partial(so_far.to_string()));
+            };
             let r = session
-                .decide(&text, &at, &current)
+                .decide_streaming(&text, &at, &current, partial)
                 .await
                 .map(|d| (Box::new(d), text))
                 .map_err(|e| e.to_string());
@@ -747,6 +753,7 @@ impl App {
             }
             Event2::Term(_) => {} // resize: the next frame draws at the new size
             Event2::Decided(Ok((d, text))) => self.decided(*d, &text),
+            Event2::Partial(so_far) => self.s.show_partial(&so_far),
             Event2::Decided(Err(e)) => {
                 self.s.thinking = false;
                 self.s

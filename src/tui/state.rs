@@ -197,6 +197,14 @@ impl AppState {
         self.telemetry = t;
     }
 
+    /// What the model has written so far of the decision it is making: shown
+    /// in the reasoning panel until the decision itself replaces it.
+    pub fn show_partial(&mut self, so_far: &str) {
+        if self.thinking {
+            self.reasoning = so_far.to_string();
+        }
+    }
+
     /// Keeps the last few errors for the status area.
     pub fn error(&mut self, e: impl Into<String>) {
         let e = e.into();

@@ -244,6 +244,9 @@ fn draw_passenger(f: &mut Frame, area: Rect, s: &AppState, theme: &Theme) {
     f.render_widget(input, left[0]);
     let reasoning = if s.thinking && s.reasoning.is_empty() {
         "thinking ...".to_string()
+    } else if s.thinking {
+        // The model is still writing it.
+        format!("{} ...", s.reasoning)
     } else if s.reasoning.is_empty() {
         "Ask for anything about the ride: \"I'm late\", \"I feel sick\", \"take the turn slowly\"."
             .to_string()
@@ -253,7 +256,11 @@ fn draw_passenger(f: &mut Frame, area: Rect, s: &AppState, theme: &Theme) {
     f.render_widget(
         Paragraph::new(reasoning)
             .wrap(Wrap { trim: true })
-            .block(block("Reasoning")),
+            .block(block(if s.thinking && !s.reasoning.is_empty() {
+                "Reasoning (the model is writing)"
+            } else {
+                "Reasoning"
+            })),
         left[1],
     );
     f.render_widget(
