@@ -296,6 +296,20 @@ fn espeak() -> Option<PathBuf> {
     Some(PathBuf::from("espeak-ng"))
 }
 
+/// `text` said by espeak-ng in `voice` at `speed` words a minute into
+/// `wav`, and what `drivetune transcribe` hears in it.
+fn speak_and_transcribe(espeak: &Path, wav: &Path, voice: &str, speed: u32, text: &str) -> String {
+    let status = Command::new(espeak)
+        .args(["-v", voice, "-s", &speed.to_string(), "-g", "2", "-w"])
+        .arg(wav)
+        .arg(text)
+        .status()
+        .unwrap();
+    assert!(status.success(), "espeak-ng failed on {text:?}");
+    let v = json_output(drivetune("speech").arg("transcribe").arg(wav).arg("--json"));
+    v["text"].as_str().unwrap().to_string()
+}
+
 fn ask_style(text: &str) -> String {
     let v = json_output(drivetune("speech").args(["ask", text, "--json"]));
     v["style"].as_str().unwrap_or_default().to_string()
@@ -334,20 +348,7 @@ fn spoken_commands_keep_their_key_words_and_their_style() {
     for (i, (text, key_words)) in lines.iter().enumerate() {
         let wav = dir.path().join(format!("{i}.wav"));
         let (voice, speed) = (voices[i % voices.len()], speeds[i % speeds.len()]);
-        let status = Command::new(&espeak)
-            .args(["-v", voice, "-s", &speed.to_string(), "-g", "2", "-w"])
-            .arg(&wav)
-            .arg(text)
-            .status()
-            .unwrap();
-        assert!(status.success(), "espeak-ng failed on {text:?}");
-        let v = json_output(
-            drivetune("speech")
-                .arg("transcribe")
-                .arg(&wav)
-                .arg("--json"),
-        );
-        let transcript = v["text"].as_str().unwrap().to_string();
+        let transcript = speak_and_transcribe(&espeak, &wav, voice, speed, text);
         let got = normalised_words(&transcript);
         let hits = key_words
             .iter()
@@ -372,6 +373,42 @@ fn spoken_commands_keep_their_key_words_and_their_style() {
     );
     assert!(key_rate >= 0.90, "key words {key_rate}");
     assert!(style_rate >= 0.90, "style {style_rate}");
+}
+
+/// A rating said aloud in the post-trip dialog (push-to-talk, as for a
+/// request): espeak-ng's voices through whisper, then the dialog's reading
+/// of the stars.
+#[test]
+fn spoken_ratings_come_through_whisper_with_their_stars() {
+    let _cores = take_the_cores();
+    let (Some(_model), Some(espeak)) = (fetched_model("ggml-tiny.en.bin", "whisper"), espeak())
+    else {
+        return;
+    };
+    let said = [
+        ("Four stars, the turn was smooth.", Some(4)),
+        ("I'd give it a two, the brakes were harsh.", Some(2)),
+        ("Three out of five.", Some(3)),
+        ("It was lovely, five.", Some(5)),
+        ("One star, far too fast.", Some(1)),
+        ("The ride was fine.", None),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let mut right = 0;
+    for (i, (text, stars)) in said.iter().enumerate() {
+        let wav = dir.path().join(format!("r{i}.wav"));
+        let voice = ["en-us", "en-gb", "en-us+f3"][i % 3];
+        let transcript = speak_and_transcribe(&espeak, &wav, voice, 150, text);
+        let got = drivetune::tui::spoken_stars(&transcript);
+        eprintln!("{voice:8} {text:?} -> {transcript:?} -> {got:?}");
+        right += usize::from(got == *stars);
+    }
+    // Whisper may mishear one (a number word is short); never more.
+    assert!(
+        right + 1 >= said.len(),
+        "{right} of {} read right",
+        said.len()
+    );
 }
 
 #[test]

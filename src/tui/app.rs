@@ -12,7 +12,7 @@ use drivetune_speech::{Microphone, SpeechConfig, SpeechError, WhisperProcess};
 use thiserror::Error;
 use tokio::sync::{mpsc, watch};
 
-use super::keys::{Action, handle_key};
+use super::keys::{Action, handle_key, heard};
 use super::state::{AppState, MatrixShown, ParamShown, RatingDialog, TripPhase, View};
 use super::view::draw;
 use crate::can::transport::LinkSpec;
@@ -172,7 +172,7 @@ impl Speech {
                         t.elapsed_ms / 1000.0,
                         t.confidence
                     )));
-                    tx.send(Event2::Act(Action::Submit(t.text)))
+                    tx.send(Event2::Act(Action::Heard(t.text)))
                 }
                 Ok(_) => tx.send(Event2::SpeechStatus(
                     "no words heard; Ctrl-T to try again".into(),
@@ -727,6 +727,11 @@ impl App {
             Action::Submit(text) => self.submit(text),
             Action::SaveRating { rating, words } => self.save_rating(rating, words),
             Action::NextTrip => self.next_trip(),
+            Action::Heard(text) => {
+                if let Some(next) = heard(&mut self.s, text) {
+                    return self.act(next);
+                }
+            }
         }
         true
     }

@@ -17,6 +17,8 @@ pub(crate) enum Action {
     },
     NextTrip,
     Quit,
+    /// What push-to-talk heard: a request, or a rating while the dialog is open.
+    Heard(String),
 }
 
 /// Longest typed instruction kept (the policy reads at most 2 000 characters).
@@ -42,6 +44,9 @@ pub(crate) fn handle_key(s: &mut AppState, k: KeyEvent) -> Option<Action> {
         return None;
     }
     if let Some(d) = s.rating.as_mut() {
+        if ctrl && k.code == KeyCode::Char('t') {
+            return Some(Action::PushToTalk);
+        }
         return rating_key(d, k);
     }
     match k.code {
@@ -72,6 +77,59 @@ pub(crate) fn handle_key(s: &mut AppState, k: KeyEvent) -> Option<Action> {
     None
 }
 
+/// A transcript: with the rating dialog open it rates the trip — saved at
+/// once when it names a number of stars ("four stars", "I'd give it a
+/// three", "five"), else its words wait in the dialog for the number —
+/// otherwise it is a request, as if typed and sent with Enter.
+pub(crate) fn heard(s: &mut AppState, text: String) -> Option<Action> {
+    let Some(d) = s.rating.as_mut() else {
+        return Some(Action::Submit(text));
+    };
+    let text = text.trim().to_string();
+    match spoken_stars(&text) {
+        Some(rating) => Some(Action::SaveRating {
+            rating: Some(rating),
+            words: Some(text).filter(|w| !w.is_empty()),
+        }),
+        None => {
+            d.words = text.chars().take(MAX_INPUT).collect();
+            d.words_heard = true;
+            s.status = "heard your words; say or press 1-5 for the stars, Enter saves".into();
+            None
+        }
+    }
+}
+
+/// The stars a spoken rating names, 1-5. A number word counts where it can
+/// only be a rating: the utterance speaks of rating ("give", "rate",
+/// "stars", "out of", "score"), or the number ends it ("It was fine, four");
+/// "the one turn I hated" names none. Digits always count.
+pub fn spoken_stars(text: &str) -> Option<u8> {
+    let words: Vec<String> = text
+        .split(|c: char| !c.is_alphanumeric())
+        .filter(|w| !w.is_empty())
+        .map(str::to_lowercase)
+        .collect();
+    let number = |w: &str| match w {
+        "1" | "one" => Some(1),
+        "2" | "two" => Some(2),
+        "3" | "three" => Some(3),
+        "4" | "four" => Some(4),
+        "5" | "five" => Some(5),
+        _ => None,
+    };
+    let rating_words = [
+        "give", "gave", "rate", "rating", "star", "stars", "score", "out",
+    ];
+    let speaks_of_rating = words.iter().any(|w| rating_words.contains(&w.as_str()));
+    let last = words.len().checked_sub(1);
+    words.iter().enumerate().find_map(|(i, w)| {
+        let n = number(w)?;
+        let digit = w.chars().all(|c| c.is_ascii_digit());
+        (digit || speaks_of_rating || Some(i) == last).then_some(n)
+    })
+}
+
 fn rating_key(d: &mut RatingDialog, k: KeyEvent) -> Option<Action> {
     match k.code {
         KeyCode::Esc => Some(Action::SaveRating {
@@ -82,8 +140,11 @@ fn rating_key(d: &mut RatingDialog, k: KeyEvent) -> Option<Action> {
             rating: d.rating,
             words: Some(d.words.trim().to_string()).filter(|w| !w.is_empty()),
         }),
-        // Digits rate while no words are typed yet; after that they are words.
-        KeyCode::Char(c @ '1'..='5') if d.words.is_empty() => {
+        // Digits rate while no words are typed yet (or the words were
+        // spoken and the stars are still missing); after that they are words.
+        KeyCode::Char(c @ '1'..='5')
+            if d.words.is_empty() || (d.words_heard && d.rating.is_none()) =>
+        {
             d.rating = c.to_digit(10).map(|x| x as u8);
             None
         }
@@ -185,6 +246,54 @@ mod tests {
                 rating: None,
                 words: None
             })
+        );
+    }
+
+    #[test]
+    fn a_spoken_rating_saves_its_stars_or_waits_for_them() {
+        let mut s = state();
+        // Without the dialog a transcript is a request.
+        assert_eq!(
+            heard(&mut s, "hurry up".into()),
+            Some(Action::Submit("hurry up".into()))
+        );
+        s.rating = Some(RatingDialog::default());
+        assert_eq!(handle_key(&mut s, ctrl('t')), Some(Action::PushToTalk));
+        assert_eq!(s.rating.as_ref().map(|d| d.words.as_str()), Some(""));
+        let saved = |rating: u8, words: &str| {
+            Some(Action::SaveRating {
+                rating: Some(rating),
+                words: Some(words.into()),
+            })
+        };
+        for (said, stars) in [
+            ("Four stars.", 4),
+            (" I'd give it a three. ", 3),
+            ("Three out of five, the turn was rough.", 3),
+            ("It was great, five!", 5),
+            ("2", 2),
+            ("rating: 1, far too fast", 1),
+        ] {
+            s.rating = Some(RatingDialog::default());
+            assert_eq!(
+                heard(&mut s, said.into()),
+                saved(stars, said.trim()),
+                "{said}"
+            );
+        }
+        // No number it could mean: the words wait in the dialog.
+        s.rating = Some(RatingDialog::default());
+        assert_eq!(heard(&mut s, "The one turn I hated".into()), None);
+        let d = s.rating.clone().expect("still open");
+        assert_eq!((d.rating, d.words.as_str()), (None, "The one turn I hated"));
+        handle_key(&mut s, key(KeyCode::Char('2')));
+        assert_eq!(
+            handle_key(&mut s, key(KeyCode::Enter)),
+            Some(Action::SaveRating {
+                rating: Some(2),
+                words: Some("The one turn I hated".into())
+            }),
+            "after spoken words a digit is the stars"
         );
     }
 

@@ -7,5 +7,6 @@ mod state;
 mod view;
 
 pub use app::{AppConfig, TuiError, matrix_shown, run};
+pub use keys::spoken_stars;
 pub use state::{AppState, Charts, MatrixShown, ParamShown, RatingDialog, Series, TripPhase, View};
 pub use view::draw;

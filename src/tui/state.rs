@@ -59,6 +59,8 @@ pub struct MatrixShown {
 pub struct RatingDialog {
     pub rating: Option<u8>,
     pub words: String,
+    /// The words came from push-to-talk, so a digit now is the stars.
+    pub words_heard: bool,
 }
 
 /// A rolling series for a chart: (time s, value).

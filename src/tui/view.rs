@@ -26,7 +26,7 @@ pub(crate) const KEYS: [(&str, &str); 12] = [
     ("F2 / F3 / F4", "passenger / safety monitor / memory view"),
     ("Ctrl-E", "engage / disengage (disengage = takeover)"),
     ("Ctrl-X or F12", "EMERGENCY STOP (hardest allowed braking)"),
-    ("1-5", "rating, in the post-trip dialog"),
+    ("1-5", "rating, in the post-trip dialog (or say it: Ctrl-T)"),
     ("Enter / Esc", "dialog: save / skip the rating"),
     ("n", "next trip, after rating"),
     ("? or F1", "this help (any key closes it)"),
@@ -556,7 +556,7 @@ fn draw_rating(f: &mut Frame, area: Rect, s: &AppState, d: &RatingDialog, theme:
             ),
         ]),
         Line::from(format!("Words (optional): {}_", d.words)),
-        Line::from("Enter saves, Esc skips (remembered as no rating)"),
+        Line::from("Enter saves, Esc skips (kept as unrated); Ctrl-T: say it"),
     ];
     f.render_widget(
         Paragraph::new(text)

@@ -149,6 +149,7 @@ fn takeover_banner_and_rating_dialog_after_the_trip() {
     s.rating = Some(RatingDialog {
         rating: Some(4),
         words: "nice".into(),
+        words_heard: false,
     });
     for (w, h) in [(80, 24), (200, 60)] {
         let screen = render(&s, w, h);
