@@ -83,6 +83,11 @@ pub(crate) const COMPACT_PROMPT: (&str, &str) = (
     "prompts/compact.md",
     include_str!("../assets/prompts/compact.md"),
 );
+/// The training corpus: the language model's few-shot examples come from it.
+pub(crate) const TRAIN_CORPUS: (&str, &str) = (
+    "instructions/train.jsonl",
+    include_str!("../assets/instructions/train.jsonl"),
+);
 pub(crate) const LLM: (&str, &str) = ("llm/model.toml", include_str!("../assets/llm/model.toml"));
 
 pub(crate) const SCENARIOS: [(&str, &str); 3] = [

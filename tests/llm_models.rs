@@ -513,3 +513,48 @@ fn the_screen_streams_the_reasoning_while_the_model_writes_it() {
         assert!(rate > 15.0, "{rate} frames/s");
     });
 }
+
+/// Few-shot retrieval (off in the shipped config, measured in the README):
+/// configured, the nearest labelled requests reach the zero-shot model's
+/// prompt, and the answer still parses.
+#[test]
+fn few_shot_examples_reach_the_prompt_when_configured() {
+    let _cores = common::take_the_cores();
+    let env = Envelope::shipped().unwrap();
+    let scenario = Some(ScenarioKind::LeftTurn);
+    let scene = SceneDescription::from_weather(Weather::Sunny);
+    let sys = system_message(env.ranges(), "demo", scenario, &scene.text);
+    let mut prompt_tokens = vec![];
+    for k in [0, 3] {
+        let mut cfg = LlmConfig::shipped().unwrap();
+        cfg.use_mode(OutputMode::Style);
+        cfg.few_shot = k;
+        cfg.fallback_to_builtin = false;
+        cfg.budget_ms = 60_000;
+        let Some(path) = common::fetched_model(&cfg.model, "smollm2") else {
+            return;
+        };
+        let p = LlmPolicy::open(&path, cfg, Ranges::shipped().unwrap()).unwrap();
+        let d = decide(
+            &p,
+            &env,
+            &env.ranges().default_matrix(),
+            &PolicyInput {
+                instruction: "please take the bend slowly",
+                system_message: &sys,
+                frame: None,
+                scene_hint: Some(scene.clone()),
+                history: &[],
+                scenario,
+            },
+        )
+        .expect("the answer parses");
+        assert!(d.fallback.is_none());
+        prompt_tokens.push(p.last_stages().unwrap()["prompt_tokens"].as_u64().unwrap());
+    }
+    // Three 'Labelled: "..." -> style' lines are at least ~8 tokens each.
+    assert!(
+        prompt_tokens[1] >= prompt_tokens[0] + 24,
+        "{prompt_tokens:?}"
+    );
+}

@@ -3,6 +3,7 @@
 
 mod answer;
 mod compact;
+mod examples;
 mod policy;
 
 use std::sync::OnceLock;

@@ -59,6 +59,12 @@ pub struct LlmConfig {
     /// shipped in assets/llm/.
     #[serde(default)]
     pub tuned_lora: Option<String>,
+    /// Labelled training requests put in the prompt, nearest first: for
+    /// the zero-shot JSON modes, and for the fine-tuned compact mode.
+    #[serde(default)]
+    pub few_shot: usize,
+    #[serde(default)]
+    pub few_shot_tuned: usize,
 }
 
 /// Where the project's own adapters are shipped (the checkout's assets; a
@@ -90,6 +96,14 @@ impl LlmConfig {
         self.mode = mode;
         if mode == OutputMode::Compact && self.lora.is_none() {
             self.lora = self.tuned_lora.clone();
+        }
+    }
+
+    /// How many labelled examples a prompt in this mode shows.
+    pub fn examples_shown(&self) -> usize {
+        match self.mode {
+            OutputMode::Compact => self.few_shot_tuned,
+            OutputMode::Style | OutputMode::Full => self.few_shot,
         }
     }
 
@@ -187,6 +201,8 @@ pub struct LlmPolicy {
     ranges: Ranges,
     path: String,
     fallback: Option<BuiltinModel>,
+    /// The corpus the few-shot examples come from, when the mode shows any.
+    few_shot: Option<super::examples::FewShot>,
     name: String,
     /// The stages of the latest decision (for `eval` and the screen).
     pub last_timing: Mutex<StageTiming>,
@@ -266,6 +282,16 @@ impl LlmPolicy {
         } else {
             None
         };
+        let few_shot = if cfg.examples_shown() > 0 {
+            Some(
+                super::examples::FewShot::shipped().map_err(|why| LlmError::Load {
+                    path: shown.clone(),
+                    why: format!("few-shot examples: {why}"),
+                })?,
+            )
+        } else {
+            None
+        };
         let stem = path
             .file_stem()
             .map_or("llm".into(), |s| s.to_string_lossy().into_owned());
@@ -279,6 +305,7 @@ impl LlmPolicy {
             ranges,
             path: shown,
             fallback,
+            few_shot,
             last_timing: Mutex::new(StageTiming::default()),
         })
     }
@@ -290,8 +317,22 @@ impl LlmPolicy {
             .chars()
             .take(crate::policy::MAX_INSTRUCTION_CHARS)
             .collect();
+        let examples = match &self.few_shot {
+            Some(fs) if !instruction.trim().is_empty() => super::examples::lines(&fs.nearest(
+                &instruction,
+                input.scenario,
+                self.cfg.examples_shown(),
+            )),
+            _ => String::new(),
+        };
         if self.cfg.mode == OutputMode::Compact {
+            // After the scenario's line, which stays in the cache between
+            // decisions in one scenario and road.
             let user = super::compact::user(input, scene, &instruction);
+            let user = match user.split_once('\n') {
+                Some((head, rest)) => format!("{head}\n{examples}{rest}"),
+                None => format!("{examples}{user}"),
+            };
             return self.chat(super::compact::system().to_string(), user);
         }
         let mut user = if self.sees(input) {
@@ -299,6 +340,7 @@ impl LlmPolicy {
         } else {
             format!("Scene: {}.\n", scene.text)
         };
+        user.push_str(&examples);
         if !input.history.is_empty() {
             user.push_str("This passenger's similar past trips:\n");
             for h in input.history.iter().take(5) {
