@@ -5,59 +5,34 @@
 //! the fine-tuned one gains too is measured, not assumed (README, "The
 //! fine-tuned model").
 
-use serde::Deserialize;
-
 use crate::assets;
-use crate::domain::{ScenarioKind, Style};
-use crate::memory::{Embedder, HashEmbedder};
-
-#[derive(Debug, Deserialize)]
-struct Line {
-    text: String,
-    scenario: ScenarioKind,
-    style: Style,
-}
-
-/// One labelled request.
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct Example {
-    pub text: String,
-    pub scenario: ScenarioKind,
-    pub style: Style,
-}
+use crate::domain::ScenarioKind;
+use crate::eval::{Instruction, parse_instructions};
+use crate::memory::{Embedder, HashEmbedder, cosine};
 
 /// The corpus, embedded once: hashed word and character n-grams (the
 /// memory's built-in embedder), so loading costs milliseconds and no model.
 pub(crate) struct FewShot {
     embedder: HashEmbedder,
-    examples: Vec<(Example, Vec<f32>)>,
+    examples: Vec<(Instruction, Vec<f32>)>,
 }
 
 impl FewShot {
     /// The shipped training corpus (assets/instructions/train.jsonl).
     pub fn shipped() -> Result<FewShot, String> {
         let embedder = HashEmbedder::shipped().map_err(|e| e.to_string())?;
-        FewShot::from_jsonl(assets::TRAIN_CORPUS.1, embedder)
-            .map_err(|e| format!("{}: {e}", assets::TRAIN_CORPUS.0))
+        FewShot::from_jsonl(assets::TRAIN_CORPUS.0, assets::TRAIN_CORPUS.1, embedder)
     }
 
-    fn from_jsonl(text: &str, embedder: HashEmbedder) -> Result<FewShot, String> {
-        let mut examples = vec![];
-        for (i, l) in text.lines().enumerate() {
-            if l.trim().is_empty() {
-                continue;
-            }
-            let line: Line = serde_json::from_str(l).map_err(|e| format!("line {}: {e}", i + 1))?;
-            let v = embedder.embed(&line.text).map_err(|e| e.to_string())?;
-            examples.push((
-                Example {
-                    text: line.text,
-                    scenario: line.scenario,
-                    style: line.style,
-                },
-                v,
-            ));
-        }
+    fn from_jsonl(path: &str, text: &str, embedder: HashEmbedder) -> Result<FewShot, String> {
+        let examples = parse_instructions(path, text)
+            .map_err(|e| e.to_string())?
+            .into_iter()
+            .map(|ins| {
+                let v = embedder.embed(&ins.text).map_err(|e| e.to_string())?;
+                Ok((ins, v))
+            })
+            .collect::<Result<_, String>>()?;
         Ok(FewShot { embedder, examples })
     }
 
@@ -69,15 +44,15 @@ impl FewShot {
         request: &str,
         scenario: Option<ScenarioKind>,
         k: usize,
-    ) -> Vec<&Example> {
+    ) -> Vec<&Instruction> {
         let Ok(q) = self.embedder.embed(request) else {
             return vec![];
         };
-        let mut scored: Vec<(f32, &Example)> = self
+        let mut scored: Vec<(f32, &Instruction)> = self
             .examples
             .iter()
             .filter(|(e, _)| scenario.is_none_or(|s| e.scenario == s))
-            .map(|(e, v)| (v.iter().zip(&q).map(|(a, b)| a * b).sum::<f32>(), e))
+            .map(|(e, v)| (cosine(v, &q), e))
             .filter(|(score, _)| *score > 0.0)
             .collect();
         scored.sort_by(|a, b| b.0.total_cmp(&a.0));
@@ -86,7 +61,7 @@ impl FewShot {
 }
 
 /// The prompt's lines for these examples.
-pub(crate) fn lines(examples: &[&Example]) -> String {
+pub(crate) fn lines(examples: &[&Instruction]) -> String {
     examples
         .iter()
         .map(|e| format!("Labelled: \"{}\" -> {}\n", e.text, e.style))
@@ -96,6 +71,7 @@ pub(crate) fn lines(examples: &[&Example]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::Style;
 
     #[test]
     fn the_nearest_labelled_requests_come_from_the_same_scenario() {
@@ -119,9 +95,13 @@ mod tests {
 
     #[test]
     fn a_bad_corpus_line_is_named() {
-        let e = FewShot::from_jsonl("{\"text\": 1}\n", HashEmbedder::shipped().unwrap())
-            .err()
-            .unwrap();
-        assert!(e.starts_with("line 1:"), "{e}");
+        let e = FewShot::from_jsonl(
+            "corpus.jsonl",
+            "{\"text\": 1}\n",
+            HashEmbedder::shipped().unwrap(),
+        )
+        .err()
+        .unwrap();
+        assert!(e.starts_with("corpus.jsonl:1:"), "{e}");
     }
 }
