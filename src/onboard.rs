@@ -243,20 +243,34 @@ impl FromStr for Backend {
     }
 }
 
-/// The language model of assets/llm/model.toml in `mode`, with its decision
-/// budget replaced when one is given.
+/// What an evaluation may set differently from assets/llm/model.toml.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LlmOverrides {
+    /// The decision budget, ms (to measure what the model answers rather
+    /// than how often it is late).
+    pub budget_ms: Option<u64>,
+    /// How many labelled examples the prompt shows (few-shot), in whichever
+    /// mode the model answers.
+    pub few_shot: Option<usize>,
+}
+
+/// The language model of assets/llm/model.toml in `mode`, with the settings
+/// `overrides` names replaced.
 pub fn open_language_model(
     mode: OutputMode,
     ranges: Ranges,
-    budget_ms: Option<u64>,
+    overrides: LlmOverrides,
 ) -> Result<LlmPolicy, LlmError> {
     let mut cfg = LlmConfig::shipped().map_err(|e| LlmError::Load {
         path: crate::assets::LLM.0.to_string(),
         why: e.to_string(),
     })?;
     cfg.use_mode(mode);
-    if let Some(b) = budget_ms {
+    if let Some(b) = overrides.budget_ms {
         cfg.budget_ms = b;
+    }
+    if let Some(k) = overrides.few_shot {
+        cfg.show_examples(k);
     }
     let path = cfg.model_path();
     let shared = system_message(&ranges, "", None, "");

@@ -207,3 +207,61 @@ fn eval_drive_builtin_scores_at_least_the_baseline_in_every_scenario() {
         assert_eq!(r["completed_rate"].as_f64().unwrap(), 100.0);
     }
 }
+
+/// `eval alignment` over several sets in one table: `--every` reads every
+/// Nth line of each file, and the JSON says which set and stride a run had
+/// and what its summary counts (fallbacks, clamped answers, latency).
+#[test]
+fn eval_alignment_reads_every_nth_line_of_each_set() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/instructions");
+    let sets = format!("{dir}/dev.jsonl,{dir}/fresh9.jsonl");
+    let v = json_output(drivetune("cli").args([
+        "eval",
+        "alignment",
+        "--policy",
+        "builtin",
+        "--instructions",
+        &sets,
+        "--every",
+        "100,50",
+        "--json",
+    ]));
+    let runs = v.as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    // 700 lines read every 100th: 7; 100 lines every 50th: 2.
+    assert_eq!(runs[0]["report"]["summary"]["n"], 7);
+    assert_eq!(runs[1]["report"]["summary"]["n"], 2);
+    assert!(runs[0]["set"].as_str().unwrap().ends_with("(every 100th)"));
+    let s = &runs[0]["report"]["summary"];
+    assert_eq!(s["fallbacks"], 0);
+    assert_eq!(s["own_style_hit_rate"], s["style_hit_rate"]);
+    assert!(s["clamped"].as_u64().unwrap() <= 7);
+    assert!(s["latency_p99_ms"].as_f64().unwrap() >= s["latency_p50_ms"].as_f64().unwrap());
+}
+
+/// Flags that cannot mean anything are refused with the reason.
+#[test]
+fn eval_alignment_refuses_meaningless_variants() {
+    let dev = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/instructions/dev.jsonl");
+    for (args, why) in [
+        (
+            vec!["--policy", "builtin+3shot"],
+            "few-shot is for the language models",
+        ),
+        (
+            vec!["--policy", "llm+threeshot"],
+            "after '+' write the number of examples",
+        ),
+        (vec!["--every", "2,3"], "2 values for 1 instruction files"),
+        (vec!["--every", "0"], "--every counts from 1"),
+    ] {
+        let out = drivetune("cli")
+            .args(["eval", "alignment", "--instructions", dev])
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} was accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(why), "{args:?}: {stderr}");
+    }
+}

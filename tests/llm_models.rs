@@ -528,13 +528,15 @@ fn few_shot_examples_reach_the_prompt_when_configured() {
     for k in [0, 3] {
         let mut cfg = LlmConfig::shipped().unwrap();
         cfg.use_mode(OutputMode::Style);
-        cfg.few_shot = k;
+        cfg.show_examples(k);
         cfg.fallback_to_builtin = false;
         cfg.budget_ms = 60_000;
         let Some(path) = common::fetched_model(&cfg.model, "smollm2") else {
             return;
         };
         let p = LlmPolicy::open(&path, cfg, Ranges::shipped().unwrap()).unwrap();
+        // A few-shot prompt is another variant; evaluation tables tell them apart by name.
+        assert_eq!(p.name().ends_with("+3shot"), k == 3, "{}", p.name());
         let d = decide(
             &p,
             &env,
@@ -557,4 +559,38 @@ fn few_shot_examples_reach_the_prompt_when_configured() {
         prompt_tokens[1] >= prompt_tokens[0] + 24,
         "{prompt_tokens:?}"
     );
+}
+
+/// `eval alignment` tells the language model's variants apart in one table:
+/// the fine-tuned model with and without few-shot examples, each row named
+/// after what it ran, its own answers' style hit and its fallbacks counted.
+#[test]
+fn eval_alignment_runs_few_shot_variants_side_by_side() {
+    let _cores = common::take_the_cores();
+    let cfg = LlmConfig::shipped().unwrap();
+    if common::fetched_model(&cfg.model, "smollm2").is_none() {
+        return;
+    }
+    let dev = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/instructions/dev.jsonl");
+    let v = common::json_output(
+        common::drivetune("llm-variants")
+            .args(["eval", "alignment", "--instructions", dev, "--every", "700"])
+            .args(["--policy", "llm", "--policy", "llm+2shot"])
+            .args(["--llm-budget-ms", "60000", "--json"]),
+    );
+    let runs = v.as_array().unwrap();
+    let names: Vec<&str> = runs
+        .iter()
+        .map(|r| r["report"]["policy"].as_str().unwrap())
+        .collect();
+    assert_eq!(names.len(), 2);
+    assert!(names[0].ends_with(":compact"), "{names:?}");
+    assert!(names[1].ends_with(":compact+2shot"), "{names:?}");
+    for r in runs {
+        let s = &r["report"]["summary"];
+        assert_eq!(s["n"], 1);
+        // With a minute per decision the model answers every item itself.
+        assert_eq!(s["fallbacks"], 0, "{s}");
+        assert!(s["own_style_hit_rate"].is_number(), "{s}");
+    }
 }

@@ -11,7 +11,7 @@ use clap::Args;
 use drivetune::copilot::{Camera, Decision, Passenger, Session, Situation};
 use drivetune::eval::DriveContext;
 use drivetune::memory::{Presets, Profile};
-use drivetune::onboard::{Backend, open_language_model};
+use drivetune::onboard::{Backend, LlmOverrides, open_language_model};
 use drivetune::policy::PolicyModel;
 use drivetune::scene::load_frame;
 
@@ -77,7 +77,7 @@ pub(crate) fn run(args: AskArgs, memory: &MemoryArgs, data_dir: &Path) -> Result
         Backend::Llm(mode) => Arc::new(open_language_model(
             mode,
             ctx.envelope.ranges().clone(),
-            None,
+            LlmOverrides::default(),
         )?),
     };
     let rt = tokio::runtime::Runtime::new()?;

@@ -13,7 +13,8 @@ use drivetune::eval::{
     DriveContext, DriveOptions, DrivePolicy, FixedPolicy, ModelPolicy, nearest_style,
     read_instructions, run_alignment, run_drive,
 };
-use drivetune::onboard::{Backend, open_language_model};
+use drivetune::llm::OutputMode;
+use drivetune::onboard::{Backend, LlmOverrides, open_language_model};
 use drivetune::policy::{ActionMatrix, PolicyModel};
 use drivetune::sim::Weather;
 
@@ -41,8 +42,22 @@ pub(crate) struct AlignmentArgs {
     #[arg(long, value_name = "FILE", value_delimiter = ',', required = true)]
     instructions: Vec<PathBuf>,
     /// `builtin`, `baseline`, `llm` (fine-tuned), `llm-style`, `llm-full` (zero-shot) or a matrix `kp,ki,kd,w_lat,w_heading,w_steer`; repeat the flag to compare several.
+    /// A language model's name + `+Kshot` (e.g. `llm-style+3shot`) shows it the K labelled
+    /// training requests nearest to each request (few-shot).
     #[arg(long, default_value = "builtin")]
     policy: Vec<PolicyArg>,
+    /// Adds every language-model variant after the policies named: zero-shot and few-shot in
+    /// the style and the full mode, the fine-tuned model without and with few-shot.
+    #[arg(long)]
+    llm_variants: bool,
+    /// How many labelled examples the few-shot variants of --llm-variants show.
+    #[arg(long, default_value_t = 3, value_name = "K")]
+    few_shot: usize,
+    /// Reads every Nth instruction of each file (1 = all): one value for every file, or one
+    /// per file in --instructions' order (e.g. `--every 6,1` for a sixth of the dev set and
+    /// the whole sealed set).
+    #[arg(long, value_delimiter = ',', value_name = "N")]
+    every: Vec<usize>,
     /// For `llm`/`llm-style`/`llm-full`: the decision budget in ms instead of the model config's (to measure
     /// what the model decides, not how often it is late).
     #[arg(long)]
@@ -103,8 +118,22 @@ pub(crate) fn threads() -> usize {
 #[derive(Debug, Clone)]
 pub(crate) enum PolicyArg {
     Baseline,
-    Model(Backend),
+    /// A model, and for a language model how many labelled examples its
+    /// prompt shows instead of the config's (`llm-style+3shot`).
+    Model(Backend, Option<usize>),
     Matrix(String, ActionMatrix),
+}
+
+/// `NAME+Kshot` → (NAME, K); anything else is a name alone.
+fn split_shots(s: &str) -> Result<(&str, Option<usize>), String> {
+    let Some((name, shots)) = s.split_once('+') else {
+        return Ok((s, None));
+    };
+    let k = shots
+        .strip_suffix("shot")
+        .and_then(|k| k.parse::<usize>().ok())
+        .ok_or_else(|| format!("'{s}': after '+' write the number of examples, e.g. +3shot"))?;
+    Ok((name, Some(k)))
 }
 
 impl std::str::FromStr for PolicyArg {
@@ -114,8 +143,12 @@ impl std::str::FromStr for PolicyArg {
         if s == "baseline" {
             return Ok(PolicyArg::Baseline);
         }
-        if let Ok(b) = s.parse::<Backend>() {
-            return Ok(PolicyArg::Model(b));
+        let (name, shots) = split_shots(s)?;
+        if let Ok(b) = name.parse::<Backend>() {
+            if shots.is_some() && b == Backend::Builtin {
+                return Err(format!("'{s}': few-shot is for the language models"));
+            }
+            return Ok(PolicyArg::Model(b, shots));
         }
         s.parse::<ActionMatrix>()
             .map(|m| PolicyArg::Matrix(s.to_string(), m))
@@ -128,12 +161,12 @@ impl std::str::FromStr for PolicyArg {
 }
 
 /// The model `backend` names: the built-in one with the reader asked for,
-/// or the language model (its decision budget replaced when one is given).
+/// or the language model (with the settings `llm` names replaced).
 pub(crate) fn open_model(
     backend: Backend,
     ctx: &DriveContext,
     reader: &str,
-    llm_budget_ms: Option<u64>,
+    llm: LlmOverrides,
 ) -> Result<Arc<dyn PolicyModel>> {
     Ok(match backend {
         Backend::Builtin => Arc::new(drivetune::onboard::builtin_model_with(reader_choice(
@@ -142,7 +175,7 @@ pub(crate) fn open_model(
         Backend::Llm(mode) => Arc::new(open_language_model(
             mode,
             ctx.envelope.ranges().clone(),
-            llm_budget_ms,
+            llm,
         )?),
     })
 }
@@ -161,8 +194,16 @@ pub(crate) fn policy_by_name(
             ctx.envelope.ranges().default_matrix(),
             &ctx.envelope,
         )),
-        PolicyArg::Model(backend) => Box::new(ModelPolicy::new(
-            open_model(*backend, ctx, reader, llm_budget_ms)?,
+        PolicyArg::Model(backend, few_shot) => Box::new(ModelPolicy::new(
+            open_model(
+                *backend,
+                ctx,
+                reader,
+                LlmOverrides {
+                    budget_ms: llm_budget_ms,
+                    few_shot: *few_shot,
+                },
+            )?,
             &ctx.envelope,
         )),
         PolicyArg::Matrix(text, matrix) => {
@@ -232,19 +273,31 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
 
 fn eval_alignment(args: AlignmentArgs) -> Result<()> {
     let ctx = DriveContext::shipped()?;
+    let strides = strides(&args.every, args.instructions.len())?;
     let mut sets = vec![];
-    for file in &args.instructions {
-        let instructions = read_instructions(file)?;
+    for (file, every) in args.instructions.iter().zip(strides) {
+        let instructions: Vec<_> = read_instructions(file)?
+            .into_iter()
+            .step_by(every)
+            .collect();
         if instructions.is_empty() {
             bail!("{} holds no instructions", file.display());
         }
-        sets.push((file, instructions));
+        let name = match every {
+            1 => file.display().to_string(),
+            n => format!("{} (every {n}th)", file.display()),
+        };
+        sets.push((name, instructions));
+    }
+    let mut policies = args.policy.clone();
+    if args.llm_variants {
+        policies.extend(llm_variants(args.few_shot));
     }
     let style_of = |ins: &drivetune::eval::Instruction, m: &ActionMatrix| {
         Some(nearest_style(&ctx.envelope, ins.scenario, m))
     };
     let mut runs = vec![];
-    for arg in &args.policy {
+    for arg in &policies {
         let policy = policy_by_name(arg, &ctx, &args.reader, args.llm_budget_ms)?;
         for (file, instructions) in &sets {
             let started = std::time::Instant::now();
@@ -256,7 +309,7 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
                 instructions,
             );
             let per_decision = started.elapsed().as_secs_f64() / instructions.len() as f64;
-            runs.push((file.display().to_string(), report, per_decision));
+            runs.push((file.clone(), report, per_decision));
         }
     }
     if let [(_, report, _)] = runs.as_slice() {
@@ -273,28 +326,65 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
         outln!("{}", serde_json::to_string(&all)?);
     } else {
         outln!(
-            "| policy | set | n | command alignment | style hit % (level 1 / 2 / 3) | all | fallbacks | s / decision |"
+            "| policy | set | n | command alignment | style hit % (level 1 / 2 / 3) | all | own answers' style hit % | fallbacks | clamped | p50 / p99 ms | s / decision |"
         );
-        outln!("|---|---|--:|--:|--:|--:|--:|--:|");
+        outln!("|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|");
         for (set, r, per_decision) in &runs {
-            let levels: Vec<String> = r
-                .summary
+            let s = &r.summary;
+            let levels: Vec<String> = s
                 .by_level
                 .values()
                 .map(|l| format!("{:.1}", l.style_hit_rate))
                 .collect();
+            let own = s
+                .own_style_hit_rate
+                .map_or("—".into(), |h| format!("{h:.1}"));
             outln!(
-                "| {} | {set} | {} | {:.1} | {} | {:.1} | {} | {per_decision:.3} |",
+                "| {} | {set} | {} | {:.1} | {} | {:.1} | {own} | {} | {} | {:.0} / {:.0} | {per_decision:.3} |",
                 r.policy,
-                r.summary.n,
-                r.summary.mean_command_alignment,
+                s.n,
+                s.mean_command_alignment,
                 levels.join(" / "),
-                r.summary.style_hit_rate,
-                r.summary.fallbacks,
+                s.style_hit_rate,
+                s.fallbacks,
+                s.clamped,
+                s.latency_p50_ms,
+                s.latency_p99_ms,
             );
         }
     }
     Ok(())
+}
+
+/// One stride per instruction file: `every` holds none (all lines), one for
+/// every file, or one per file.
+fn strides(every: &[usize], files: usize) -> Result<Vec<usize>> {
+    if every.contains(&0) {
+        bail!("--every counts from 1 (every line)");
+    }
+    Ok(match every {
+        [] => vec![1; files],
+        [n] => vec![*n; files],
+        many if many.len() == files => many.to_vec(),
+        many => bail!(
+            "--every has {} values for {files} instruction files (give one, or one per file)",
+            many.len()
+        ),
+    })
+}
+
+/// The language model in every way it can answer: zero-shot and with `k`
+/// labelled examples, in the style and the full mode, and fine-tuned.
+fn llm_variants(k: usize) -> Vec<PolicyArg> {
+    [OutputMode::Style, OutputMode::Full, OutputMode::Compact]
+        .into_iter()
+        .flat_map(|mode| {
+            [
+                PolicyArg::Model(Backend::Llm(mode), Some(0)),
+                PolicyArg::Model(Backend::Llm(mode), Some(k)),
+            ]
+        })
+        .collect()
 }
 
 /// One policy on one set: by level, the fallbacks, every miss.

@@ -23,7 +23,7 @@ use drivetune::eval::{
     run_study, study_tables, table1, trace_figure,
 };
 use drivetune::llm::OutputMode;
-use drivetune::onboard::Backend;
+use drivetune::onboard::{Backend, LlmOverrides};
 use drivetune::policy::PolicyModel;
 use drivetune::sim::{Manoeuvre, TripLog, Weather, run_trip};
 
@@ -286,15 +286,21 @@ pub(crate) fn run(args: PaperArgs, data_dir: &Path) -> Result<()> {
         bail!("{} holds no instructions", set_path.display());
     }
     let ctx = DriveContext::shipped()?;
-    let builtin: Arc<dyn PolicyModel> = open_model(Backend::Builtin, &ctx, "auto", None)?;
+    let builtin: Arc<dyn PolicyModel> =
+        open_model(Backend::Builtin, &ctx, "auto", LlmOverrides::default())?;
     let policy = ModelPolicy::new(builtin.clone(), &ctx.envelope);
     // The fine-tuned language model, where its files are (never in --quick:
     // its decisions take ~0.5 s each).
     let language_model: Result<Arc<dyn PolicyModel>, String> = if args.quick {
         Err("--quick times the built-in model only".into())
     } else {
-        open_model(Backend::Llm(OutputMode::Compact), &ctx, "auto", None)
-            .map_err(|e| format!("{e:#}"))
+        open_model(
+            Backend::Llm(OutputMode::Compact),
+            &ctx,
+            "auto",
+            LlmOverrides::default(),
+        )
+        .map_err(|e| format!("{e:#}"))
     };
     let mut progress = Progress {
         stage: 0,

@@ -11,6 +11,7 @@ use clap::Args;
 
 use super::eval::{PolicyArg, open_model};
 use drivetune::eval::{DriveContext, SimulatedPassenger, StudyOptions, StudySystem, run_study};
+use drivetune::onboard::LlmOverrides;
 use drivetune::policy::PolicyModel;
 
 #[derive(Args)]
@@ -54,7 +55,13 @@ pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -
     let ctx = DriveContext::shipped()?;
     let (model, name): (Option<Arc<dyn PolicyModel>>, &str) = match &args.policy {
         PolicyArg::Baseline => (None, "baseline"),
-        PolicyArg::Model(b) => (Some(open_model(*b, &ctx, "auto", None)?), b.name()),
+        PolicyArg::Model(b, few_shot) => {
+            let llm = LlmOverrides {
+                budget_ms: None,
+                few_shot: *few_shot,
+            };
+            (Some(open_model(*b, &ctx, "auto", llm)?), b.name())
+        }
         PolicyArg::Matrix(..) => {
             bail!("the study drives a model beside the baseline, not a matrix")
         }

@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use super::{Decided, DrivePolicy, Instruction, ScoreWeights, command_alignment, style_hit};
 use crate::copilot::{Camera, Passenger, Session, Situation};
-use crate::domain::ScenarioKind;
+use crate::domain::{ScenarioKind, percentile};
 use crate::policy::{ActionMatrix, Envelope, PolicyModel, Style};
 use crate::sim::Weather;
 
@@ -86,6 +86,9 @@ pub struct AlignmentItem {
     /// Why the policy's own model did not decide this item, when it did not.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fallback: Option<String>,
+    /// Parameters the safety envelope had to bring back inside (0 for an
+    /// answer that was inside it).
+    pub clamps: usize,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -105,6 +108,14 @@ pub struct AlignmentSummary {
     pub by_level: BTreeMap<String, LevelSummary>,
     /// Items a fallback decided instead of the policy's own model.
     pub fallbacks: usize,
+    /// Style hit among the items the policy's own model decided (None when
+    /// it decided none): what a language model answers, its fallbacks apart.
+    pub own_style_hit_rate: Option<f64>,
+    /// Answers the envelope had to clamp (a parameter outside it).
+    pub clamped: usize,
+    /// Decision time per item, ms.
+    pub latency_p50_ms: f64,
+    pub latency_p99_ms: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -161,10 +172,13 @@ pub fn run_alignment(
                 latency_ms: d.latency.unwrap_or(Duration::ZERO).as_secs_f64() * 1e3,
                 stages_ms: d.stages.clone(),
                 fallback: d.fallback.clone(),
+                clamps: d.clamps,
             }
         })
         .collect();
     let all: Vec<&AlignmentItem> = items.iter().collect();
+    let own: Vec<&AlignmentItem> = items.iter().filter(|i| i.fallback.is_none()).collect();
+    let latencies: Vec<f64> = items.iter().map(|i| i.latency_ms).collect();
     let s = summarise(&all);
     let by_level = (1..=3u8)
         .map(|l| {
@@ -180,7 +194,11 @@ pub fn run_alignment(
             style_hit_rate: s.style_hit_rate,
             style_accuracy: s.style_accuracy,
             by_level,
-            fallbacks: items.iter().filter(|i| i.fallback.is_some()).count(),
+            fallbacks: items.len() - own.len(),
+            own_style_hit_rate: (!own.is_empty()).then(|| summarise(&own).style_hit_rate),
+            clamped: items.iter().filter(|i| i.clamps > 0).count(),
+            latency_p50_ms: percentile(&latencies, 0.5).unwrap_or(0.0),
+            latency_p99_ms: percentile(&latencies, 0.99).unwrap_or(0.0),
         },
         items,
     }

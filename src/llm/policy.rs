@@ -107,6 +107,14 @@ impl LlmConfig {
         }
     }
 
+    /// Shows `k` labelled examples in the prompt of the mode in use.
+    pub fn show_examples(&mut self, k: usize) {
+        match self.mode {
+            OutputMode::Compact => self.few_shot_tuned = k,
+            OutputMode::Style | OutputMode::Full => self.few_shot = k,
+        }
+    }
+
     /// The shipped fine-tune's path, resolved like any adapter.
     pub fn tuned_lora_path(&self) -> Option<PathBuf> {
         self.tuned_lora.as_deref().map(adapter_path)
@@ -295,8 +303,13 @@ impl LlmPolicy {
         let stem = path
             .file_stem()
             .map_or("llm".into(), |s| s.to_string_lossy().into_owned());
+        // A few-shot prompt is another variant of the model: its name says so.
+        let shots = match cfg.examples_shown() {
+            0 => String::new(),
+            k => format!("+{k}shot"),
+        };
         Ok(LlmPolicy {
-            name: format!("llm:{stem}:{:?}", cfg.mode).to_lowercase(),
+            name: format!("llm:{stem}:{:?}{shots}", cfg.mode).to_lowercase(),
             model,
             vision,
             lora,

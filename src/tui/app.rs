@@ -23,7 +23,7 @@ use crate::copilot::{
 };
 use crate::domain::ScenarioKind;
 use crate::memory::{Embedder, MemoryEntry, MemoryStore, Outcome, Presets, Profile};
-use crate::onboard::{Backend, open_language_model};
+use crate::onboard::{Backend, LlmOverrides, open_language_model};
 use crate::policy::{ActionMatrix, Param, PolicyModel, Ranges, Style};
 use crate::sim::{Scenario, Weather};
 use crate::vehicle::{LiveReport, LoopCommand, LoopEnd, Telemetry};
@@ -519,7 +519,7 @@ impl App {
         );
         let (tx, ranges) = (self.events.clone(), self.ctx.envelope.ranges().clone());
         tokio::task::spawn_blocking(move || {
-            let r = open_language_model(mode, ranges, None)
+            let r = open_language_model(mode, ranges, LlmOverrides::default())
                 .map_err(|e| e.to_string())
                 .map(|p| Arc::new(p) as Arc<dyn PolicyModel>);
             let _ = tx.send(Event2::ModelLoaded(r));
