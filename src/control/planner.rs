@@ -161,6 +161,11 @@ mod tests {
         SpeedPlanner::new(ControllerConfig::shipped().unwrap().planner)
     }
 
+    /// The shipped standard time headway, so the tests follow the asset.
+    fn headway() -> f64 {
+        ControllerConfig::shipped().unwrap().planner.time_headway_s
+    }
+
     #[test]
     fn the_lead_is_anticipated_by_its_acceleration() {
         let p = planner();
@@ -179,8 +184,8 @@ mod tests {
         assert!(p.anticipate(lead, -2.0).speed_mps < 5.0);
         assert_eq!(p.anticipate(lead, -100.0).speed_mps, 0.0);
         assert_eq!(p.anticipate(lead, f64::NAN).speed_mps, 5.0);
-        let slow = p.reference(20.0, 8.0, Some(p.anticipate(lead, -2.0)), 200.0, 1.5);
-        assert!(slow < p.reference(20.0, 8.0, Some(lead), 200.0, 1.5));
+        let slow = p.reference(20.0, 8.0, Some(p.anticipate(lead, -2.0)), 200.0, headway());
+        assert!(slow < p.reference(20.0, 8.0, Some(lead), 200.0, headway()));
     }
 
     #[test]
@@ -210,14 +215,17 @@ mod tests {
 
     #[test]
     fn free_road_gives_the_target() {
-        assert_eq!(planner().reference(13.89, 5.0, None, 200.0, 1.5), 13.89);
+        assert_eq!(
+            planner().reference(13.89, 5.0, None, 200.0, headway()),
+            13.89
+        );
     }
 
     #[test]
     fn follows_a_lead_at_the_time_headway() {
         let p = planner();
         let v = 12.5;
-        let gap = p.desired_gap(v, 1.5);
+        let gap = p.desired_gap(v, headway());
         let r = p.reference(
             13.89,
             v,
@@ -226,7 +234,7 @@ mod tests {
                 speed_mps: v,
             }),
             200.0,
-            1.5,
+            headway(),
         );
         assert!((r - v).abs() < 1e-12);
         let closer = p.reference(
@@ -237,7 +245,7 @@ mod tests {
                 speed_mps: v,
             }),
             200.0,
-            1.5,
+            headway(),
         );
         assert!((closer - (v - 3.0)).abs() < 1e-9);
         let stopped = p.reference(
@@ -248,7 +256,7 @@ mod tests {
                 speed_mps: 0.0,
             }),
             200.0,
-            1.5,
+            headway(),
         );
         assert_eq!(stopped, 0.0);
     }
@@ -298,7 +306,7 @@ mod tests {
     #[test]
     fn low_visibility_caps_speed() {
         // sqrt(2 * 3 * 20) = 10.95 m/s
-        let r = planner().reference(13.89, 10.0, None, 20.0, 1.5);
+        let r = planner().reference(13.89, 10.0, None, 20.0, headway());
         assert!((r - (120.0f64).sqrt()).abs() < 1e-9);
     }
 }
