@@ -655,7 +655,9 @@ fn assert_same_trip(
 }
 
 /// Processes that keep every core busy until dropped (the load an on-board
-/// language model puts on the car's computer, at its worst).
+/// language model puts on the car's computer, at its worst). Each also ends
+/// when the test process is gone: a killed test run (no Drop) once left two
+/// of them spinning, and the next run's language-model tests timed out.
 struct BusyCores(Vec<Child>);
 
 impl BusyCores {
@@ -664,7 +666,7 @@ impl BusyCores {
             (0..n)
                 .map(|_| {
                     Command::new("sh")
-                        .args(["-c", "while :; do :; done"])
+                        .args(["-c", "while kill -0 $PPID 2>/dev/null; do :; done"])
                         .spawn()
                         .unwrap()
                 })
