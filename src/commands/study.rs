@@ -53,14 +53,19 @@ impl StudyArgs {
 pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -> Result<()> {
     let passengers = SimulatedPassenger::load_dir(&args.passengers)?;
     let ctx = DriveContext::shipped()?;
-    let (model, name): (Option<Arc<dyn PolicyModel>>, &str) = match &args.policy {
-        PolicyArg::Baseline => (None, "baseline"),
+    let (model, name): (Option<Arc<dyn PolicyModel>>, String) = match &args.policy {
+        PolicyArg::Baseline => (None, "baseline".into()),
         PolicyArg::Model(b, few_shot) => {
             let llm = LlmOverrides {
                 budget_ms: None,
                 few_shot: *few_shot,
             };
-            (Some(open_model(*b, &ctx, "auto", llm)?), b.name())
+            // The rows say which variant drove, as --policy named it.
+            let name = match few_shot {
+                Some(k) if *k > 0 => format!("{}+{k}shot", b.name()),
+                _ => b.name().to_string(),
+            };
+            (Some(open_model(*b, &ctx, "auto", llm)?), name)
         }
         PolicyArg::Matrix(..) => {
             bail!("the study drives a model beside the baseline, not a matrix")
@@ -99,7 +104,7 @@ pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -
             }
         })),
     };
-    let report = run_study(&passengers, system.as_ref(), name, &opts)?;
+    let report = run_study(&passengers, system.as_ref(), &name, &opts)?;
     let written = report.write(&out)?;
     if args.json {
         let summary = serde_json::json!({
