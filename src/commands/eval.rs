@@ -271,6 +271,19 @@ fn eval_drive(args: DriveArgs) -> Result<()> {
     Ok(())
 }
 
+/// "2nd", "3rd", "12th", "21st": the set label reads as English for any
+/// stride (11, 12 and 13 take "th" whatever their last digit).
+fn ordinal(n: usize) -> String {
+    let suffix = match (n % 10, n % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    format!("{n}{suffix}")
+}
+
 fn eval_alignment(args: AlignmentArgs) -> Result<()> {
     let ctx = DriveContext::shipped()?;
     let strides = strides(&args.every, args.instructions.len())?;
@@ -285,7 +298,7 @@ fn eval_alignment(args: AlignmentArgs) -> Result<()> {
         }
         let name = match every {
             1 => file.display().to_string(),
-            n => format!("{} (every {n}th)", file.display()),
+            n => format!("{} (every {})", file.display(), ordinal(n)),
         };
         sets.push((name, instructions));
     }
@@ -449,5 +462,25 @@ pub(crate) fn run(cmd: EvalCommand, data_dir: &std::path::Path) -> Result<()> {
         }
         EvalCommand::Understanding(args) => super::understanding::eval_understanding(args),
         EvalCommand::Paper(args) => super::paper::run(args, data_dir),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ordinal;
+
+    #[test]
+    fn set_labels_use_english_ordinals() {
+        let got: Vec<_> = [1, 2, 3, 4, 11, 12, 13, 21, 22, 23, 100, 101, 111, 112]
+            .into_iter()
+            .map(ordinal)
+            .collect();
+        assert_eq!(
+            got,
+            [
+                "1st", "2nd", "3rd", "4th", "11th", "12th", "13th", "21st", "22nd", "23rd",
+                "100th", "101st", "111th", "112th"
+            ]
+        );
     }
 }
