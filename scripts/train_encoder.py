@@ -43,6 +43,8 @@ import resource
 import sys
 import time
 
+import openblas_kernel  # noqa: F401  (before numpy: it sets OpenBLAS's kernel)
+
 import numpy as np
 import torch
 

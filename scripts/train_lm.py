@@ -18,7 +18,9 @@ prompt and answer token ids exactly as the car tokenises them, so the prompt
 format lives in one place (src/llm/compact.rs).
 
     apt-get install python3-torch libopenblas0-pthread   # OpenBLAS: 40x reference BLAS
-    pip install --target target/pylib gguf==0.19.0 tqdm
+    # --no-deps: gguf's own requirement would pull NumPy 2 beside Debian's
+    # NumPy 1, and Debian's torch (built against 1.x) then cannot use it
+    pip install --no-deps --target target/pylib gguf==0.19.0 tqdm
     drivetune train lm --export target/lm/train.jsonl
     PYTHONPATH=target/pylib /usr/bin/python3 scripts/train_lm.py \
         target/lm/train.jsonl assets/llm/smollm2-drivetune-lora.gguf
@@ -38,6 +40,8 @@ import os
 import resource
 import sys
 import time
+
+import openblas_kernel  # noqa: F401  (before numpy: it sets OpenBLAS's kernel)
 
 import numpy as np
 import torch

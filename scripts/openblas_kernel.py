@@ -1,0 +1,31 @@
+"""Picks OpenBLAS's kernel by the CPU's instruction sets when OpenBLAS
+cannot name the CPU itself. Import before numpy or torch: OpenBLAS reads
+OPENBLAS_CORETYPE once, when it loads.
+
+Why: Debian's OpenBLAS 0.3.21 does not know the Xeon model of our CI and
+dev machines (a Sapphire Rapids that /proc/cpuinfo calls "Intel(R) Xeon(R)
+Processor") and falls back to a generic kernel. Measured on 2 cores, a
+1024x1024 f32 matmul through torch: 58 GFLOP/s as detected, 232 with the
+SkylakeX kernel, 136 with Haswell's; one step of scripts/train_lm.py went
+from 13.6 s to 6.8 s and its cache of the frozen blocks from 825 s to
+339 s. A value already in the environment is left alone.
+"""
+
+import os
+
+
+def pick():
+    if "OPENBLAS_CORETYPE" in os.environ:
+        return
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        return
+    if "avx512f" in flags and "avx512bw" in flags and "avx512vl" in flags:
+        os.environ["OPENBLAS_CORETYPE"] = "SkylakeX"
+    elif "avx2" in flags and "fma" in flags:
+        os.environ["OPENBLAS_CORETYPE"] = "Haswell"
+
+
+pick()
