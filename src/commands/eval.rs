@@ -136,6 +136,16 @@ fn split_shots(s: &str) -> Result<(&str, Option<usize>), String> {
     Ok((name, Some(k)))
 }
 
+/// The short name a policy's rows carry, written as `--policy` takes it:
+/// the backend's name, and `+Kshot` when examples are shown (the inverse
+/// of `split_shots`).
+pub(crate) fn model_label(backend: Backend, shots: Option<usize>) -> String {
+    match shots {
+        Some(k) if k > 0 => format!("{}+{k}shot", backend.name()),
+        _ => backend.name().to_string(),
+    }
+}
+
 impl std::str::FromStr for PolicyArg {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {

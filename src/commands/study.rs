@@ -9,7 +9,7 @@ use std::sync::Arc;
 use anyhow::{Result, bail};
 use clap::Args;
 
-use super::eval::{PolicyArg, open_model};
+use super::eval::{PolicyArg, model_label, open_model};
 use drivetune::eval::{DriveContext, SimulatedPassenger, StudyOptions, StudySystem, run_study};
 use drivetune::onboard::LlmOverrides;
 use drivetune::policy::PolicyModel;
@@ -61,10 +61,7 @@ pub fn run(args: StudyArgs, data_dir: &Path, weather: drivetune::sim::Weather) -
                 few_shot: *few_shot,
             };
             // The rows say which variant drove, as --policy named it.
-            let name = match few_shot {
-                Some(k) if *k > 0 => format!("{}+{k}shot", b.name()),
-                _ => b.name().to_string(),
-            };
+            let name = model_label(*b, *few_shot);
             (Some(open_model(*b, &ctx, "auto", llm)?), name)
         }
         PolicyArg::Matrix(..) => {
