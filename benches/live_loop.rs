@@ -4,6 +4,8 @@
 //! criterion times the safety layer's work for one period's command frames
 //! (the controller step itself is in benches/control.rs).
 
+mod common;
+
 use std::hint::black_box;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -90,11 +92,7 @@ fn real_time_trip_under_load(seconds: f64) {
 }
 
 fn live(c: &mut Criterion) {
-    real_time_trip_under_load(if std::env::args().any(|a| a == "--bench") {
-        10.0
-    } else {
-        1.0
-    });
+    real_time_trip_under_load(if common::measuring() { 10.0 } else { 1.0 });
     let mut s = SafetyLayer::new(
         Dbc::shipped().unwrap(),
         SafetyLimits::shipped().unwrap(),

@@ -8,6 +8,8 @@
 //!
 //!     cargo bench --bench llm
 
+mod common;
+
 use std::hint::black_box;
 use std::time::Duration;
 
@@ -40,7 +42,7 @@ fn bench(c: &mut Criterion) {
     // Under `cargo test` (no `--bench`) only the default mode, to check the
     // bench runs: the zero-shot modes each prefill a ~940-token system
     // message, 14 s apiece on CI's 2 cores.
-    let full = std::env::args().any(|a| a == "--bench");
+    let full = common::measuring();
     let modes: &[OutputMode] = if full {
         &[OutputMode::Compact, OutputMode::Style, OutputMode::Full]
     } else {

@@ -9,6 +9,8 @@
 //! With `--bench`, also prints p50/p99 over 300 queries and writes the
 //! vectors to target/memory_bench/ for `benches/chroma_retrieval.py`.
 
+mod common;
+
 use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Instant;
@@ -119,7 +121,7 @@ fn write_f32(path: &std::path::Path, rows: &[Vec<f32>]) {
 }
 
 fn memory(c: &mut Criterion) {
-    let full = std::env::args().any(|a| a == "--bench");
+    let full = common::measuring();
     let rt = tokio::runtime::Runtime::new().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let embedder = Arc::new(HashEmbedder::shipped().unwrap());

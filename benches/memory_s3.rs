@@ -16,6 +16,8 @@
 #[path = "../tests/common/seaweed.rs"]
 mod seaweed;
 
+mod common;
+
 use std::hint::black_box;
 use std::path::Path;
 use std::sync::Arc;
@@ -116,7 +118,7 @@ fn memory_s3(c: &mut Criterion) {
         ("s3", s3_location(&sw, "bench")),
     ];
     // Under `cargo test` (no `--bench`) a small run checks that the bench works.
-    let full = std::env::args().any(|a| a == "--bench");
+    let full = common::measuring();
     let rows = if full { 10_000 } else { 1_000 };
     let queries: Vec<String> = (0..100)
         .map(|i| format!("{} please", PHRASES[(i * 7) % PHRASES.len()]))
