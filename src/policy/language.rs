@@ -469,6 +469,27 @@ mod tests {
         );
         assert_eq!(style("I feel queasy"), Style::Conservative);
         assert_eq!(style("I don't feel well"), Style::Conservative);
+        // Being thrown about is a complaint whether it is wished away or
+        // reported: both ask for gentler.
+        assert_eq!(
+            style("i dont want to be flung about on this turn"),
+            Style::Conservative
+        );
+        assert_eq!(
+            style("We're being tossed around back here"),
+            Style::Conservative
+        );
+    }
+
+    #[test]
+    fn a_negator_spent_on_one_request_leaves_the_next_alone() {
+        // "stop" turns "babying" round; "put your foot down" is a request of
+        // its own and must not be negated by the same "stop".
+        assert_eq!(
+            style("Stop babying it and put your foot down."),
+            Style::Aggressive
+        );
+        assert_eq!(style("Don't baby the engine"), Style::Aggressive);
     }
 
     #[test]
