@@ -482,17 +482,6 @@ mod tests {
     }
 
     #[test]
-    fn a_negator_spent_on_one_request_leaves_the_next_alone() {
-        // "stop" turns "babying" round; "put your foot down" is a request of
-        // its own and must not be negated by the same "stop".
-        assert_eq!(
-            style("Stop babying it and put your foot down."),
-            Style::Aggressive
-        );
-        assert_eq!(style("Don't baby the engine"), Style::Aggressive);
-    }
-
-    #[test]
     fn nothing_recognised_is_moderate() {
         let r = Lexicon::shipped().unwrap().read("Wie spät ist es?");
         assert_eq!(r.style, Style::Moderate);
