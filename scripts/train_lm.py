@@ -25,8 +25,8 @@ format lives in one place (src/llm/compact.rs).
     PYTHONPATH=target/pylib /usr/bin/python3 scripts/train_lm.py \
         target/lm/train.jsonl assets/llm/smollm2-drivetune-lora.gguf
 
-The defaults are the shipped adapter's settings (two epochs: 54 min, peak
-RSS 5.4 GB on 2 cores). Fixed seed and example order; bit-for-bit equality of two runs was
+The defaults are the shipped adapter's settings (three epochs: 78 min, peak
+RSS 5.5 GB on 2 cores). Fixed seed and example order; bit-for-bit equality of two runs was
 not checked (OpenBLAS's threads may sum in another order). The adapter
 records the training data's sha256 (file and token ids), the base model's
 sha256, the settings, the time and the peak memory in its GGUF metadata.
@@ -306,7 +306,7 @@ def main():
     ap.add_argument("--rank", type=int, default=16)
     ap.add_argument("--alpha", type=float, default=32.0)
     ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--epochs", type=float, default=2.0)
+    ap.add_argument("--epochs", type=float, default=3.0)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--seed", type=int, default=13)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
