@@ -111,6 +111,56 @@ pub(crate) const DEV_INSTRUCTIONS: (&str, &str) = (
     include_str!("../assets/instructions/dev.jsonl"),
 );
 
+/// Every embedded asset, for the check below.
+const EMBEDDED: [(&str, &str); 25] = [
+    RANGES,
+    PLACEMENT,
+    LEXICON,
+    UNDERSTANDING,
+    UNDERSTANDING_HEAD,
+    SYSTEM_PROMPT,
+    DBC,
+    SAFETY,
+    CONTROLLER,
+    MANOEUVRES,
+    VEHICLE,
+    WEATHER,
+    SCENE_READING,
+    EVAL_WEIGHTS,
+    EMBEDDER,
+    MEMORY_STORE,
+    PRESETS,
+    STUDY,
+    PAPER,
+    COMPACT_PROMPT,
+    TRAIN_CORPUS,
+    LLM,
+    SCENARIOS[0],
+    SCENARIOS[1],
+    SCENARIOS[2],
+];
+
+/// The embedded assets that differ from the files under `assets_dir` (a
+/// checkout's `assets/`): what a retrain wrote since the binary was built.
+/// The binary runs on what it embeds, so a `drivetune train understanding`
+/// followed by an evaluation or an export without a rebuild would measure
+/// the old head (session 28 did, once). A file missing there is not stale:
+/// an installed binary has no checkout beside it.
+pub fn stale_in(assets_dir: &std::path::Path) -> Vec<&'static str> {
+    EMBEDDED
+        .iter()
+        .filter(|(path, text)| {
+            std::fs::read_to_string(assets_dir.join(path)).is_ok_and(|on_disk| on_disk != *text)
+        })
+        .map(|(path, _)| *path)
+        .collect()
+}
+
+/// [`stale_in`] for the checkout the binary was built from.
+pub fn stale_in_checkout() -> Vec<&'static str> {
+    stale_in(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets"))
+}
+
 #[derive(Debug, Error)]
 pub enum AssetError {
     #[error("asset {path}: {source}")]
@@ -129,4 +179,25 @@ pub(crate) fn parse_toml<T: DeserializeOwned>((path, text): (&str, &str)) -> Res
         path: path.to_string(),
         source,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_checkout_file_that_differs_from_the_embedded_one_is_stale() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |(path, text): (&str, &str)| {
+            let file = dir.path().join(path);
+            std::fs::create_dir_all(file.parent().unwrap()).unwrap();
+            std::fs::write(file, text).unwrap();
+        };
+        write(LEXICON);
+        write((UNDERSTANDING_HEAD.0, "{\"retrained\": true}"));
+        // Every other asset is missing there, as beside an installed binary.
+        assert_eq!(stale_in(dir.path()), vec![UNDERSTANDING_HEAD.0]);
+        // The checkout this crate is built from matches what it embeds.
+        assert!(stale_in_checkout().is_empty(), "{:?}", stale_in_checkout());
+    }
 }

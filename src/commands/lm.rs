@@ -35,6 +35,9 @@ pub struct LmArgs {
 }
 
 pub fn export(args: LmArgs) -> Result<()> {
+    // The examples carry the teacher's matrices, and the teacher is what the
+    // binary embeds.
+    super::require_built_from_checkout(None, "the export")?;
     let envelope = Envelope::shipped()?;
     let teacher = BuiltinModel::shipped()?;
     let mut cfg = LlmConfig::shipped()?;

@@ -79,6 +79,12 @@ fn examples(set: &[Instruction], source: usize) -> Vec<Example> {
 }
 
 pub fn train_understanding(args: TrainArgs) -> Result<()> {
+    // The head learns from the lexicon's readings, with the settings of
+    // understanding.toml, both as embedded.
+    super::require_built_from_checkout(
+        Some(&["policy/lexicon.toml", "policy/understanding.toml"]),
+        "training",
+    )?;
     let mut config = TrainConfig::shipped()?;
     if !args.corpus.is_empty() {
         config.corpus = args
@@ -162,6 +168,12 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
             fmt4(&f.figures.lexicon),
             fmt4(&f.figures.encoder),
             fmt4(&f.figures.combined)
+        );
+    }
+    if !drivetune::assets::stale_in_checkout().is_empty() {
+        println!(
+            "the binary still embeds the old head: rebuild (cargo build --release) before \
+             `eval understanding` or `train lm --export`"
         );
     }
     Ok(())
@@ -260,6 +272,11 @@ struct Report {
 }
 
 pub fn eval_understanding(args: EvalArgs) -> Result<()> {
+    let mut depends = vec!["policy/lexicon.toml", "policy/understanding.toml"];
+    if args.head.is_none() {
+        depends.push("policy/understanding_head.json");
+    }
+    super::require_built_from_checkout(Some(&depends), "the evaluation")?;
     let head = match &args.head {
         Some(p) => {
             let text =
