@@ -369,7 +369,9 @@ fn the_combination_keeps_its_figures() {
     // line is 0.9 points), fresh set 9 96.9 / 100 / 93.3 % (32 / 38 / 30
     // lines); session 27: fresh set 10 97.5 / 87.5 / 100 % and fresh set 11
     // 97.5 / 97.5 / 100 % (40 lines a level, 2.5 points a line); session
-    // 28: fresh set 12 100 / 90.0 / 100 %, first contact. The floors
+    // 28: fresh set 12 100 / 90.0 / 100 % at first contact, 100 / 95.0 /
+    // 100 % after the cues chosen on it; fresh set 13 100 / 85.0 / 100 %
+    // after them (82.5 % at level 2 before). The floors
     // sit two lines below, room for another CPU's last bits, not for a
     // regression.
     for (file, floors) in [
@@ -378,7 +380,8 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh9.jsonl", [90.6, 94.7, 86.6]),
         ("assets/instructions/fresh10.jsonl", [92.5, 82.5, 95.0]),
         ("assets/instructions/fresh11.jsonl", [92.5, 92.5, 95.0]),
-        ("assets/instructions/fresh12.jsonl", [95.0, 85.0, 95.0]),
+        ("assets/instructions/fresh12.jsonl", [95.0, 90.0, 95.0]),
+        ("assets/instructions/fresh13.jsonl", [95.0, 80.0, 95.0]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;

@@ -482,6 +482,21 @@ mod tests {
     }
 
     #[test]
+    fn a_request_that_names_both_ends_asks_for_the_middle() {
+        // Fresh set 12 (session 28): with "sprint" and "pushy" unknown only
+        // one side was heard, and read as a request for it.
+        for (text, want) in [
+            ("Not a crawl, not a sprint.", Style::Moderate),
+            ("Not too cautious, not too pushy.", Style::Moderate),
+            ("Don't sprint away from the lights.", Style::Conservative),
+            ("Quit tiptoeing and go.", Style::Aggressive),
+            ("Corner at speed.", Style::Aggressive),
+        ] {
+            assert_eq!(style(text), want, "{text}");
+        }
+    }
+
+    #[test]
     fn nothing_recognised_is_moderate() {
         let r = Lexicon::shipped().unwrap().read("Wie spät ist es?");
         assert_eq!(r.style, Style::Moderate);
