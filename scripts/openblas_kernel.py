@@ -1,5 +1,6 @@
 """Picks OpenBLAS's kernel by the CPU's instruction sets when OpenBLAS
-cannot name the CPU itself. Import before numpy or torch: OpenBLAS reads
+cannot name the CPU itself, and makes OpenMP's idle threads sleep
+(`passive_waits`). Import before numpy or torch: OpenBLAS reads
 OPENBLAS_CORETYPE once, when it loads.
 
 Why: Debian's OpenBLAS 0.3.21 does not know the Xeon model of our CI and
@@ -28,4 +29,17 @@ def pick():
         os.environ["OPENBLAS_CORETYPE"] = "Haswell"
 
 
+def passive_waits():
+    """OpenBLAS (Debian's pthread build) and torch's OpenMP each keep a
+    thread per core, and by default OpenMP's threads spin after every
+    parallel region while OpenBLAS's threads want the same two cores: on
+    session 28's machine (AMD EPYC, 2 cores) one training step of 16
+    examples took 9.5 s as it was and 4.7 s with OMP_WAIT_POLICY=PASSIVE (the
+    same loss to the last printed digit), 5.0 s with torch on one thread.
+    libgomp reads the variable when torch loads it, so this must run
+    before the import. A value already in the environment is left alone."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
 pick()
+passive_waits()

@@ -43,7 +43,7 @@ import resource
 import sys
 import time
 
-import openblas_kernel  # noqa: F401  (before numpy: it sets OpenBLAS's kernel)
+import openblas_kernel  # noqa: F401  (before numpy and torch: kernel, thread waits)
 
 import numpy as np
 import torch

@@ -26,7 +26,8 @@ format lives in one place (src/llm/compact.rs).
         target/lm/train.jsonl assets/llm/smollm2-drivetune-lora.gguf
 
 The defaults are the shipped adapter's settings (three epochs: 78 min, peak
-RSS 5.5 GB on 2 cores). Fixed seed and example order; bit-for-bit equality
+RSS 5.5 GB on 2 cores, before OpenMP's waits were made passive; about 50 min
+after, on session 28's slower machine). Fixed seed and example order; bit-for-bit equality
 of two runs was not checked (OpenBLAS's threads may sum in another order).
 The adapter records the training data's sha256 (file and token ids), the
 base model's sha256, the settings, the time and the peak memory in its GGUF
@@ -42,7 +43,7 @@ import resource
 import sys
 import time
 
-import openblas_kernel  # noqa: F401  (before numpy: it sets OpenBLAS's kernel)
+import openblas_kernel  # noqa: F401  (before numpy and torch: kernel, thread waits)
 
 import numpy as np
 import torch
