@@ -26,8 +26,8 @@ format lives in one place (src/llm/compact.rs).
         target/lm/train.jsonl assets/llm/smollm2-drivetune-lora.gguf
 
 The defaults are the shipped adapter's settings (three epochs: 78 min, peak
-RSS 5.5 GB on 2 cores, before OpenMP's waits were made passive; about 50 min
-after, on session 28's slower machine). Fixed seed and example order; bit-for-bit equality
+RSS 5.5 GB on 2 cores, before OpenMP's waits were made passive; about 55 min
+after, on session 28's slower machine: 4.3 s a step, 332 s for the cache). Fixed seed and example order; bit-for-bit equality
 of two runs was not checked (OpenBLAS's threads may sum in another order).
 The adapter records the training data's sha256 (file and token ids), the
 base model's sha256, the settings, the time and the peak memory in its GGUF
