@@ -170,7 +170,7 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
             fmt4(&f.figures.combined)
         );
     }
-    if !drivetune::assets::stale_in_checkout().is_empty() {
+    if drivetune::assets::stale_in_checkout().contains(&"policy/understanding_head.json") {
         println!(
             "the binary still embeds the old head: rebuild (cargo build --release) before \
              `eval understanding` or `train lm --export`"
