@@ -4,141 +4,65 @@
 use serde::de::DeserializeOwned;
 use thiserror::Error;
 
-/// Shipped asset files, by their path under `assets/`.
-pub(crate) const RANGES: (&str, &str) = (
-    "policy/ranges.toml",
-    include_str!("../assets/policy/ranges.toml"),
-);
-pub(crate) const PLACEMENT: (&str, &str) = (
-    "policy/placement.toml",
-    include_str!("../assets/policy/placement.toml"),
-);
-pub(crate) const LEXICON: (&str, &str) = (
-    "policy/lexicon.toml",
-    include_str!("../assets/policy/lexicon.toml"),
-);
-pub(crate) const UNDERSTANDING: (&str, &str) = (
-    "policy/understanding.toml",
-    include_str!("../assets/policy/understanding.toml"),
-);
-/// Written by `drivetune train understanding`.
-pub(crate) const UNDERSTANDING_HEAD: (&str, &str) = (
-    "policy/understanding_head.json",
-    include_str!("../assets/policy/understanding_head.json"),
-);
-pub(crate) const SYSTEM_PROMPT: (&str, &str) = (
-    "prompts/system.md",
-    include_str!("../assets/prompts/system.md"),
-);
-pub const DBC: (&str, &str) = (
-    "can/drivetune_dbw.dbc",
-    include_str!("../assets/can/drivetune_dbw.dbc"),
-);
-pub const SAFETY: (&str, &str) = (
-    "vehicle/safety.toml",
-    include_str!("../assets/vehicle/safety.toml"),
-);
-pub(crate) const CONTROLLER: (&str, &str) = (
-    "control/controller.toml",
-    include_str!("../assets/control/controller.toml"),
-);
-pub(crate) const MANOEUVRES: (&str, &str) = (
-    "sim/manoeuvres.toml",
-    include_str!("../assets/sim/manoeuvres.toml"),
-);
-pub(crate) const VEHICLE: (&str, &str) = (
-    "vehicle/rx450h.toml",
-    include_str!("../assets/vehicle/rx450h.toml"),
-);
-pub const WEATHER: (&str, &str) = (
-    "sim/weather.toml",
-    include_str!("../assets/sim/weather.toml"),
-);
-pub(crate) const SCENE_READING: (&str, &str) = (
-    "scene/reading.toml",
-    include_str!("../assets/scene/reading.toml"),
-);
-pub(crate) const EVAL_WEIGHTS: (&str, &str) = (
-    "eval/weights.toml",
-    include_str!("../assets/eval/weights.toml"),
-);
-pub(crate) const EMBEDDER: (&str, &str) = (
-    "memory/embedder.toml",
-    include_str!("../assets/memory/embedder.toml"),
-);
-pub(crate) const MEMORY_STORE: (&str, &str) = (
-    "memory/store.toml",
-    include_str!("../assets/memory/store.toml"),
-);
-pub(crate) const PRESETS: (&str, &str) = (
-    "memory/presets.toml",
-    include_str!("../assets/memory/presets.toml"),
-);
-pub(crate) const STUDY: (&str, &str) =
-    ("eval/study.toml", include_str!("../assets/eval/study.toml"));
-pub(crate) const PAPER: (&str, &str) =
-    ("eval/paper.toml", include_str!("../assets/eval/paper.toml"));
-/// The short prompt of the fine-tuned language model (the compact answer).
-pub(crate) const COMPACT_PROMPT: (&str, &str) = (
-    "prompts/compact.md",
-    include_str!("../assets/prompts/compact.md"),
-);
-/// The training corpus: the language model's few-shot examples come from it.
-pub(crate) const TRAIN_CORPUS: (&str, &str) = (
-    "instructions/train.jsonl",
-    include_str!("../assets/instructions/train.jsonl"),
-);
-pub(crate) const LLM: (&str, &str) = ("llm/model.toml", include_str!("../assets/llm/model.toml"));
+/// Declares each shipped asset once: a constant `(path under assets/, text)`
+/// compiled into the binary, registered in [`EMBEDDED`] for the staleness
+/// check, so an asset added later cannot escape it.
+macro_rules! embedded_assets {
+    ($($(#[doc = $doc:literal])* $vis:vis $name:ident = $path:literal;)*) => {
+        $(
+            $(#[doc = $doc])*
+            $vis const $name: (&str, &str) =
+                ($path, include_str!(concat!("../assets/", $path)));
+        )*
+        /// Every embedded asset, for [`stale_in`].
+        const EMBEDDED: &[(&str, &str)] = &[$($name),*];
+    };
+}
+
+// Shipped asset files, by their path under `assets/`.
+embedded_assets! {
+    pub(crate) RANGES = "policy/ranges.toml";
+    pub(crate) PLACEMENT = "policy/placement.toml";
+    pub(crate) LEXICON = "policy/lexicon.toml";
+    pub(crate) UNDERSTANDING = "policy/understanding.toml";
+    /// Written by `drivetune train understanding`.
+    pub(crate) UNDERSTANDING_HEAD = "policy/understanding_head.json";
+    pub(crate) SYSTEM_PROMPT = "prompts/system.md";
+    pub DBC = "can/drivetune_dbw.dbc";
+    pub SAFETY = "vehicle/safety.toml";
+    pub(crate) CONTROLLER = "control/controller.toml";
+    pub(crate) MANOEUVRES = "sim/manoeuvres.toml";
+    pub(crate) VEHICLE = "vehicle/rx450h.toml";
+    pub WEATHER = "sim/weather.toml";
+    pub(crate) SCENE_READING = "scene/reading.toml";
+    pub(crate) EVAL_WEIGHTS = "eval/weights.toml";
+    pub(crate) EMBEDDER = "memory/embedder.toml";
+    pub(crate) MEMORY_STORE = "memory/store.toml";
+    pub(crate) PRESETS = "memory/presets.toml";
+    pub(crate) STUDY = "eval/study.toml";
+    pub(crate) PAPER = "eval/paper.toml";
+    /// The short prompt of the fine-tuned language model (the compact answer).
+    pub(crate) COMPACT_PROMPT = "prompts/compact.md";
+    /// The training corpus: the language model's few-shot examples come from it.
+    pub(crate) TRAIN_CORPUS = "instructions/train.jsonl";
+    pub(crate) LLM = "llm/model.toml";
+    SCENARIO_ACCELERATION = "scenarios/acceleration.toml";
+    SCENARIO_LANE_CHANGE = "scenarios/lane_change.toml";
+    SCENARIO_LEFT_TURN = "scenarios/left_turn.toml";
+}
 
 pub(crate) const SCENARIOS: [(&str, &str); 3] = [
-    (
-        "scenarios/acceleration.toml",
-        include_str!("../assets/scenarios/acceleration.toml"),
-    ),
-    (
-        "scenarios/lane_change.toml",
-        include_str!("../assets/scenarios/lane_change.toml"),
-    ),
-    (
-        "scenarios/left_turn.toml",
-        include_str!("../assets/scenarios/left_turn.toml"),
-    ),
+    SCENARIO_ACCELERATION,
+    SCENARIO_LANE_CHANGE,
+    SCENARIO_LEFT_TURN,
 ];
-/// The dev set as shipped (tests read it; the binary reads the file).
+/// The dev set as shipped (tests read it; the binary reads the file, so it is
+/// no embedded asset).
 #[cfg(test)]
 pub(crate) const DEV_INSTRUCTIONS: (&str, &str) = (
     "instructions/dev.jsonl",
     include_str!("../assets/instructions/dev.jsonl"),
 );
-
-/// Every embedded asset, for the check below.
-const EMBEDDED: [(&str, &str); 25] = [
-    RANGES,
-    PLACEMENT,
-    LEXICON,
-    UNDERSTANDING,
-    UNDERSTANDING_HEAD,
-    SYSTEM_PROMPT,
-    DBC,
-    SAFETY,
-    CONTROLLER,
-    MANOEUVRES,
-    VEHICLE,
-    WEATHER,
-    SCENE_READING,
-    EVAL_WEIGHTS,
-    EMBEDDER,
-    MEMORY_STORE,
-    PRESETS,
-    STUDY,
-    PAPER,
-    COMPACT_PROMPT,
-    TRAIN_CORPUS,
-    LLM,
-    SCENARIOS[0],
-    SCENARIOS[1],
-    SCENARIOS[2],
-];
 
 /// The embedded assets that differ from the files under `assets_dir` (a
 /// checkout's `assets/`): what a retrain wrote since the binary was built.
