@@ -28,8 +28,10 @@ format lives in one place (src/llm/compact.rs).
 The defaults are the shipped adapter's settings (three epochs: 78 min, peak
 RSS 5.5 GB on 2 cores, before OpenMP's waits were made passive; about 55 min
 after, on session 28's slower machine: 4.3 s a step, 332 s for the cache).
-Fixed seed and example order; bit-for-bit equality of two runs was not
-checked (OpenBLAS's threads may sum in another order).
+Fixed seed and example order, deterministic torch algorithms: two runs on
+the same examples give bit-identical tensors, on one thread or two
+(session 29: the first 320 exported examples, 10 steps, three runs, one of
+them paused and contended; `scripts/compare_adapters.py A B` checks).
 The adapter records the training data's sha256 (file and token ids), the
 base model's sha256, the settings, the time and the peak memory in its GGUF
 metadata.
