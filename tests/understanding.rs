@@ -371,7 +371,8 @@ fn the_combination_keeps_its_figures() {
     // 97.5 / 97.5 / 100 % (40 lines a level, 2.5 points a line); session
     // 28: fresh set 12 100 / 90.0 / 100 % at first contact, 100 / 95.0 /
     // 100 % after the cues chosen on it; fresh set 13 100 / 85.0 / 100 %
-    // after them (82.5 % at level 2 before). The floors
+    // after them (82.5 % at level 2 before); session 29: fresh set 14 100 /
+    // 60.0 / 100 % at first contact (README: its level-2 misses). The floors
     // sit two lines below, room for another CPU's last bits, not for a
     // regression.
     for (file, floors) in [
@@ -382,6 +383,7 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh11.jsonl", [92.5, 92.5, 95.0]),
         ("assets/instructions/fresh12.jsonl", [95.0, 90.0, 95.0]),
         ("assets/instructions/fresh13.jsonl", [95.0, 80.0, 95.0]),
+        ("assets/instructions/fresh14.jsonl", [95.0, 55.0, 95.0]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;
