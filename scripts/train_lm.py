@@ -15,13 +15,15 @@ torch (Debian's python3-torch) and gguf (PyPI) is needed.
 
 The training examples come from `drivetune train lm --export FILE`: the
 prompt and answer token ids exactly as the car tokenises them, so the prompt
-format lives in one place (src/llm/compact.rs).
+format lives in one place (src/llm/compact.rs). The answers are the pinned
+ones, assets/llm/taught_answers.jsonl; `drivetune train lm --pin` rewrites
+them from today's built-in model before a retrain.
 
     apt-get install python3-torch libopenblas0-pthread   # OpenBLAS: 40x reference BLAS
     # --no-deps: gguf's own requirement would pull NumPy 2 beside Debian's
     # NumPy 1, and Debian's torch (built against 1.x) then cannot use it
     pip install --no-deps --target target/pylib gguf==0.19.0 tqdm
-    drivetune train lm --export target/lm/train.jsonl
+    drivetune train lm --pin --export target/lm/train.jsonl   # --pin: today's teacher
     PYTHONPATH=target/pylib /usr/bin/python3 scripts/train_lm.py \
         target/lm/train.jsonl assets/llm/smollm2-drivetune-lora.gguf
 

@@ -380,7 +380,9 @@ fn the_fine_tuned_adapter_reads_unseen_requests_and_a_corrupt_one_is_refused() {
 /// give today, on this base model: the export's identity (prompt and answer
 /// token ids) and the base file's sha256 equal what scripts/train_lm.py
 /// recorded in the adapter. A change to the prompt, the corpus or the
-/// teacher without retraining fails here.
+/// pinned taught answers (assets/llm/taught_answers.jsonl) without
+/// retraining fails here; how far today's teacher may drift from those
+/// answers is `eval::dataset`'s test.
 #[test]
 fn the_shipped_adapter_was_trained_on_todays_corpus_and_prompt() {
     let _cores = common::take_the_cores();

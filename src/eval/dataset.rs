@@ -3,6 +3,7 @@
 //! as chat conversations (system S, user = image + instruction, assistant =
 //! the JSON answer) that common VLM fine-tuning tools read.
 
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use super::Instruction;
@@ -145,6 +146,121 @@ pub fn labelled_answer(
     })
 }
 
+/// What the fine-tuned model was taught for one request of its corpus: the
+/// weather it was shown and the compact answer (the label's style, the
+/// teacher's matrix). Pinned in `assets/llm/taught_answers.jsonl`, so that a
+/// change to the built-in model does not silently change what the shipped
+/// adapter claims to have been trained on; `drivetune train lm --pin` writes
+/// the file afresh from today's teacher, and then the adapter is retrained.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaughtAnswer {
+    pub instruction: String,
+    pub scenario: ScenarioKind,
+    pub weather: Weather,
+    pub answer: String,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TaughtError {
+    #[error("cannot read the taught answers {path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}:{line}: {message}")]
+    Line {
+        path: String,
+        line: usize,
+        message: String,
+    },
+    #[error(
+        "the taught answers no longer match the corpus at request {index} ({found}): \
+         the corpus changed since they were pinned; run `drivetune train lm --pin` \
+         and retrain the adapter"
+    )]
+    Stale { index: usize, found: String },
+    #[error("the teacher could not decide \"{0}\"")]
+    Teacher(String),
+}
+
+/// Today's teacher's answer to every request, in order, each shown one of
+/// the five weathers in turn (so every scenario meets all five).
+pub fn taught_answers(
+    teacher: &dyn PolicyModel,
+    envelope: &Envelope,
+    instructions: &[Instruction],
+) -> Result<Vec<TaughtAnswer>, TaughtError> {
+    instructions
+        .iter()
+        .enumerate()
+        .map(|(n, ins)| {
+            let weather = Weather::ALL[n % Weather::ALL.len()];
+            let (matrix, _) = labelled_answer(teacher, envelope, ins, weather)
+                .ok_or_else(|| TaughtError::Teacher(ins.text.clone()))?;
+            Ok(TaughtAnswer {
+                instruction: ins.text.clone(),
+                scenario: ins.scenario,
+                weather,
+                answer: crate::llm::compact_answer(ins.style, &matrix),
+            })
+        })
+        .collect()
+}
+
+/// Reads pinned answers and checks them against the corpus they were taught
+/// from: one per request, in order, each a well-formed compact answer of the
+/// request's labelled style whose matrix lies inside the envelope.
+pub fn read_taught_answers(
+    path: &std::path::Path,
+    instructions: &[Instruction],
+    envelope: &Envelope,
+) -> Result<Vec<TaughtAnswer>, TaughtError> {
+    let shown = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| TaughtError::Read {
+        path: shown.clone(),
+        source,
+    })?;
+    let mut out = Vec::with_capacity(instructions.len());
+    for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
+        let err = |message: String| TaughtError::Line {
+            path: shown.clone(),
+            line: i + 1,
+            message,
+        };
+        let taught: TaughtAnswer = serde_json::from_str(line).map_err(|e| err(e.to_string()))?;
+        let ins = instructions.get(i).ok_or_else(|| TaughtError::Stale {
+            index: i + 1,
+            found: "an answer past the corpus's end".into(),
+        })?;
+        if ins.text != taught.instruction || ins.scenario != taught.scenario {
+            return Err(TaughtError::Stale {
+                index: i + 1,
+                found: format!("\"{}\" in {}", ins.text, ins.scenario),
+            });
+        }
+        let (style, matrix) =
+            crate::llm::parse_compact_answer(&taught.answer).map_err(|e| err(e.to_string()))?;
+        if style != ins.style {
+            return Err(err(format!("answer style {style}, label {}", ins.style)));
+        }
+        if !envelope.contains(&matrix) {
+            return Err(err(format!(
+                "'{}' lies outside the envelope",
+                taught.answer
+            )));
+        }
+        out.push(taught);
+    }
+    if out.len() != instructions.len() {
+        return Err(TaughtError::Stale {
+            index: out.len() + 1,
+            found: format!("the corpus has {} requests", instructions.len()),
+        });
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -197,5 +313,81 @@ mod tests {
             .map(|f| ins.iter().filter(|i| i.scenario == f.scenario).count())
             .sum();
         assert_eq!(all.len(), expected);
+    }
+
+    fn corpus() -> Vec<Instruction> {
+        let (name, text) = crate::assets::TRAIN_CORPUS;
+        crate::eval::parse_instructions(name, text).unwrap()
+    }
+
+    fn pinned() -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/llm/taught_answers.jsonl")
+    }
+
+    /// The shipped adapter was taught the pinned answers; the teacher may
+    /// move on (a reader fix) without a retrain only while it still agrees
+    /// with nearly all of them. Our choice: 5 % of the corpus re-taught is
+    /// where a retrain is due (`drivetune train lm --pin`, then
+    /// `scripts/train_lm.py`).
+    #[test]
+    fn the_pinned_answers_fit_the_corpus_and_todays_teacher() {
+        let env = Envelope::shipped().unwrap();
+        let corpus = corpus();
+        let taught = read_taught_answers(&pinned(), &corpus, &env).unwrap();
+        let today = taught_answers(&BuiltinModel::shipped().unwrap(), &env, &corpus).unwrap();
+        let changed = taught.iter().zip(&today).filter(|(a, b)| a != b).count();
+        eprintln!(
+            "{changed} of {} taught answers differ from today's teacher",
+            corpus.len()
+        );
+        assert!(
+            changed * 20 <= corpus.len(),
+            "{changed} of {} taught answers differ from today's teacher: pin and retrain",
+            corpus.len()
+        );
+    }
+
+    #[test]
+    fn stale_or_wrong_taught_answers_are_refused_with_where() {
+        let env = Envelope::shipped().unwrap();
+        let mut corpus = corpus();
+        let dir = tempfile::tempdir().unwrap();
+        // The corpus lost its first request since the answers were pinned.
+        corpus.remove(0);
+        let e = read_taught_answers(&pinned(), &corpus, &env).unwrap_err();
+        assert!(matches!(e, TaughtError::Stale { index: 1, .. }), "{e}");
+        assert!(e.to_string().contains("--pin"), "{e}");
+        // A style other than the label's, and a matrix outside the envelope.
+        let corpus = self::corpus();
+        let text = std::fs::read_to_string(pinned()).unwrap();
+        let first: TaughtAnswer = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+        let other = if corpus[0].style == crate::policy::Style::Aggressive {
+            "conservative"
+        } else {
+            "aggressive"
+        };
+        let numbers = first.answer.split_once(' ').unwrap().1.to_string();
+        for (answer, says) in [
+            (format!("{other} {numbers}"), "label"),
+            (
+                format!("{} 99.00 0.10 0.10 1.00 0.10 1.00", corpus[0].style),
+                "envelope",
+            ),
+            ("moderate 1.0".to_string(), "no ki"),
+        ] {
+            let bad = TaughtAnswer {
+                answer,
+                ..first.clone()
+            };
+            let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+            lines[0] = serde_json::to_string(&bad).unwrap();
+            let path = dir.path().join("taught.jsonl");
+            std::fs::write(&path, lines.join("\n")).unwrap();
+            let e = read_taught_answers(&path, &corpus, &env).unwrap_err();
+            assert!(matches!(e, TaughtError::Line { line: 1, .. }), "{e}");
+            assert!(e.to_string().contains(says), "{e}");
+        }
+        let e = read_taught_answers(&dir.path().join("absent.jsonl"), &corpus, &env).unwrap_err();
+        assert!(e.to_string().contains("absent.jsonl"), "{e}");
     }
 }

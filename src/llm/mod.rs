@@ -10,6 +10,7 @@ use std::sync::OnceLock;
 
 pub use answer::{OutputMode, grammar};
 pub use compact::answer_text as compact_answer;
+pub(crate) use compact::parse as parse_compact_answer;
 pub use policy::{LlmConfig, LlmError, LlmPolicy, StageTiming};
 
 use llama_cpp_2::llama_backend::LlamaBackend;
