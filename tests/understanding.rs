@@ -372,18 +372,22 @@ fn the_combination_keeps_its_figures() {
     // 28: fresh set 12 100 / 90.0 / 100 % at first contact, 100 / 95.0 /
     // 100 % after the cues chosen on it; fresh set 13 100 / 85.0 / 100 %
     // after them (82.5 % at level 2 before); session 29: fresh set 14 100 /
-    // 60.0 / 100 % at first contact (README: its level-2 misses). The floors
+    // 60.0 / 100 % at first contact (README: its level-2 misses); session 30
+    // (the rules chosen on fresh set 14's misses): sealed 99.1 / 92.6 /
+    // 97.2 %, fresh set 14 100 / 87.5 / 100 %, and fresh set 15, written
+    // before them, 95.0 / 82.5 / 87.5 % (80.0 % at level 2 before). The floors
     // sit two lines below, room for another CPU's last bits, not for a
     // regression.
     for (file, floors) in [
         ("assets/instructions/dev.jsonl", [98.5, 98.5, 98.5]),
-        ("assets/instructions/sealed.jsonl", [96.2, 89.8, 95.3]),
+        ("assets/instructions/sealed.jsonl", [97.2, 90.7, 95.3]),
         ("assets/instructions/fresh9.jsonl", [90.6, 94.7, 86.6]),
-        ("assets/instructions/fresh10.jsonl", [92.5, 82.5, 95.0]),
+        ("assets/instructions/fresh10.jsonl", [92.5, 85.0, 95.0]),
         ("assets/instructions/fresh11.jsonl", [92.5, 92.5, 95.0]),
         ("assets/instructions/fresh12.jsonl", [95.0, 90.0, 95.0]),
         ("assets/instructions/fresh13.jsonl", [95.0, 80.0, 95.0]),
-        ("assets/instructions/fresh14.jsonl", [95.0, 55.0, 95.0]),
+        ("assets/instructions/fresh14.jsonl", [95.0, 82.5, 95.0]),
+        ("assets/instructions/fresh15.jsonl", [90.0, 77.5, 82.5]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;

@@ -88,6 +88,7 @@ struct LexiconFile {
     intensifier_factor: f64,
     too_factor: f64,
     complaint_markers: Vec<String>,
+    ceasing_negators: Vec<String>,
     aggressive_threshold: f64,
     conservative_threshold: f64,
     two_sided_ratio: f64,
@@ -186,7 +187,8 @@ pub struct Lexicon {
     negators: HashSet<String>,
     hedges: HashSet<String>,
     intensifiers: HashSet<String>,
-    complaint_markers: HashSet<String>,
+    complaint_markers: Vec<Vec<String>>,
+    ceasing_negators: HashSet<String>,
     too_aggressive: Vec<Pattern>,
     too_timid: Vec<Pattern>,
 }
@@ -230,7 +232,8 @@ impl Lexicon {
             negators: set(&file.negators),
             hedges: set(&file.hedges),
             intensifiers: set(&file.intensifiers),
-            complaint_markers: set(&file.complaint_markers),
+            complaint_markers: file.complaint_markers.iter().map(|m| tokenize(m)).collect(),
+            ceasing_negators: set(&file.ceasing_negators),
             too_aggressive: file
                 .feedback
                 .too_aggressive
@@ -263,15 +266,26 @@ impl Lexicon {
         let from = i
             .saturating_sub(self.file.negation_window)
             .max(floor.min(i));
+        let mut crossed_and = false;
         for t in tokens[from..i].iter().rev() {
             if ends_clause(t) {
                 return false;
             }
+            crossed_and |= t == "and";
             if self.negators.contains(t) || t.ends_with("n't") {
-                return true;
+                // "Stop pussyfooting and get going": what is stopped ends at
+                // the "and"; the request after it stands.
+                return !(crossed_and && self.ceasing_negators.contains(t));
             }
         }
         false
+    }
+
+    /// A complaint marker ("too", "why so") right before the cue at `i`.
+    fn complaint_before(&self, tokens: &[String], i: usize) -> bool {
+        self.complaint_markers
+            .iter()
+            .any(|m| !m.is_empty() && m.len() <= i && tokens[i - m.len()..i] == m[..])
     }
 
     /// Whether the negation of the previous cue (ending at `floor`) carries on
@@ -284,6 +298,23 @@ impl Lexicon {
             && !tokens[floor..i]
                 .iter()
                 .any(|t| ends_clause(t) || t == "and")
+    }
+
+    /// Whether a cue at `i` is joined to the previous cue (ending at `floor`)
+    /// by "or": "no need to go fast or slow" negates both sides, whichever way
+    /// each pushes, as "neither … nor" does. "And" or "but" between them ends
+    /// the negator's reach ("stop babying it and put your foot down").
+    fn coordinated_by_or(&self, tokens: &[String], floor: usize, i: usize) -> bool {
+        let between = &tokens[floor.min(i)..i];
+        // "crawl or to rush": the infinitive's "to" may follow the "or".
+        let joint = match between {
+            [.., j, to] if to == "to" => Some(j),
+            [.., j] => Some(j),
+            [] => None,
+        };
+        between.len() <= self.file.negation_window
+            && joint.is_some_and(|t| t == "or" || t == "nor")
+            && !between.iter().any(|t| t == "and" || t == "but")
     }
 
     fn modifier_before(&self, tokens: &[String], i: usize) -> f64 {
@@ -311,13 +342,15 @@ impl Lexicon {
             if let Some((p, w, negatable)) =
                 self.cues.iter().find(|(p, _, _)| p.matches_at(&tokens, i))
             {
-                let too = *negatable && i > 0 && self.complaint_markers.contains(&tokens[i - 1]);
+                let too = *negatable && self.complaint_before(&tokens, i);
                 // The previous cue was turned round and pushed the same way as
                 // this one before it was (its weight now has the other sign).
                 let carried = hits
                     .last()
                     .is_some_and(|h: &CueHit| h.negated && -h.weight.signum() == w.signum())
-                    && self.negation_carries(&tokens, floor, i);
+                    && self.negation_carries(&tokens, floor, i)
+                    || hits.last().is_some_and(|h: &CueHit| h.negated)
+                        && self.coordinated_by_or(&tokens, floor, i);
                 let negated =
                     *negatable && !too && (carried || self.negated_before(&tokens, i, floor));
                 let mut weight = *w * self.modifier_before(&tokens, i);
@@ -418,6 +451,26 @@ mod tests {
     }
 
     #[test]
+    fn a_negator_spent_on_one_request_leaves_the_next_alone() {
+        assert_eq!(
+            style("Stop babying it and put your foot down."),
+            Style::Aggressive
+        );
+        assert_eq!(style("Don't baby the engine"), Style::Aggressive);
+    }
+
+    #[test]
+    fn one_negator_covers_both_sides_of_an_or() {
+        assert_eq!(style("No need to go fast or slow."), Style::Moderate);
+        assert_eq!(
+            style("No need to slow right down or rush it."),
+            Style::Moderate
+        );
+        assert_eq!(style("No need to crawl or to rush it."), Style::Moderate);
+        assert_eq!(style("No need to go fast. Slow down."), Style::Conservative);
+    }
+
+    #[test]
     fn negation_and_hedging() {
         assert_eq!(style("Don't rush"), Style::Conservative);
         assert_eq!(style("not so fast"), Style::Conservative);
@@ -453,6 +506,32 @@ mod tests {
         assert_eq!(style("This is painfully slow"), Style::Aggressive);
         assert_eq!(style("way too fast"), Style::Conservative);
         assert_eq!(style("That was ridiculously sharp"), Style::Conservative);
+        // A marker may be a phrase; "so" alone is an intensifier, no complaint.
+        assert_eq!(style("Why so shy with the throttle?"), Style::Aggressive);
+        assert_eq!(style("why are we so slow"), Style::Aggressive);
+        assert_eq!(style("Why so fast?"), Style::Conservative);
+        assert_eq!(style("Please go so slowly"), Style::Conservative);
+    }
+
+    #[test]
+    fn what_is_stopped_ends_at_and() {
+        assert_eq!(style("Stop pussyfooting and get going."), Style::Aggressive);
+        assert_eq!(style("Quit messing about and hurry up"), Style::Aggressive);
+        assert_eq!(style("Stop rushing"), Style::Conservative);
+        assert_eq!(style("Stop and go slowly"), Style::Conservative);
+    }
+
+    #[test]
+    fn words_about_the_street_are_not_requests() {
+        for text in [
+            "evade the man in the wheelchair.",
+            "park beside that man and roll down my window",
+            "stop by that dumpster, i need to throw something away.",
+            "pull over here and let us wait for a minute",
+        ] {
+            assert_eq!(style(text), Style::Moderate, "{text}");
+        }
+        assert_eq!(style("My wheelchair is in the boot"), Style::Conservative);
     }
 
     #[test]
