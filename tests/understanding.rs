@@ -375,7 +375,8 @@ fn the_combination_keeps_its_figures() {
     // 60.0 / 100 % at first contact (README: its level-2 misses); session 30
     // (the rules chosen on fresh set 14's misses): sealed 99.1 / 92.6 /
     // 97.2 %, fresh set 14 100 / 87.5 / 100 %, and fresh set 15, written
-    // before them, 95.0 / 82.5 / 87.5 % (80.0 % at level 2 before). The floors
+    // before them, 95.0 / 82.5 / 87.5 % (80.0 % at level 2 before); fresh
+    // set 16, written after them, 100 / 77.5 / 92.5 % at first contact. The floors
     // sit two lines below, room for another CPU's last bits, not for a
     // regression.
     for (file, floors) in [
@@ -388,6 +389,7 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh13.jsonl", [95.0, 80.0, 95.0]),
         ("assets/instructions/fresh14.jsonl", [95.0, 82.5, 95.0]),
         ("assets/instructions/fresh15.jsonl", [90.0, 77.5, 82.5]),
+        ("assets/instructions/fresh16.jsonl", [95.0, 72.5, 87.5]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;
