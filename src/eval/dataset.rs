@@ -222,10 +222,15 @@ pub fn read_taught_answers(
         source,
     })?;
     let mut out = Vec::with_capacity(instructions.len());
-    for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
+    let lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
+    // `i` counts requests, `line_no` the file's lines (blank ones included).
+    for (i, (line_no, line)) in lines.enumerate() {
         let err = |message: String| TaughtError::Line {
             path: shown.clone(),
-            line: i + 1,
+            line: line_no + 1,
             message,
         };
         let taught: TaughtAnswer = serde_json::from_str(line).map_err(|e| err(e.to_string()))?;
