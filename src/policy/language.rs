@@ -232,7 +232,12 @@ impl Lexicon {
             negators: set(&file.negators),
             hedges: set(&file.hedges),
             intensifiers: set(&file.intensifiers),
-            complaint_markers: file.complaint_markers.iter().map(|m| tokenize(m)).collect(),
+            complaint_markers: file
+                .complaint_markers
+                .iter()
+                .map(|m| tokenize(m))
+                .filter(|m| !m.is_empty())
+                .collect(),
             ceasing_negators: set(&file.ceasing_negators),
             too_aggressive: file
                 .feedback
@@ -285,7 +290,7 @@ impl Lexicon {
     fn complaint_before(&self, tokens: &[String], i: usize) -> bool {
         self.complaint_markers
             .iter()
-            .any(|m| !m.is_empty() && m.len() <= i && tokens[i - m.len()..i] == m[..])
+            .any(|m| m.len() <= i && tokens[i - m.len()..i] == m[..])
     }
 
     /// Whether the negation of the previous cue (ending at `floor`) carries on
