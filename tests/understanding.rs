@@ -121,17 +121,6 @@ fn the_shipped_head_retrains_to_itself() {
         .enumerate()
         .flat_map(|(k, f)| examples_from(f, k))
         .collect();
-    let calibration: Vec<Example> = config
-        .calibration
-        .iter()
-        .enumerate()
-        .flat_map(|(k, f)| examples_from(f, k))
-        .collect();
-    let calibration_sha: Vec<String> = config
-        .calibration
-        .iter()
-        .map(|f| format!("{:x}", Sha256::digest(std::fs::read(manifest(f)).unwrap())))
-        .collect();
     let lexicon = Lexicon::shipped().unwrap();
     // The fine-tuned encoder and its out-of-fold answers, checked against
     // this corpus's tokens, the adapter file and the training script's own
@@ -146,8 +135,6 @@ fn the_shipped_head_retrains_to_itself() {
         config: &config,
         encoder_oof: t.out_of_fold.as_ref().map(|o| o.probabilities.as_slice()),
         encoder_lora_sha256: t.adapter_sha256.clone(),
-        calibration: &calibration,
-        calibration_sha256: calibration_sha,
     };
     let again = train(&inputs, &corpus, |_, _| {}).unwrap();
     // Everything recorded is the same; the probe values up to the kernels' last bits.
@@ -389,11 +376,8 @@ fn the_combination_keeps_its_figures() {
     // (the rules chosen on fresh set 14's misses): sealed 99.1 / 92.6 /
     // 97.2 %, fresh set 14 100 / 87.5 / 100 %, and fresh set 15, written
     // before them, 95.0 / 82.5 / 87.5 % (80.0 % at level 2 before); fresh
-    // set 16, written after them, 100 / 77.5 / 92.5 % at first contact.
-    // Session 31 (fresh sets 9-16 calibrating the combiner, the unsure rule
-    // widened, errand words): sealed unchanged, fresh set 15 92.5 / 87.5 /
-    // 87.5 %, 16 100 / 80.0 / 92.5 % (both calibrate it now), and fresh set 17,
-    // written before the change, 100 / 82.5 / 95.0 % before and after. The floors
+    // set 16, written after them, 100 / 77.5 / 92.5 % at first contact;
+    // session 31: fresh set 17 100 / 82.5 / 95.0 % at first contact. The floors
     // sit two lines below, room for another CPU's last bits, not for a
     // regression.
     for (file, floors) in [
@@ -405,8 +389,8 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh12.jsonl", [95.0, 90.0, 95.0]),
         ("assets/instructions/fresh13.jsonl", [95.0, 80.0, 95.0]),
         ("assets/instructions/fresh14.jsonl", [95.0, 82.5, 95.0]),
-        ("assets/instructions/fresh15.jsonl", [87.5, 82.5, 82.5]),
-        ("assets/instructions/fresh16.jsonl", [95.0, 75.0, 87.5]),
+        ("assets/instructions/fresh15.jsonl", [90.0, 77.5, 82.5]),
+        ("assets/instructions/fresh16.jsonl", [95.0, 72.5, 87.5]),
         ("assets/instructions/fresh17.jsonl", [95.0, 77.5, 90.0]),
     ] {
         let ex = examples(file);

@@ -26,12 +26,6 @@ pub struct TrainArgs {
     /// JSONL corpus files, trained on together (default: those assets/policy/understanding.toml names).
     #[arg(long, value_name = "FILE", value_delimiter = ',')]
     corpus: Vec<PathBuf>,
-    /// Calibration sets for the combiner (default: those understanding.toml names).
-    #[arg(long, value_name = "FILE", value_delimiter = ',')]
-    calibration: Vec<PathBuf>,
-    /// What one calibration line weighs in the combiner's fit (default: understanding.toml's).
-    #[arg(long, value_name = "W")]
-    calibration_weight: Option<f64>,
     /// Where the head goes.
     #[arg(
         long,
@@ -84,19 +78,6 @@ fn examples(set: &[Instruction], source: usize) -> Vec<Example> {
     set.iter().map(|i| i.example(source)).collect()
 }
 
-/// The lines of `files` (each line's `source` its file's index) and one
-/// sha256 per file.
-fn read_sets(files: &[String]) -> Result<(Vec<Example>, Vec<String>)> {
-    let mut lines = Vec::new();
-    let mut sha256 = Vec::new();
-    for (k, file) in files.iter().enumerate() {
-        let path = PathBuf::from(file);
-        lines.extend(examples(&read_instructions(&path)?, k));
-        sha256.push(sha256_file(&path)?);
-    }
-    Ok((lines, sha256))
-}
-
 pub fn train_understanding(args: TrainArgs) -> Result<()> {
     // The head learns from the lexicon's readings, with the settings of
     // understanding.toml, both as embedded.
@@ -105,23 +86,20 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
         "training",
     )?;
     let mut config = TrainConfig::shipped()?;
-    let names = |files: &[PathBuf]| files.iter().map(|c| c.display().to_string()).collect();
     if !args.corpus.is_empty() {
-        config.corpus = names(&args.corpus);
+        config.corpus = args
+            .corpus
+            .iter()
+            .map(|c| c.display().to_string())
+            .collect();
     }
-    if !args.calibration.is_empty() {
-        config.calibration = names(&args.calibration);
+    let mut corpus = Vec::new();
+    let mut corpus_sha256 = Vec::new();
+    for (k, file) in config.corpus.iter().enumerate() {
+        let path = PathBuf::from(file);
+        corpus.extend(examples(&read_instructions(&path)?, k));
+        corpus_sha256.push(sha256_file(&path)?);
     }
-    if let Some(w) = args.calibration_weight {
-        if !(w.is_finite() && w >= 0.0) {
-            bail!("--calibration-weight must be a finite number >= 0, not {w}");
-        }
-        config.calibration_weight = w;
-    }
-    if config.calibration.iter().any(|f| config.corpus.contains(f)) {
-        bail!("a calibration file is also in the corpus: the head would have seen its lines");
-    }
-    let (corpus, corpus_sha256) = read_sets(&config.corpus)?;
     let encoder_path = args
         .encoder
         .clone()
@@ -142,7 +120,6 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
         );
         return Ok(());
     }
-    let (calibration, calibration_sha256) = read_sets(&config.calibration)?;
     let t = training_encoder(&encoder_path, &config, &corpus)?;
     let lexicon = Lexicon::shipped()?;
     let inputs = TrainInputs {
@@ -153,8 +130,6 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
         config: &config,
         encoder_oof: t.out_of_fold.as_ref().map(|o| o.probabilities.as_slice()),
         encoder_lora_sha256: t.adapter_sha256.clone(),
-        calibration: &calibration,
-        calibration_sha256,
     };
     let started = Instant::now();
     let tty = std::io::stderr().is_terminal();
@@ -185,7 +160,7 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
         fmt4(&cv.encoder),
         fmt4(&cv.combined)
     );
-    let by_file = |f: &FileFigures| {
+    for f in &head.cross_validation_by_file {
         println!(
             "  {} ({} lines): lexicon {}, encoder {}, combined {}",
             f.file,
@@ -194,14 +169,6 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
             fmt4(&f.figures.encoder),
             fmt4(&f.figures.combined)
         );
-    };
-    head.cross_validation_by_file.iter().for_each(by_file);
-    if !head.calibration_by_file.is_empty() {
-        println!(
-            "calibration sets (weight {}), each answered by a combiner fit without it:",
-            config.calibration_weight
-        );
-        head.calibration_by_file.iter().for_each(by_file);
     }
     if drivetune::assets::stale_in_checkout().contains(&"policy/understanding_head.json") {
         println!(
@@ -300,7 +267,6 @@ struct Report {
     head_corpus_sha256: Vec<String>,
     cross_validation: FoldFigures,
     cross_validation_by_file: Vec<FileFigures>,
-    calibration_by_file: Vec<FileFigures>,
     sets: Vec<SetFigures>,
     talk2car: Option<Talk2CarFigures>,
 }
@@ -351,7 +317,6 @@ pub fn eval_understanding(args: EvalArgs) -> Result<()> {
         head_corpus_sha256: u.head_file().provenance.corpus_sha256.clone(),
         cross_validation: u.head_file().cross_validation.clone(),
         cross_validation_by_file: u.head_file().cross_validation_by_file.clone(),
-        calibration_by_file: u.head_file().calibration_by_file.clone(),
         sets,
         talk2car,
     };
@@ -384,13 +349,6 @@ pub fn eval_understanding(args: EvalArgs) -> Result<()> {
     for f in &report.cross_validation_by_file {
         row(
             &format!("  of which {} (out-of-fold)", f.file),
-            f.lines,
-            &f.figures,
-        );
-    }
-    for f in &report.calibration_by_file {
-        row(
-            &format!("calibration {} (left out)", f.file),
             f.lines,
             &f.figures,
         );

@@ -174,28 +174,11 @@ fn cue_list(reading: &Reading) -> String {
 fn learned_reading(reading: &Reading, j: &Judgement) -> (Style, f64, String) {
     let p = j.confidence;
     if j.style == reading.style && !reading.cues.is_empty() {
-        // The combination may lean elsewhere, too unsure to overrule the words.
-        let (lean, p_lean) =
-            Style::ALL
-                .iter()
-                .zip(j.combined)
-                .fold(
-                    (j.style, p),
-                    |best, (s, q)| if q > best.1 { (*s, q) } else { best },
-                );
-        let note = if lean == j.style {
-            format!(
-                "I heard {} and read it as {} (the learned reader agrees, {p:.2})",
-                cue_list(reading),
-                j.style
-            )
-        } else {
-            format!(
-                "I heard {} and read it as {} (the learned reader leans {lean}, too unsure to overrule it, {p_lean:.2})",
-                cue_list(reading),
-                j.style
-            )
-        };
+        let note = format!(
+            "I heard {} and read it as {} (the learned reader agrees, {p:.2})",
+            cue_list(reading),
+            j.style
+        );
         return (j.style, reading.score, note);
     }
     let sign = match j.style {
@@ -454,19 +437,6 @@ mod tests {
         let (style, score, note) = learned_reading(&r, &judgement(Style::Moderate, 0.7));
         assert_eq!((style, score), (Style::Moderate, 0.0));
         assert!(note.contains("sounds moderate"), "{note}");
-        // Unsure and leaning elsewhere: the words stand, and the note says so.
-        let unsure = Judgement {
-            encoder: [0.0; 3],
-            combined: [0.33, 0.38, 0.29],
-            style: Style::Conservative,
-            confidence: 0.33,
-        };
-        let (style, score, note) = learned_reading(&r, &unsure);
-        assert_eq!((style, score), (Style::Conservative, r.score));
-        assert!(
-            note.contains("leans moderate") && note.contains("0.38"),
-            "{note}"
-        );
         let quiet = lex.read("zorp blarg wibble");
         assert!(quiet.cues.is_empty());
         let (style, score, note) = learned_reading(&quiet, &judgement(Style::Conservative, 0.8));

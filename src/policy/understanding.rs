@@ -67,9 +67,8 @@ pub struct TrainConfig {
     pub combiner_epochs: usize,
     pub probe_text: String,
     pub probe_min_cosine: f64,
-    /// Below this combined probability a style the lexicon did not read is
-    /// not taken: the lexicon's reading stands (moderate where it heard
-    /// nothing).
+    /// Below this combined probability a style the lexicon heard no word for
+    /// is not taken: the request stays moderate.
     pub unsure_below: f64,
     /// The encoder's LoRA fine-tune (`scripts/train_encoder.py`): a file name,
     /// looked up in the models folder, then in `assets/policy/`. None: the
@@ -80,20 +79,6 @@ pub struct TrainConfig {
     /// combiner learns from them.
     #[serde(default)]
     pub encoder_oof: Option<String>,
-    /// Labelled sets neither reader was grown on (the head and the encoder
-    /// never trained on them, the lexicon was not extended from them): the
-    /// combiner learns from them too, so that it learns how far to trust the
-    /// lexicon on phrasing the lexicon does not know.
-    #[serde(default)]
-    pub calibration: Vec<String>,
-    /// How many corpus lines one calibration line counts as in the
-    /// combiner's fit.
-    #[serde(default = "one")]
-    pub calibration_weight: f64,
-}
-
-fn one() -> f64 {
-    1.0
 }
 
 impl TrainConfig {
@@ -111,14 +96,6 @@ impl TrainConfig {
         }
         if !(cfg.probe_min_cosine > 0.0 && cfg.probe_min_cosine <= 1.0) {
             return Err(bad("probe_min_cosine must be in (0, 1]"));
-        }
-        if cfg.calibration.iter().any(|f| cfg.corpus.contains(f)) {
-            return Err(bad(
-                "a calibration file is also in the corpus: the head would have seen its lines",
-            ));
-        }
-        if !(cfg.calibration_weight.is_finite() && cfg.calibration_weight >= 0.0) {
-            return Err(bad("calibration_weight must be a finite number >= 0"));
         }
         Ok(cfg)
     }
@@ -165,35 +142,23 @@ fn softmax(z: [f64; 3]) -> [f64; 3] {
 /// Fits a softmax regression by full-batch Adam from zero weights: the same
 /// data in the same order gives the same weights.
 pub(crate) fn fit(xs: &[Vec<f64>], ys: &[usize], l2: f64, epochs: usize, lr: f64) -> Linear {
-    fit_weighted(xs, ys, &vec![1.0; xs.len()], l2, epochs, lr)
-}
-
-/// `fit` with a weight per line: the loss is the weighted mean.
-pub(crate) fn fit_weighted(
-    xs: &[Vec<f64>],
-    ys: &[usize],
-    weights: &[f64],
-    l2: f64,
-    epochs: usize,
-    lr: f64,
-) -> Linear {
     let inputs = xs.first().map_or(0, Vec::len);
     let mut model = Linear::zeros(inputs);
-    let n: f64 = weights.iter().sum();
-    if xs.is_empty() || n <= 0.0 {
+    if xs.is_empty() {
         return model;
     }
     let w = inputs + 1;
+    let n = xs.len() as f64;
     let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
     let mut m = vec![0.0; model.weights.len()];
     let mut v = vec![0.0; model.weights.len()];
     let mut grad = vec![0.0; model.weights.len()];
     for step in 1..=epochs {
         grad.iter_mut().for_each(|g| *g = 0.0);
-        for ((x, &y), &weight) in xs.iter().zip(ys).zip(weights) {
+        for (x, &y) in xs.iter().zip(ys) {
             let p = model.probabilities(x);
             for k in 0..3 {
-                let d = weight * (p[k] - if k == y { 1.0 } else { 0.0 });
+                let d = p[k] - if k == y { 1.0 } else { 0.0 };
                 let row = &mut grad[k * w..(k + 1) * w];
                 for (g, xi) in row.iter_mut().zip(x) {
                     *g += d * xi;
@@ -273,9 +238,6 @@ pub struct Provenance {
     /// The encoder's LoRA adapter file, when the config names one.
     #[serde(default)]
     pub encoder_lora_sha256: Option<String>,
-    /// One per file of the config's `calibration`, in order.
-    #[serde(default)]
-    pub calibration_sha256: Vec<String>,
 }
 
 /// What `scripts/train_encoder.py` writes beside the encoder's adapter: each
@@ -344,10 +306,6 @@ pub struct HeadFile {
     pub provenance: Provenance,
     pub cross_validation: FoldFigures,
     pub cross_validation_by_file: Vec<FileFigures>,
-    /// Each calibration file answered by a combiner fit without it (the
-    /// head never saw any of them).
-    #[serde(default)]
-    pub calibration_by_file: Vec<FileFigures>,
     pub head: Linear,
     pub combiner: Linear,
 }
@@ -507,14 +465,12 @@ impl Understanding {
     }
 }
 
-/// The combined style, except that a style the lexicon did not read and the
-/// combination is unsure of gives way to the lexicon's reading (moderate, the
-/// sensible default, where it heard nothing).
+/// The combined style, except that a direction no known word asked for and
+/// the combination is unsure of stays moderate (the sensible default).
 fn style_of(combined: &[f64; 3], r: &Reading, unsure_below: f64) -> usize {
     let k = argmax(combined);
-    let lexicon = r.style.index();
-    if k != lexicon && combined[k] < unsure_below {
-        lexicon
+    if k != 1 && r.cues.is_empty() && combined[k] < unsure_below {
+        1
     } else {
         k
     }
@@ -580,10 +536,6 @@ pub struct TrainInputs<'a> {
     /// the lines).
     pub encoder_oof: Option<&'a [[f64; 3]]>,
     pub encoder_lora_sha256: Option<String>,
-    /// The lines of the config's `calibration` files (`source` = the file's
-    /// index in that list), and one sha256 per file.
-    pub calibration: &'a [Example],
-    pub calibration_sha256: Vec<String>,
 }
 
 /// Embeds every line (the slow part), then trains the head and the combiner.
@@ -599,19 +551,17 @@ pub fn train(
             inputs.config.folds
         )));
     }
-    let all = corpus.len() + inputs.calibration.len();
-    let mut embeddings = Vec::with_capacity(all);
-    for (i, e) in corpus.iter().chain(inputs.calibration).enumerate() {
+    let mut embeddings = Vec::with_capacity(corpus.len());
+    for (i, e) in corpus.iter().enumerate() {
         embeddings.push(
             inputs
                 .encoder
                 .encode(&e.text)
                 .map_err(UnderstandingError::Encoder)?,
         );
-        progress(i + 1, all);
+        progress(i + 1, corpus.len());
     }
-    let calibration = embeddings.split_off(corpus.len());
-    train_on_embeddings(inputs, corpus, &embeddings, &calibration)
+    train_on_embeddings(inputs, corpus, &embeddings)
 }
 
 /// Each line's probabilities from a head trained without the line's fold.
@@ -640,22 +590,10 @@ pub(crate) fn train_on_embeddings(
     inputs: &TrainInputs<'_>,
     corpus: &[Example],
     embeddings: &[Vec<f32>],
-    calibration_embeddings: &[Vec<f32>],
 ) -> Result<HeadFile, UnderstandingError> {
     let cfg = inputs.config;
     let dim = inputs.encoder.dim();
-    if calibration_embeddings.len() != inputs.calibration.len() {
-        return Err(UnderstandingError::Training(format!(
-            "{} calibration embeddings for {} lines",
-            calibration_embeddings.len(),
-            inputs.calibration.len()
-        )));
-    }
-    if embeddings
-        .iter()
-        .chain(calibration_embeddings)
-        .any(|e| e.len() != dim)
-    {
+    if embeddings.iter().any(|e| e.len() != dim) {
         return Err(UnderstandingError::Encoder(format!(
             "an embedding does not have {dim} values"
         )));
@@ -691,88 +629,26 @@ pub(crate) fn train_on_embeddings(
         .map(|(p, r)| combiner_input(*p, r))
         .collect();
 
-    // The head, on every corpus line. It never saw a calibration line, so its
-    // answers there are what it makes of new phrasing, and so are the
-    // lexicon's.
-    let head = fit(&xs, &ys, cfg.l2, cfg.epochs, cfg.learning_rate);
-    let cal = inputs.calibration;
-    let cal_readings: Vec<Reading> = cal.iter().map(|c| inputs.lexicon.read(&c.text)).collect();
-    let cal_head: Vec<[f64; 3]> = cal
-        .iter()
-        .zip(calibration_embeddings)
-        .map(|(c, e)| head.probabilities(&head_input(e, c.scenario, cfg.scenario_features)))
-        .collect();
-    let cal_x: Vec<Vec<f64>> = cal_head
-        .iter()
-        .zip(&cal_readings)
-        .map(|(p, r)| combiner_input(*p, r))
-        .collect();
-    let cal_y: Vec<usize> = cal.iter().map(|c| c.style.index()).collect();
-    // A combiner fit on the corpus lines and calibration lines `keep` lets in.
-    let fit_combiner = |corpus_in: &dyn Fn(usize) -> bool, cal_in: &dyn Fn(usize) -> bool| {
-        let mut x = Vec::new();
-        let mut y = Vec::new();
-        let mut w = Vec::new();
-        for i in (0..corpus.len()).filter(|&i| corpus_in(i)) {
-            x.push(cx[i].clone());
-            y.push(ys[i]);
-            w.push(1.0);
-        }
-        for i in (0..cal.len()).filter(|&i| cal_in(i)) {
-            x.push(cal_x[i].clone());
-            y.push(cal_y[i]);
-            w.push(cfg.calibration_weight);
-        }
-        fit_weighted(
-            &x,
-            &y,
-            &w,
+    // The k-fold figure of the combination: a combiner trained without fold f
+    // answers fold f.
+    let mut combined_pred = vec![Style::Moderate; corpus.len()];
+    for f in 0..cfg.folds {
+        let (tx, ty): (Vec<Vec<f64>>, Vec<usize>) = (0..corpus.len())
+            .filter(|&i| fold_of(&corpus[i], i, cfg.folds) != f)
+            .map(|i| (cx[i].clone(), ys[i]))
+            .unzip();
+        let comb = fit(
+            &tx,
+            &ty,
             cfg.combiner_l2,
             cfg.combiner_epochs,
             cfg.learning_rate,
-        )
-    };
-
-    // The k-fold figure of the combination: a combiner trained without fold f
-    // (and with every calibration line) answers fold f.
-    let mut combined_pred = vec![Style::Moderate; corpus.len()];
-    for f in 0..cfg.folds {
-        let comb = fit_combiner(&|i| fold_of(&corpus[i], i, cfg.folds) != f, &|_| true);
+        );
         for i in (0..corpus.len()).filter(|&i| fold_of(&corpus[i], i, cfg.folds) == f) {
             let p = comb.probabilities(&cx[i]);
             combined_pred[i] = Style::ALL[style_of(&p, &readings[i], cfg.unsure_below)];
         }
     }
-    // Each calibration file answered by a combiner that never saw it.
-    let calibration_by_file = cfg
-        .calibration
-        .iter()
-        .enumerate()
-        .map(|(k, file)| {
-            let comb = fit_combiner(&|_| true, &|i| cal[i].source != k);
-            let idx: Vec<usize> = (0..cal.len()).filter(|&i| cal[i].source == k).collect();
-            let ex: Vec<Example> = idx.iter().map(|&i| cal[i].clone()).collect();
-            let r = Readings {
-                lexicon: idx.iter().map(|&i| cal_readings[i].style).collect(),
-                encoder: idx
-                    .iter()
-                    .map(|&i| Style::ALL[argmax(&cal_head[i])])
-                    .collect(),
-                combined: idx
-                    .iter()
-                    .map(|&i| {
-                        let p = comb.probabilities(&cal_x[i]);
-                        Style::ALL[style_of(&p, &cal_readings[i], cfg.unsure_below)]
-                    })
-                    .collect(),
-            };
-            FileFigures {
-                file: file.clone(),
-                lines: idx.len(),
-                figures: FoldFigures::of(&ex, &r),
-            }
-        })
-        .collect();
     let out_of_fold = Readings {
         lexicon: readings.iter().map(|r| r.style).collect(),
         encoder: oof.iter().map(|p| Style::ALL[argmax(p)]).collect(),
@@ -795,7 +671,14 @@ pub(crate) fn train_on_embeddings(
         })
         .collect();
 
-    let combiner = fit_combiner(&|_| true, &|_| true);
+    let head = fit(&xs, &ys, cfg.l2, cfg.epochs, cfg.learning_rate);
+    let combiner = fit(
+        &cx,
+        &ys,
+        cfg.combiner_l2,
+        cfg.combiner_epochs,
+        cfg.learning_rate,
+    );
     let probe = inputs
         .encoder
         .encode(&cfg.probe_text)
@@ -812,11 +695,9 @@ pub(crate) fn train_on_embeddings(
             probe: probe.into_iter().take(PROBE_VALUES).collect(),
             config: cfg.clone(),
             encoder_lora_sha256: inputs.encoder_lora_sha256.clone(),
-            calibration_sha256: inputs.calibration_sha256.clone(),
         },
         cross_validation,
         cross_validation_by_file,
-        calibration_by_file,
         head,
         combiner,
     })
@@ -886,30 +767,6 @@ mod tests {
         }
         let p = a.probabilities(&xs[0]);
         assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12);
-    }
-
-    /// A line of weight 2 counts as the line twice; weight 0 as no line.
-    #[test]
-    fn a_weight_counts_as_repeated_lines() {
-        let xs: Vec<Vec<f64>> = (0..30)
-            .map(|i| vec![(i as f64 * 0.7).sin(), (i as f64 * 0.3).cos()])
-            .collect();
-        let ys: Vec<usize> = (0..30).map(|i| i % 3).collect();
-        let mut w = vec![1.0; 30];
-        w[4] = 2.0;
-        w[7] = 0.0;
-        let weighted = fit_weighted(&xs, &ys, &w, 1e-3, 100, 0.05);
-        let mut rx = xs.clone();
-        let mut ry = ys.clone();
-        rx.push(xs[4].clone());
-        ry.push(ys[4]);
-        rx.remove(7);
-        ry.remove(7);
-        let repeated = fit(&rx, &ry, 1e-3, 100, 0.05);
-        for (a, b) in weighted.weights.iter().zip(&repeated.weights) {
-            assert!((a - b).abs() < 1e-9, "{a} vs {b}");
-        }
-        assert_ne!(weighted, fit(&xs, &ys, 1e-3, 100, 0.05));
     }
 
     #[test]
