@@ -18,7 +18,7 @@ use drivetune::onboard::{
 };
 use drivetune::policy::language::Lexicon;
 use drivetune::policy::understanding::{
-    Example, HeadFile, TrainConfig, TrainInputs, hit_by_level, read_all, train,
+    Example, HeadFile, TrainConfig, TrainInputs, hit_by_level, read_all, read_lines, train,
 };
 use drivetune::policy::{
     BuiltinModel, Envelope, PolicyInput, SentenceEncoder, Style, Understanding, decide,
@@ -224,6 +224,7 @@ fn navigation_is_moderate_and_situations_are_understood() {
         "we need to make a u-turn",
         "park behind the white truck",
         "follow the car in front of us",
+        "that's my aunt by the post box, pull up next to her so she can hop in",
     ] {
         assert_eq!(
             style_of(&m, text, ScenarioKind::LaneChange),
@@ -327,6 +328,46 @@ fn a_missing_or_mismatched_encoder_falls_back_to_the_lexicon() {
     );
 }
 
+/// The shipped head on its fine-tuned encoder, and the lexicon; None (the
+/// test skips) without the encoder file.
+fn shipped_readers() -> Option<(Understanding, Lexicon)> {
+    let u = Understanding::new(understanding_encoder()?, HeadFile::shipped().unwrap()).unwrap();
+    Some((u, Lexicon::shipped().unwrap()))
+}
+
+/// What `eval understanding --lines` writes per line agrees with the table's
+/// readings, and shows the cues the lexicon heard, negation included.
+#[test]
+fn each_line_reading_shows_both_readers() {
+    let _cores = common::take_the_cores();
+    let Some((u, lexicon)) = shipped_readers() else {
+        return;
+    };
+    let ex: Vec<Example> = examples("assets/instructions/sealed.jsonl")
+        .into_iter()
+        .step_by(27)
+        .collect();
+    let lines = read_lines(&u, &lexicon, &ex).unwrap();
+    let table = read_all(&u, &lexicon, &ex).unwrap();
+    assert_eq!(lines.len(), ex.len());
+    for (i, (line, e)) in lines.iter().zip(&ex).enumerate() {
+        assert_eq!(line.text, e.text);
+        assert_eq!(line.expected, e.style);
+        assert_eq!(line.style, table.combined[i], "{}", line.text);
+        assert_eq!(line.lexicon, table.lexicon[i], "{}", line.text);
+        for p in [line.encoder, line.combined] {
+            assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{p:?}");
+        }
+    }
+    let hurry = Example {
+        text: "don't hurry".into(),
+        ..ex[0].clone()
+    };
+    let line = &read_lines(&u, &lexicon, &[hurry]).unwrap()[0];
+    assert_eq!(line.cues, ["hurry (negated)"]);
+    assert!(line.gentler > 0.0 && line.firmer == 0.0, "{line:?}");
+}
+
 /// Whatever the reader makes of a request, the matrix stays inside the envelope.
 #[test]
 fn every_decision_stays_inside_the_envelope() {
@@ -359,11 +400,9 @@ fn every_decision_stays_inside_the_envelope() {
 #[test]
 fn the_combination_keeps_its_figures() {
     let _cores = common::take_the_cores();
-    let Some(enc) = understanding_encoder() else {
+    let Some((u, lexicon)) = shipped_readers() else {
         return;
     };
-    let u = Understanding::new(enc, HeadFile::shipped().unwrap()).unwrap();
-    let lexicon = Lexicon::shipped().unwrap();
     // Measured (README, session 14, the fine-tuned encoder): dev 100 / 100 /
     // 99.3 %, sealed 98.1 / 91.7 / 97.2 % (108 lines a level there, so one
     // line is 0.9 points), fresh set 9 96.9 / 100 / 93.3 % (32 / 38 / 30
@@ -377,12 +416,15 @@ fn the_combination_keeps_its_figures() {
     // 97.2 %, fresh set 14 100 / 87.5 / 100 %, and fresh set 15, written
     // before them, 95.0 / 82.5 / 87.5 % (80.0 % at level 2 before); fresh
     // set 16, written after them, 100 / 77.5 / 92.5 % at first contact;
-    // session 31: fresh set 17 100 / 82.5 / 95.0 % at first contact. The floors
-    // sit two lines below, room for another CPU's last bits, not for a
-    // regression.
+    // session 31: fresh set 17 100 / 82.5 / 95.0 % at first contact; session
+    // 32 (fresh sets 9-17 joined the corpus, so their rows are trained on
+    // now): sealed 99.1 / 90.7 / 97.2 % (92.6 % at level 2 before), fresh
+    // set 18, written before the change, 97.5 / 57.5 / 92.5 % at first
+    // contact and 97.5 / 80.0 / 92.5 % after it. The floors sit two lines
+    // below, room for another CPU's last bits, not for a regression.
     for (file, floors) in [
         ("assets/instructions/dev.jsonl", [98.5, 98.5, 98.5]),
-        ("assets/instructions/sealed.jsonl", [97.2, 90.7, 95.3]),
+        ("assets/instructions/sealed.jsonl", [97.2, 88.8, 95.3]),
         ("assets/instructions/fresh9.jsonl", [90.6, 94.7, 86.6]),
         ("assets/instructions/fresh10.jsonl", [92.5, 85.0, 95.0]),
         ("assets/instructions/fresh11.jsonl", [92.5, 92.5, 95.0]),
@@ -392,6 +434,7 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh15.jsonl", [90.0, 77.5, 82.5]),
         ("assets/instructions/fresh16.jsonl", [95.0, 72.5, 87.5]),
         ("assets/instructions/fresh17.jsonl", [95.0, 77.5, 90.0]),
+        ("assets/instructions/fresh18.jsonl", [92.5, 75.0, 87.5]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;

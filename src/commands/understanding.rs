@@ -17,7 +17,8 @@ use drivetune::memory::MiniLmEmbedder;
 use drivetune::onboard::{sha256_file, token_export, training_encoder};
 use drivetune::policy::language::Lexicon;
 use drivetune::policy::understanding::{
-    Example, FileFigures, FoldFigures, HeadFile, TrainConfig, TrainInputs, read_all, train,
+    Example, FileFigures, FoldFigures, HeadFile, TrainConfig, TrainInputs, read_all, read_lines,
+    train,
 };
 use drivetune::policy::{Style, Understanding};
 
@@ -58,6 +59,11 @@ pub struct EvalArgs {
     encoder: Option<PathBuf>,
     #[arg(long)]
     json: bool,
+    /// Write what both readers made of every line of the instruction sets
+    /// (JSONL: cues, the head's and the combination's probabilities), to read
+    /// the misses.
+    #[arg(long, value_name = "FILE")]
+    lines: Option<PathBuf>,
 }
 
 /// For `--help`: whether the learned reader will be on (its files are looked
@@ -292,9 +298,16 @@ pub fn eval_understanding(args: EvalArgs) -> Result<()> {
     let u = drivetune::onboard::open_understanding_with(&encoder_path, head)?;
     let lexicon = Lexicon::shipped()?;
     let mut sets = Vec::new();
+    let mut lines = String::new();
     for path in &args.instructions {
         let ex = examples(&read_instructions(path)?, 0);
         let r = read_all(&u, &lexicon, &ex)?;
+        if args.lines.is_some() {
+            for line in read_lines(&u, &lexicon, &ex)? {
+                lines.push_str(&serde_json::to_string(&line)?);
+                lines.push('\n');
+            }
+        }
         let misses = ex
             .iter()
             .zip(&r.combined)
@@ -307,6 +320,9 @@ pub fn eval_understanding(args: EvalArgs) -> Result<()> {
             figures: FoldFigures::of(&ex, &r),
             misses,
         });
+    }
+    if let Some(out) = &args.lines {
+        std::fs::write(out, &lines).with_context(|| format!("writing {}", out.display()))?;
     }
     let talk2car = match &args.talk2car {
         Some(p) => Some(talk2car(&u, &lexicon, p)?),

@@ -97,6 +97,7 @@ struct LexiconFile {
     intensifiers: Vec<String>,
     moderate_weight: f64,
     moderate: Vec<String>,
+    navigation: Vec<String>,
     cues: BTreeMap<String, f64>,
     intent: BTreeMap<String, f64>,
     feedback: FeedbackWords,
@@ -157,6 +158,10 @@ pub struct Reading {
     pub cues: Vec<CueHit>,
     /// Words recognised at all (0 = the text said nothing we understand).
     pub recognised: usize,
+    /// The text tells the car where to go ("park behind", "pick her up"):
+    /// not a cue (it moves neither the style nor the score), a hint the
+    /// learned reader's combiner weighs.
+    pub navigation: bool,
 }
 
 /// How much the cues push firmer and how much gentler (both >= 0).
@@ -184,6 +189,7 @@ pub struct Lexicon {
     file: LexiconFile,
     cues: Vec<(Pattern, f64, bool)>,
     moderate: Vec<Pattern>,
+    navigation: Vec<Pattern>,
     negators: HashSet<String>,
     hedges: HashSet<String>,
     intensifiers: HashSet<String>,
@@ -253,6 +259,7 @@ impl Lexicon {
                 .collect(),
             cues,
             moderate,
+            navigation: file.navigation.iter().map(|w| Pattern::parse(w)).collect(),
             file,
         })
     }
@@ -414,6 +421,8 @@ impl Lexicon {
             ordinary,
             cues: hits,
             recognised,
+            navigation: (0..tokens.len())
+                .any(|i| self.navigation.iter().any(|p| p.matches_at(&tokens, i))),
         }
     }
 

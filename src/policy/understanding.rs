@@ -70,6 +70,10 @@ pub struct TrainConfig {
     /// Below this combined probability a style the lexicon heard no word for
     /// is not taken: the request stays moderate.
     pub unsure_below: f64,
+    /// A request that says only where to go (a navigation word, no cue)
+    /// stays moderate whatever the encoder makes of its topic.
+    #[serde(default)]
+    pub navigation_alone_is_moderate: bool,
     /// The encoder's LoRA fine-tune (`scripts/train_encoder.py`): a file name,
     /// looked up in the models folder, then in `assets/policy/`. None: the
     /// frozen encoder.
@@ -195,7 +199,7 @@ fn head_input(embedding: &[f32], scenario: Option<ScenarioKind>, with_scenario: 
 }
 
 /// What the combiner sees of the lexicon's reading.
-fn lexicon_features(r: &Reading) -> [f64; 9] {
+fn lexicon_features(r: &Reading) -> [f64; 10] {
     let (firmer, gentler) = r.sides();
     let is = |s: Style| if r.style == s { 1.0 } else { 0.0 };
     [
@@ -212,6 +216,7 @@ fn lexicon_features(r: &Reading) -> [f64; 9] {
             0.0
         },
         if r.cues.is_empty() { 1.0 } else { 0.0 },
+        if r.navigation { 1.0 } else { 0.0 },
     ]
 }
 
@@ -339,7 +344,7 @@ impl HeadFile {
         if h.head.inputs != head_inputs || !h.head.valid() || !h.combiner.valid() {
             return Err(bad("weights do not fit the recorded encoder width".into()));
         }
-        if h.combiner.inputs != 3 + 9 {
+        if h.combiner.inputs != 3 + 10 {
             return Err(bad("the combiner has the wrong number of inputs".into()));
         }
         Ok(h)
@@ -467,9 +472,10 @@ impl Understanding {
 
 /// The combined style, except that a direction no known word asked for and
 /// the combination is unsure of stays moderate (the sensible default).
-fn style_of(combined: &[f64; 3], r: &Reading, unsure_below: f64) -> usize {
+fn style_of(combined: &[f64; 3], r: &Reading, cfg: &TrainConfig) -> usize {
     let k = argmax(combined);
-    if k != 1 && r.cues.is_empty() && combined[k] < unsure_below {
+    let unsure = combined[k] < cfg.unsure_below;
+    if k != 1 && r.cues.is_empty() && (unsure || cfg.navigation_alone_is_moderate && r.navigation) {
         1
     } else {
         k
@@ -486,7 +492,7 @@ fn judge_with(
     let x = head_input(embedding, scenario, cfg.scenario_features);
     let encoder = file.head.probabilities(&x);
     let combined = file.combiner.probabilities(&combiner_input(encoder, r));
-    let k = style_of(&combined, r, cfg.unsure_below);
+    let k = style_of(&combined, r, cfg);
     Judgement {
         encoder,
         combined,
@@ -646,7 +652,7 @@ pub(crate) fn train_on_embeddings(
         );
         for i in (0..corpus.len()).filter(|&i| fold_of(&corpus[i], i, cfg.folds) == f) {
             let p = comb.probabilities(&cx[i]);
-            combined_pred[i] = Style::ALL[style_of(&p, &readings[i], cfg.unsure_below)];
+            combined_pred[i] = Style::ALL[style_of(&p, &readings[i], cfg)];
         }
     }
     let out_of_fold = Readings {
@@ -730,19 +736,85 @@ pub fn read_all(
     examples: &[Example],
 ) -> Result<Readings, UnderstandingError> {
     let mut out = Readings::default();
-    for e in examples {
-        let r = lexicon.read(&e.text);
-        let j = u.judge(&e.text, e.scenario, &r)?;
-        out.lexicon.push(r.style);
-        out.encoder.push(Style::ALL[argmax(&j.encoder)]);
-        out.combined.push(j.style);
+    for line in read_lines(u, lexicon, examples)? {
+        out.lexicon.push(line.lexicon);
+        out.encoder.push(Style::ALL[argmax(&line.encoder)]);
+        out.combined.push(line.style);
     }
     Ok(out)
+}
+
+/// Everything both readers made of one line, for reading misses
+/// (`eval understanding --lines`).
+#[derive(Debug, Clone, Serialize)]
+pub struct LineReading {
+    pub text: String,
+    pub level: u8,
+    pub expected: Style,
+    pub lexicon: Style,
+    /// The weight of the lexicon's cues pushing firmer and gentler (both >= 0).
+    pub firmer: f64,
+    pub gentler: f64,
+    pub cues: Vec<String>,
+    /// The head alone and the combination, [conservative, moderate, aggressive].
+    pub encoder: [f64; 3],
+    pub combined: [f64; 3],
+    pub style: Style,
+}
+
+pub fn read_lines(
+    u: &Understanding,
+    lexicon: &Lexicon,
+    examples: &[Example],
+) -> Result<Vec<LineReading>, UnderstandingError> {
+    examples
+        .iter()
+        .map(|e| {
+            let r = lexicon.read(&e.text);
+            let j = u.judge(&e.text, e.scenario, &r)?;
+            let (firmer, gentler) = r.sides();
+            Ok(LineReading {
+                text: e.text.clone(),
+                level: e.level,
+                expected: e.style,
+                lexicon: r.style,
+                firmer,
+                gentler,
+                cues: r
+                    .cues
+                    .iter()
+                    .map(|h| format!("{}{}", h.cue, if h.negated { " (negated)" } else { "" }))
+                    .collect(),
+                encoder: j.encoder,
+                combined: j.combined,
+                style: j.style,
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A request that only says where to go stays moderate however sure the
+    /// combination is; with a cue, or with the rule off, the combination decides.
+    #[test]
+    fn navigation_alone_stays_moderate() {
+        let mut cfg = TrainConfig::shipped().unwrap();
+        let lexicon = Lexicon::shipped().unwrap();
+        let errand = lexicon.read("park behind the grey hatchback so I can say hello");
+        assert!(errand.navigation && errand.cues.is_empty(), "{errand:?}");
+        let sure = [0.05, 0.05, 0.9];
+        cfg.navigation_alone_is_moderate = true;
+        assert_eq!(style_of(&sure, &errand, &cfg), 1);
+        let hurried = lexicon.read("park behind the grey hatchback, hurry");
+        assert!(hurried.navigation && !hurried.cues.is_empty());
+        assert_eq!(style_of(&sure, &hurried, &cfg), 2);
+        cfg.navigation_alone_is_moderate = false;
+        assert_eq!(style_of(&sure, &errand, &cfg), 2);
+        assert!(!lexicon.read("stop second-guessing every gap").navigation);
+    }
 
     /// Three clusters, one per class: the fit separates them, from zero weights,
     /// the same way twice.
