@@ -420,7 +420,8 @@ fn the_combination_keeps_its_figures() {
     // 32 (fresh sets 9-17 joined the corpus, so their rows are trained on
     // now): sealed 99.1 / 90.7 / 97.2 % (92.6 % at level 2 before), fresh
     // set 18, written before the change, 97.5 / 57.5 / 92.5 % at first
-    // contact and 97.5 / 80.0 / 92.5 % after it. The floors sit two lines
+    // contact and 97.5 / 80.0 / 92.5 % after it, fresh set 19, written after
+    // it, 100 / 82.5 / 90.0 % at first contact. The floors sit two lines
     // below, room for another CPU's last bits, not for a regression.
     for (file, floors) in [
         ("assets/instructions/dev.jsonl", [98.5, 98.5, 98.5]),
@@ -435,6 +436,7 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh16.jsonl", [95.0, 72.5, 87.5]),
         ("assets/instructions/fresh17.jsonl", [95.0, 77.5, 90.0]),
         ("assets/instructions/fresh18.jsonl", [92.5, 75.0, 87.5]),
+        ("assets/instructions/fresh19.jsonl", [95.0, 77.5, 85.0]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;
