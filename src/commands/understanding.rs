@@ -17,8 +17,8 @@ use drivetune::memory::MiniLmEmbedder;
 use drivetune::onboard::{sha256_file, token_export, training_encoder};
 use drivetune::policy::language::Lexicon;
 use drivetune::policy::understanding::{
-    Example, FileFigures, FoldFigures, HeadFile, TrainConfig, TrainInputs, read_all, read_lines,
-    train,
+    Example, FileFigures, FoldFigures, HeadFile, Readings, TrainConfig, TrainInputs, read_all,
+    read_lines, train,
 };
 use drivetune::policy::{Style, Understanding};
 
@@ -301,10 +301,12 @@ pub fn eval_understanding(args: EvalArgs) -> Result<()> {
     let mut lines = String::new();
     for path in &args.instructions {
         let ex = examples(&read_instructions(path)?, 0);
-        let r = read_all(&u, &lexicon, &ex)?;
+        // Each line read once: the table and the --lines file share it.
+        let read = read_lines(&u, &lexicon, &ex)?;
+        let r = Readings::of_lines(&read);
         if args.lines.is_some() {
-            for line in read_lines(&u, &lexicon, &ex)? {
-                lines.push_str(&serde_json::to_string(&line)?);
+            for line in &read {
+                lines.push_str(&serde_json::to_string(line)?);
                 lines.push('\n');
             }
         }

@@ -187,9 +187,7 @@ fn learned_reading(reading: &Reading, j: &Judgement) -> (Style, f64, String) {
         Style::Moderate => 0.0,
     };
     let score = sign * (0.5 + p);
-    let heard = Style::ALL[(0..3)
-        .max_by(|&a, &b| j.combined[a].total_cmp(&j.combined[b]))
-        .unwrap_or(1)];
+    let heard = Style::ALL[super::understanding::argmax(&j.combined)];
     let note = match (j.style, reading.cues.is_empty()) {
         (Style::Moderate, true) if reading.navigation && heard != Style::Moderate => format!(
             "it says where to go, not how to drive, so I keep the moderate style (the learned reader alone would say {heard}, {:.2})",

@@ -396,7 +396,7 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
     }
 }
 
-fn argmax(p: &[f64; 3]) -> usize {
+pub(crate) fn argmax(p: &[f64; 3]) -> usize {
     let mut best = 0;
     for k in 1..3 {
         if p[k] > p[best] {
@@ -735,13 +735,21 @@ pub fn read_all(
     lexicon: &Lexicon,
     examples: &[Example],
 ) -> Result<Readings, UnderstandingError> {
-    let mut out = Readings::default();
-    for line in read_lines(u, lexicon, examples)? {
-        out.lexicon.push(line.lexicon);
-        out.encoder.push(Style::ALL[argmax(&line.encoder)]);
-        out.combined.push(line.style);
+    Ok(Readings::of_lines(&read_lines(u, lexicon, examples)?))
+}
+
+impl Readings {
+    /// The table's readings of lines already read.
+    pub fn of_lines(lines: &[LineReading]) -> Readings {
+        Readings {
+            lexicon: lines.iter().map(|l| l.lexicon).collect(),
+            encoder: lines
+                .iter()
+                .map(|l| Style::ALL[argmax(&l.encoder)])
+                .collect(),
+            combined: lines.iter().map(|l| l.style).collect(),
+        }
     }
-    Ok(out)
 }
 
 /// Everything both readers made of one line, for reading misses
