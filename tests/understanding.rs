@@ -421,11 +421,15 @@ fn the_combination_keeps_its_figures() {
     // now): sealed 99.1 / 90.7 / 97.2 % (92.6 % at level 2 before), fresh
     // set 18, written before the change, 97.5 / 57.5 / 92.5 % at first
     // contact and 97.5 / 80.0 / 92.5 % after it, fresh set 19, written after
-    // it, 100 / 82.5 / 90.0 % at first contact. The floors sit two lines
+    // it, 100 / 82.5 / 90.0 % at first contact; session 33 (the encoder's
+    // seed-1 fine-tune, then a sure encoder deciding what the lexicon does
+    // not hear): sealed 99.1 / 92.6 / 98.1 %, fresh set 18 97.5 / 85.0 /
+    // 100 %, fresh set 19 100 / 85.0 / 95.0 %, fresh set 20 (written before
+    // both) 97.5 / 87.5 / 85.0 % at first contact. The floors sit two lines
     // below, room for another CPU's last bits, not for a regression.
     for (file, floors) in [
         ("assets/instructions/dev.jsonl", [98.5, 98.5, 98.5]),
-        ("assets/instructions/sealed.jsonl", [97.2, 88.8, 95.3]),
+        ("assets/instructions/sealed.jsonl", [97.2, 90.7, 96.2]),
         ("assets/instructions/fresh9.jsonl", [90.6, 94.7, 86.6]),
         ("assets/instructions/fresh10.jsonl", [92.5, 85.0, 95.0]),
         ("assets/instructions/fresh11.jsonl", [92.5, 92.5, 95.0]),
@@ -435,8 +439,9 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh15.jsonl", [90.0, 77.5, 82.5]),
         ("assets/instructions/fresh16.jsonl", [95.0, 72.5, 87.5]),
         ("assets/instructions/fresh17.jsonl", [95.0, 77.5, 90.0]),
-        ("assets/instructions/fresh18.jsonl", [92.5, 75.0, 87.5]),
-        ("assets/instructions/fresh19.jsonl", [95.0, 77.5, 85.0]),
+        ("assets/instructions/fresh18.jsonl", [92.5, 80.0, 95.0]),
+        ("assets/instructions/fresh19.jsonl", [95.0, 80.0, 90.0]),
+        ("assets/instructions/fresh20.jsonl", [92.5, 82.5, 80.0]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;

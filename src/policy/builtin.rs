@@ -6,7 +6,7 @@
 
 use super::language::{Complaint, Lexicon, Reading};
 use super::model::{MAX_INSTRUCTION_CHARS, PolicyError, PolicyInput, PolicyModel, Proposal};
-use super::understanding::{Judgement, Understanding};
+use super::understanding::{Decider, Judgement, Understanding};
 use super::{Placement, Ranges, Style};
 use crate::assets::AssetError;
 use crate::domain::ScenarioKind;
@@ -195,6 +195,10 @@ fn learned_reading(reading: &Reading, j: &Judgement) -> (Style, f64, String) {
         ),
         (Style::Moderate, true) => format!(
             "I did not recognise a driving request, so I keep the moderate style (the learned reader agrees, {p:.2})"
+        ),
+        (_, true) if j.decider == Decider::Encoder => format!(
+            "no words I know ask how to drive, but it sounds {} to the sentence encoder ({p:.2})",
+            j.style
         ),
         (_, true) => format!(
             "no words I know ask how to drive, but it sounds {} to the learned reader ({p:.2})",
@@ -430,6 +434,7 @@ mod tests {
             combined: [0.0; 3],
             style,
             confidence: p,
+            decider: Decider::Combination,
         };
         let r = lex.read("take it easy");
         assert_eq!(r.style, Style::Conservative);
@@ -449,6 +454,17 @@ mod tests {
         assert!((score + 1.3).abs() < 1e-12);
         assert!(
             note.contains("sounds conservative") && note.contains("0.80"),
+            "{note}"
+        );
+        let by_encoder = Judgement {
+            decider: Decider::Encoder,
+            ..judgement(Style::Aggressive, 0.93)
+        };
+        let (style, score, note) = learned_reading(&quiet, &by_encoder);
+        assert_eq!(style, Style::Aggressive);
+        assert!((score - 1.43).abs() < 1e-12);
+        assert!(
+            note.contains("sounds aggressive to the sentence encoder (0.93)"),
             "{note}"
         );
     }

@@ -74,6 +74,13 @@ pub struct TrainConfig {
     /// stays moderate whatever the encoder makes of its topic.
     #[serde(default)]
     pub navigation_alone_is_moderate: bool,
+    /// A request the lexicon hears no word in (no cue, no navigation word)
+    /// is the encoder's alone when the head gives its style at least this
+    /// probability: the combiner learned from a corpus the lexicon was grown
+    /// on, where such silence nearly always meant moderate. None: the
+    /// combination decides.
+    #[serde(default)]
+    pub encoder_decides_silent_from: Option<f64>,
     /// The encoder's LoRA fine-tune (`scripts/train_encoder.py`): a file name,
     /// looked up in the models folder, then in `assets/policy/`. None: the
     /// frozen encoder.
@@ -372,8 +379,9 @@ pub(crate) struct Judgement {
     /// Head and lexicon combined.
     pub combined: [f64; 3],
     pub style: Style,
-    /// The combined probability of `style`.
+    /// The deciding reader's probability of `style`.
     pub confidence: f64,
+    pub decider: Decider,
 }
 
 pub struct Understanding {
@@ -470,15 +478,37 @@ impl Understanding {
     }
 }
 
-/// The combined style, except that a direction no known word asked for and
-/// the combination is unsure of stays moderate (the sensible default).
-fn style_of(combined: &[f64; 3], r: &Reading, cfg: &TrainConfig) -> usize {
+/// Who decided a request's style.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Decider {
+    /// The combiner (head and lexicon together), or the moderate default.
+    Combination,
+    /// The head alone, on a request the lexicon heard nothing in.
+    Encoder,
+}
+
+/// The encoder's style where the lexicon heard nothing at all and the head
+/// is sure enough; else the combined style, except that a direction no known
+/// word asked for and the combination is unsure of stays moderate (the
+/// sensible default).
+fn style_of(
+    combined: &[f64; 3],
+    encoder: &[f64; 3],
+    r: &Reading,
+    cfg: &TrainConfig,
+) -> (usize, Decider) {
+    if let Some(from) = cfg.encoder_decides_silent_from {
+        let e = argmax(encoder);
+        if r.cues.is_empty() && !r.navigation && encoder[e] >= from {
+            return (e, Decider::Encoder);
+        }
+    }
     let k = argmax(combined);
     let unsure = combined[k] < cfg.unsure_below;
     if k != 1 && r.cues.is_empty() && (unsure || cfg.navigation_alone_is_moderate && r.navigation) {
-        1
+        (1, Decider::Combination)
     } else {
-        k
+        (k, Decider::Combination)
     }
 }
 
@@ -492,12 +522,17 @@ fn judge_with(
     let x = head_input(embedding, scenario, cfg.scenario_features);
     let encoder = file.head.probabilities(&x);
     let combined = file.combiner.probabilities(&combiner_input(encoder, r));
-    let k = style_of(&combined, r, cfg);
+    let (k, decider) = style_of(&combined, &encoder, r, cfg);
+    let confidence = match decider {
+        Decider::Encoder => encoder[k],
+        Decider::Combination => combined[k],
+    };
     Judgement {
         encoder,
         combined,
         style: Style::ALL[k],
-        confidence: combined[k],
+        confidence,
+        decider,
     }
 }
 
@@ -652,7 +687,7 @@ pub(crate) fn train_on_embeddings(
         );
         for i in (0..corpus.len()).filter(|&i| fold_of(&corpus[i], i, cfg.folds) == f) {
             let p = comb.probabilities(&cx[i]);
-            combined_pred[i] = Style::ALL[style_of(&p, &readings[i], cfg)];
+            combined_pred[i] = Style::ALL[style_of(&p, &oof[i], &readings[i], cfg).0];
         }
     }
     let out_of_fold = Readings {
@@ -764,10 +799,13 @@ pub struct LineReading {
     pub firmer: f64,
     pub gentler: f64,
     pub cues: Vec<String>,
+    /// Whether the lexicon heard a word that says where to go.
+    pub navigation: bool,
     /// The head alone and the combination, [conservative, moderate, aggressive].
     pub encoder: [f64; 3],
     pub combined: [f64; 3],
     pub style: Style,
+    pub decider: Decider,
 }
 
 pub fn read_lines(
@@ -793,9 +831,11 @@ pub fn read_lines(
                     .iter()
                     .map(|h| format!("{}{}", h.cue, if h.negated { " (negated)" } else { "" }))
                     .collect(),
+                navigation: r.navigation,
                 encoder: j.encoder,
                 combined: j.combined,
                 style: j.style,
+                decider: j.decider,
             })
         })
         .collect()
@@ -815,17 +855,53 @@ mod tests {
         assert!(errand.navigation && errand.cues.is_empty(), "{errand:?}");
         let sure = [0.05, 0.05, 0.9];
         cfg.navigation_alone_is_moderate = true;
-        assert_eq!(style_of(&sure, &errand, &cfg), 1);
+        assert_eq!(style_of(&sure, &sure, &errand, &cfg).0, 1);
         let hurried = lexicon.read("park behind the grey hatchback, hurry");
         assert!(hurried.navigation && !hurried.cues.is_empty());
-        assert_eq!(style_of(&sure, &hurried, &cfg), 2);
+        assert_eq!(style_of(&sure, &sure, &hurried, &cfg).0, 2);
         cfg.navigation_alone_is_moderate = false;
-        assert_eq!(style_of(&sure, &errand, &cfg), 2);
+        assert_eq!(style_of(&sure, &sure, &errand, &cfg).0, 2);
         assert!(!lexicon.read("stop second-guessing every gap").navigation);
     }
 
     /// Three clusters, one per class: the fit separates them, from zero weights,
     /// the same way twice.
+    /// Where the lexicon hears nothing at all, a sure encoder decides even
+    /// against the combination; a cue or a navigation word leaves it to the
+    /// combination, and so does an unsure encoder.
+    #[test]
+    fn a_sure_encoder_decides_what_the_lexicon_does_not_hear() {
+        let mut cfg = TrainConfig::shipped().unwrap();
+        cfg.encoder_decides_silent_from = Some(0.6);
+        let lexicon = Lexicon::shipped().unwrap();
+        let silent = lexicon.read("the bakery sells out by eight");
+        assert!(silent.cues.is_empty() && !silent.navigation, "{silent:?}");
+        let moderate = [0.1, 0.8, 0.1];
+        let eager = [0.05, 0.25, 0.7];
+        assert_eq!(
+            style_of(&moderate, &eager, &silent, &cfg),
+            (2, Decider::Encoder)
+        );
+        let unsure = [0.3, 0.25, 0.45];
+        assert_eq!(
+            style_of(&moderate, &unsure, &silent, &cfg),
+            (1, Decider::Combination)
+        );
+        let errand = lexicon.read("park behind the grey hatchback so I can say hello");
+        assert_eq!(
+            style_of(&moderate, &eager, &errand, &cfg).1,
+            Decider::Combination
+        );
+        let heard = lexicon.read("take it easy");
+        assert!(!heard.cues.is_empty());
+        assert_eq!(
+            style_of(&moderate, &eager, &heard, &cfg).1,
+            Decider::Combination
+        );
+        cfg.encoder_decides_silent_from = None;
+        assert_eq!(style_of(&moderate, &eager, &silent, &cfg).0, 1);
+    }
+
     #[test]
     fn fit_separates_clusters_deterministically() {
         let mut xs = Vec::new();
