@@ -33,12 +33,9 @@ pub struct LmArgs {
     /// teacher) before exporting; the adapter must then be retrained.
     #[arg(long)]
     pin: bool,
-    /// Labelled instruction sets to teach (never the sealed set).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "assets/instructions/train.jsonl"
-    )]
+    /// Labelled instruction sets to teach (never the sealed set); by
+    /// default the fine-tune's corpus, `tuned_corpus` in assets/llm/model.toml.
+    #[arg(long, value_delimiter = ',', value_name = "FILE[,FILE...]")]
     instructions: Vec<PathBuf>,
     /// For the first N examples, also write llama.cpp's greedy answer of the
     /// base model, which the script's forward pass must reproduce (`--check`).
@@ -50,8 +47,14 @@ pub fn export(args: LmArgs) -> Result<()> {
     // The prompt (and, with --pin, the teacher) is what the binary embeds.
     super::require_built_from_checkout(None, "the export")?;
     let envelope = Envelope::shipped()?;
+    let mut cfg = LlmConfig::shipped()?;
+    let files = if args.instructions.is_empty() {
+        cfg.tuned_corpus.iter().map(PathBuf::from).collect()
+    } else {
+        args.instructions.clone()
+    };
     let mut corpus = vec![];
-    for file in &args.instructions {
+    for file in &files {
         corpus.extend(read_instructions(file)?);
     }
     if args.pin {
@@ -61,7 +64,6 @@ pub fn export(args: LmArgs) -> Result<()> {
         return Ok(());
     };
     let taught = read_taught_answers(&args.taught, &corpus, &envelope)?;
-    let mut cfg = LlmConfig::shipped()?;
     cfg.mode = OutputMode::Compact;
     // The base model's tokens and greedy answers: no adapter.
     cfg.lora = None;

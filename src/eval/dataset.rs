@@ -320,9 +320,15 @@ mod tests {
         assert_eq!(all.len(), expected);
     }
 
+    /// The fine-tune's corpus, as `drivetune train lm --export` reads it.
     fn corpus() -> Vec<Instruction> {
-        let (name, text) = crate::assets::TRAIN_CORPUS;
-        crate::eval::parse_instructions(name, text).unwrap()
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cfg = crate::llm::LlmConfig::shipped().unwrap();
+        assert!(!cfg.tuned_corpus.is_empty());
+        cfg.tuned_corpus
+            .iter()
+            .flat_map(|f| crate::eval::read_instructions(&root.join(f)).unwrap())
+            .collect()
     }
 
     fn pinned() -> std::path::PathBuf {

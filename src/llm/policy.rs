@@ -65,6 +65,11 @@ pub struct LlmConfig {
     pub few_shot: usize,
     #[serde(default)]
     pub few_shot_tuned: usize,
+    /// The labelled instruction sets the fine-tune learns from, relative to
+    /// the checkout (`drivetune train lm --export` reads them; never the dev
+    /// or sealed set).
+    #[serde(default)]
+    pub tuned_corpus: Vec<String>,
 }
 
 /// Where the project's own adapters are shipped (the checkout's assets; a
