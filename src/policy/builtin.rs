@@ -196,13 +196,13 @@ fn learned_reading(reading: &Reading, j: &Judgement) -> (Style, f64, String) {
         (Style::Moderate, true) => format!(
             "I did not recognise a driving request, so I keep the moderate style (the learned reader agrees, {p:.2})"
         ),
-        (_, true) if j.decider == Decider::Encoder => format!(
-            "no words I know ask how to drive, but it sounds {} to the sentence encoder ({p:.2})",
-            j.style
-        ),
         (_, true) => format!(
-            "no words I know ask how to drive, but it sounds {} to the learned reader ({p:.2})",
-            j.style
+            "no words I know ask how to drive, but it sounds {} to the {} ({p:.2})",
+            j.style,
+            match j.decider {
+                Decider::Encoder => "sentence encoder",
+                Decider::Combination => "learned reader",
+            }
         ),
         (_, false) => format!(
             "I heard {}, which alone reads {}, but taken as a whole it sounds {} to the learned reader ({p:.2})",

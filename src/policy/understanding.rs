@@ -864,8 +864,6 @@ mod tests {
         assert!(!lexicon.read("stop second-guessing every gap").navigation);
     }
 
-    /// Three clusters, one per class: the fit separates them, from zero weights,
-    /// the same way twice.
     /// Where the lexicon hears nothing at all, a sure encoder decides even
     /// against the combination; a cue or a navigation word leaves it to the
     /// combination, and so does an unsure encoder.
@@ -902,6 +900,8 @@ mod tests {
         assert_eq!(style_of(&moderate, &eager, &silent, &cfg).0, 1);
     }
 
+    /// Three clusters, one per class: the fit separates them, from zero weights,
+    /// the same way twice.
     #[test]
     fn fit_separates_clusters_deterministically() {
         let mut xs = Vec::new();
