@@ -188,6 +188,10 @@ fn learned_reading(reading: &Reading, j: &Judgement) -> (Style, f64, String) {
     };
     let score = sign * (0.5 + p);
     let heard = Style::ALL[super::understanding::argmax(&j.combined)];
+    let who = match j.decider {
+        Decider::Encoder => "sentence encoder",
+        Decider::Combination => "learned reader",
+    };
     let note = match (j.style, reading.cues.is_empty()) {
         (Style::Moderate, true) if reading.navigation && heard != Style::Moderate => format!(
             "it says where to go, not how to drive, so I keep the moderate style (the learned reader alone would say {heard}, {:.2})",
@@ -197,15 +201,11 @@ fn learned_reading(reading: &Reading, j: &Judgement) -> (Style, f64, String) {
             "I did not recognise a driving request, so I keep the moderate style (the learned reader agrees, {p:.2})"
         ),
         (_, true) => format!(
-            "no words I know ask how to drive, but it sounds {} to the {} ({p:.2})",
-            j.style,
-            match j.decider {
-                Decider::Encoder => "sentence encoder",
-                Decider::Combination => "learned reader",
-            }
+            "no words I know ask how to drive, but it sounds {} to the {who} ({p:.2})",
+            j.style
         ),
         (_, false) => format!(
-            "I heard {}, which alone reads {}, but taken as a whole it sounds {} to the learned reader ({p:.2})",
+            "I heard {}, which alone reads {}, but taken as a whole it sounds {} to the {who} ({p:.2})",
             cue_list(reading),
             reading.style,
             j.style
@@ -465,6 +465,17 @@ mod tests {
         assert!((score - 1.43).abs() < 1e-12);
         assert!(
             note.contains("sounds aggressive to the sentence encoder (0.93)"),
+            "{note}"
+        );
+        let overruled = Judgement {
+            decider: Decider::Encoder,
+            ..judgement(Style::Aggressive, 0.97)
+        };
+        let (style, _, note) = learned_reading(&r, &overruled);
+        assert_eq!(style, Style::Aggressive);
+        assert!(
+            note.contains("'take it easy', which alone reads conservative")
+                && note.contains("sounds aggressive to the sentence encoder (0.97)"),
             "{note}"
         );
     }

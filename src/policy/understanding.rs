@@ -81,6 +81,13 @@ pub struct TrainConfig {
     /// combination decides.
     #[serde(default)]
     pub encoder_decides_silent_from: Option<f64>,
+    /// A request with no navigation word is the encoder's when the head
+    /// gives a style other than the combination's at least this probability,
+    /// cues or none: on writing the lexicon was not grown on, a sure encoder
+    /// is right more often than the cue that contradicts it. None: the
+    /// combination decides.
+    #[serde(default)]
+    pub encoder_overrules_from: Option<f64>,
     /// The encoder's LoRA fine-tune (`scripts/train_encoder.py`): a file name,
     /// looked up in the models folder, then in `assets/policy/`. None: the
     /// frozen encoder.
@@ -490,7 +497,8 @@ pub enum Decider {
 /// The encoder's style where the lexicon heard nothing at all and the head
 /// is sure enough; else the combined style, except that a direction no known
 /// word asked for and the combination is unsure of stays moderate (the
-/// sensible default).
+/// sensible default), and that a very sure encoder overrules the combination
+/// on a request that names no place to go.
 fn style_of(
     combined: &[f64; 3],
     encoder: &[f64; 3],
@@ -505,11 +513,21 @@ fn style_of(
     }
     let k = argmax(combined);
     let unsure = combined[k] < cfg.unsure_below;
-    if k != 1 && r.cues.is_empty() && (unsure || cfg.navigation_alone_is_moderate && r.navigation) {
-        (1, Decider::Combination)
+    let k = if k != 1
+        && r.cues.is_empty()
+        && (unsure || cfg.navigation_alone_is_moderate && r.navigation)
+    {
+        1
     } else {
-        (k, Decider::Combination)
+        k
+    };
+    if let Some(from) = cfg.encoder_overrules_from {
+        let e = argmax(encoder);
+        if e != k && !r.navigation && encoder[e] >= from {
+            return (e, Decider::Encoder);
+        }
     }
+    (k, Decider::Combination)
 }
 
 fn judge_with(
@@ -898,6 +916,37 @@ mod tests {
         );
         cfg.encoder_decides_silent_from = None;
         assert_eq!(style_of(&moderate, &eager, &silent, &cfg).0, 1);
+    }
+
+    /// A very sure encoder overrules the combination and the cue it
+    /// contradicts; a less sure one, a navigation word or the rule off leave
+    /// the combination's answer.
+    #[test]
+    fn a_very_sure_encoder_overrules_a_cue() {
+        let mut cfg = TrainConfig::shipped().unwrap();
+        cfg.encoder_overrules_from = Some(0.95);
+        let lexicon = Lexicon::shipped().unwrap();
+        let heard = lexicon.read("a tortoise would be quicker");
+        assert!(!heard.cues.is_empty() && !heard.navigation, "{heard:?}");
+        let gentle = [0.8, 0.15, 0.05];
+        let eager = [0.01, 0.02, 0.97];
+        assert_eq!(
+            style_of(&gentle, &eager, &heard, &cfg),
+            (2, Decider::Encoder)
+        );
+        let fairly = [0.05, 0.05, 0.9];
+        assert_eq!(
+            style_of(&gentle, &fairly, &heard, &cfg),
+            (0, Decider::Combination)
+        );
+        let errand = lexicon.read("park behind the grey hatchback, gently");
+        assert!(errand.navigation);
+        assert_eq!(
+            style_of(&gentle, &eager, &errand, &cfg),
+            (0, Decider::Combination)
+        );
+        cfg.encoder_overrules_from = None;
+        assert_eq!(style_of(&gentle, &eager, &heard, &cfg).0, 0);
     }
 
     /// Three clusters, one per class: the fit separates them, from zero weights,
