@@ -467,3 +467,36 @@ fn the_combination_keeps_its_figures() {
         }
     }
 }
+
+/// Real passengers' navigation asks for no style: of Talk2Car's commands
+/// without a word that asks how to drive (../shared/external/talk2car, read
+/// here to check, never trained on), at most 5 % may come out as a style,
+/// issue 20's gate, measured through the command a user runs.
+#[test]
+fn real_navigation_commands_leave_the_style_alone() {
+    let talk2car = manifest("../shared/external/talk2car/test_commands.json");
+    if !talk2car.exists() {
+        eprintln!("SKIPPED: {} is not beside the checkout", talk2car.display());
+        return;
+    }
+    if understanding_encoder().is_none() {
+        return;
+    }
+    let _cores = common::take_the_cores();
+    let report = common::json_output(
+        common::drivetune("talk2car")
+            .current_dir(manifest(""))
+            .args(["eval", "understanding", "--json", "--instructions"])
+            .arg(manifest("assets/instructions/plain.jsonl"))
+            .arg("--talk2car")
+            .arg(&talk2car),
+    );
+    let t = &report["talk2car"];
+    let share = t["navigation_combined"]
+        .as_f64()
+        .expect("a navigation share");
+    let commands = t["navigation"].as_u64().expect("a navigation count");
+    eprintln!("Talk2Car navigation read as a style: {share:.2} % of {commands}");
+    assert!(commands > 2000, "only {commands} navigation commands read");
+    assert!(share <= 5.0, "{share:.2} % of navigation read as a style");
+}
