@@ -483,7 +483,8 @@ fn real_navigation_commands_leave_the_style_alone() {
         eprintln!("SKIPPED: {} is not beside the checkout", talk2car.display());
         return;
     }
-    if understanding_encoder().is_none() {
+    // The command loads the encoder itself; here only its file is asked for.
+    if common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm").is_none() {
         return;
     }
     let _cores = common::take_the_cores();
