@@ -10,8 +10,7 @@ use clap::Args;
 use serde_json::json;
 use sha2::{Digest, Sha256};
 
-use drivetune::eval::dataset::{read_taught_answers, taught_answers};
-use drivetune::eval::read_instructions;
+use drivetune::eval::dataset::{read_taught_answers, taught_answers, tuned_corpus};
 use drivetune::llm::{LlmConfig, LlmPolicy, OutputMode};
 use drivetune::policy::{BuiltinModel, Envelope, PolicyInput};
 use drivetune::scene::SceneDescription;
@@ -35,6 +34,7 @@ pub struct LmArgs {
     pin: bool,
     /// Labelled instruction sets to teach (never the sealed set); by
     /// default the fine-tune's corpus, `tuned_corpus` in assets/llm/model.toml.
+    /// A request that a `measured_sets` file repeats is left out.
     #[arg(long, value_delimiter = ',', value_name = "FILE[,FILE...]")]
     instructions: Vec<PathBuf>,
     /// For the first N examples, also write llama.cpp's greedy answer of the
@@ -53,9 +53,14 @@ pub fn export(args: LmArgs) -> Result<()> {
     } else {
         args.instructions.clone()
     };
-    let mut corpus = vec![];
-    for file in &files {
-        corpus.extend(read_instructions(file)?);
+    let measured: Vec<PathBuf> = cfg.measured_sets.iter().map(PathBuf::from).collect();
+    let (corpus, repeats) = tuned_corpus(&files, &measured)?;
+    if !repeats.is_empty() {
+        outln!(
+            "left out {} requests that a measured set ({}) repeats",
+            repeats.len(),
+            cfg.measured_sets.join(", ")
+        );
     }
     if args.pin {
         pin(&args.taught, &corpus, &envelope)?;

@@ -184,6 +184,26 @@ pub enum TaughtError {
     Teacher(String),
 }
 
+/// The fine-tune's corpus as `drivetune train lm --export` teaches it: the
+/// `files` in order, less every request that one of the `measured` sets
+/// repeats (returned second, so the export can say what it left out).
+pub fn tuned_corpus(
+    files: &[std::path::PathBuf],
+    measured: &[std::path::PathBuf],
+) -> Result<(Vec<Instruction>, Vec<Instruction>), super::InstructionError> {
+    let read_all = |paths: &[std::path::PathBuf]| -> Result<Vec<Instruction>, _> {
+        let mut all = vec![];
+        for path in paths {
+            all.extend(super::read_instructions(path)?);
+        }
+        Ok(all)
+    };
+    Ok(super::without_repeats_of(
+        read_all(files)?,
+        &read_all(measured)?,
+    ))
+}
+
 /// Today's teacher's answer to every request, in order, each shown one of
 /// the five weathers in turn (so every scenario meets all five).
 pub fn taught_answers(
@@ -325,10 +345,14 @@ mod tests {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let cfg = crate::llm::LlmConfig::shipped().unwrap();
         assert!(!cfg.tuned_corpus.is_empty());
-        cfg.tuned_corpus
-            .iter()
-            .flat_map(|f| crate::eval::read_instructions(&root.join(f)).unwrap())
-            .collect()
+        assert!(!cfg.measured_sets.is_empty());
+        let paths = |files: &[String]| files.iter().map(|f| root.join(f)).collect::<Vec<_>>();
+        let (kept, dropped) =
+            tuned_corpus(&paths(&cfg.tuned_corpus), &paths(&cfg.measured_sets)).unwrap();
+        // Session 36: ten requests of the corpus repeated the dev or the
+        // sealed set; a new repeat would move the pinned answers.
+        assert_eq!(dropped.len(), 10, "{dropped:?}");
+        kept
     }
 
     fn pinned() -> std::path::PathBuf {

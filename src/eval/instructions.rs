@@ -88,10 +88,104 @@ pub fn parse_instructions(path: &str, text: &str) -> Result<Vec<Instruction>, In
     Ok(out)
 }
 
+/// What makes two requests the same words: case, punctuation and spacing
+/// do not count ("The usual way is fine." is "the usual way is fine").
+pub fn request_key(text: &str) -> String {
+    text.split(|c: char| !c.is_alphanumeric())
+        .filter(|w| !w.is_empty())
+        .map(str::to_lowercase)
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// A training corpus without the requests a measured set also holds (same
+/// [`request_key`]): a line that is taught cannot also be a test of words
+/// the model has not met. Returns what is kept and what was dropped.
+pub fn without_repeats_of(
+    corpus: Vec<Instruction>,
+    measured: &[Instruction],
+) -> (Vec<Instruction>, Vec<Instruction>) {
+    let measured: std::collections::HashSet<String> =
+        measured.iter().map(|m| request_key(&m.text)).collect();
+    corpus
+        .into_iter()
+        .partition(|ins| !measured.contains(&request_key(&ins.text)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::assets;
+
+    fn line(text: &str) -> Instruction {
+        Instruction {
+            text: text.into(),
+            scenario: ScenarioKind::LeftTurn,
+            style: Style::Moderate,
+            level: 2,
+            weather: None,
+            group: None,
+        }
+    }
+
+    #[test]
+    fn a_repeat_differs_only_in_case_punctuation_and_spacing() {
+        assert_eq!(
+            request_key("The usual way is fine."),
+            "the usual way is fine"
+        );
+        assert_eq!(
+            request_key("  the USUAL  way, is fine"),
+            "the usual way is fine"
+        );
+        assert_eq!(request_key("don't rush"), "don t rush");
+        assert_ne!(request_key("don't rush"), request_key("do rush"));
+        let corpus = vec![
+            line("The usual way is fine."),
+            line("the usual way is fine, thanks"),
+            line("Turn gently"),
+        ];
+        let measured = [line("the usual way is fine"), line("turn gently please")];
+        let (kept, dropped) = without_repeats_of(corpus, &measured);
+        let texts = |v: &[Instruction]| v.iter().map(|i| i.text.clone()).collect::<Vec<_>>();
+        assert_eq!(
+            texts(&kept),
+            ["the usual way is fine, thanks", "Turn gently"]
+        );
+        assert_eq!(texts(&dropped), ["The usual way is fine."]);
+    }
+
+    /// The sets written to measure words nobody tuned for (fresh22 onward)
+    /// repeat no request of any other instruction file, so no corpus can
+    /// teach them by accident.
+    #[test]
+    fn the_unseen_sets_repeat_no_other_file() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/instructions");
+        let mut sets = vec![];
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_stem().unwrap().to_string_lossy().to_string();
+            sets.push((name, read_instructions(&path).unwrap()));
+        }
+        let unseen = |name: &str| {
+            name.strip_prefix("fresh")
+                .and_then(|n| n.parse::<u32>().ok())
+                .is_some_and(|n| n >= 22)
+        };
+        let mut checked = 0;
+        for (name, set) in sets.iter().filter(|(n, _)| unseen(n)) {
+            checked += 1;
+            let others: Vec<Instruction> = sets
+                .iter()
+                .filter(|(n, _)| n != name)
+                .flat_map(|(_, s)| s.clone())
+                .collect();
+            let (_, repeats) = without_repeats_of(set.clone(), &others);
+            let texts: Vec<&str> = repeats.iter().map(|i| i.text.as_str()).collect();
+            assert!(texts.is_empty(), "{name} repeats other files: {texts:?}");
+        }
+        assert!(checked >= 2, "the unseen sets are missing");
+    }
 
     #[test]
     fn shipped_dev_set_covers_every_scenario_and_level() {

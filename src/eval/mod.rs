@@ -22,7 +22,10 @@ pub use drive::{
     Decided, DriveContext, DriveOptions, DrivePolicy, DriveReport, FixedPolicy, TableRow,
     TripRecord, map_on_threads, run_drive,
 };
-pub use instructions::{Instruction, InstructionError, parse_instructions, read_instructions};
+pub use instructions::{
+    Instruction, InstructionError, parse_instructions, read_instructions, request_key,
+    without_repeats_of,
+};
 pub use metrics::{Metric, TripMetrics, min_ttc, peak_jerk_of_means, trip_metrics, variance};
 pub use paper::{
     AblationRow, AlignmentRow, FidelityRow, LatencyRow, PaperNumbers, PaperReport, PaperSettings,

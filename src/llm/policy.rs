@@ -70,6 +70,10 @@ pub struct LlmConfig {
     /// or sealed set).
     #[serde(default)]
     pub tuned_corpus: Vec<String>,
+    /// The sets the language model is measured on: a request of the corpus
+    /// that one of them repeats is left out of the fine-tune.
+    #[serde(default)]
+    pub measured_sets: Vec<String>,
 }
 
 /// Where the project's own adapters are shipped (the checkout's assets; a
