@@ -89,13 +89,10 @@ pub fn parse_instructions(path: &str, text: &str) -> Result<Vec<Instruction>, In
 }
 
 /// What makes two requests the same words: case, punctuation and spacing
-/// do not count ("The usual way is fine." is "the usual way is fine").
+/// do not count ("The usual way is fine." is "the usual way is fine"). The
+/// words are the passenger memory's ([`crate::memory::words`]).
 pub fn request_key(text: &str) -> String {
-    text.split(|c: char| !c.is_alphanumeric())
-        .filter(|w| !w.is_empty())
-        .map(str::to_lowercase)
-        .collect::<Vec<_>>()
-        .join(" ")
+    crate::memory::words(text).join(" ")
 }
 
 /// A training corpus without the requests a measured set also holds (same
@@ -138,7 +135,7 @@ mod tests {
             request_key("  the USUAL  way, is fine"),
             "the usual way is fine"
         );
-        assert_eq!(request_key("don't rush"), "don t rush");
+        assert_eq!(request_key("Don’t rush!"), "don't rush");
         assert_ne!(request_key("don't rush"), request_key("do rush"));
         let corpus = vec![
             line("The usual way is fine."),
