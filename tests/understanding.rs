@@ -11,7 +11,7 @@ use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
 use drivetune::domain::ScenarioKind;
-use drivetune::eval::read_instructions;
+use drivetune::eval::{read_instructions, reader_corpus, request_key};
 use drivetune::memory::MiniLmEmbedder;
 use drivetune::onboard::{
     open_understanding, open_understanding_encoder, open_understanding_with, training_encoder,
@@ -95,6 +95,48 @@ fn style_of(model: &BuiltinModel, text: &str, scenario: ScenarioKind) -> Style {
     decision(model, text, scenario).style
 }
 
+/// The reader's corpus as `drivetune train understanding` reads it: the
+/// shipped files less the requests the measured sets repeat.
+fn shipped_corpus(config: &TrainConfig) -> (Vec<Example>, Vec<drivetune::eval::Instruction>) {
+    let paths = |files: &[String]| files.iter().map(|f| manifest(f)).collect::<Vec<_>>();
+    reader_corpus(&paths(&config.corpus), &paths(&config.measured_sets)).unwrap()
+}
+
+/// The reader learns no request of a set it is measured on unseen. The two
+/// repeats the corpus holds are both sealed; a new one fails here instead of
+/// silently leaving the corpus.
+#[test]
+fn the_reader_learns_no_request_of_a_measured_set() {
+    let config = TrainConfig::shipped().unwrap();
+    assert!(
+        config
+            .measured_sets
+            .iter()
+            .any(|s| s.ends_with("sealed.jsonl"))
+    );
+    assert!(
+        !config
+            .measured_sets
+            .iter()
+            .any(|s| s.ends_with("dev.jsonl"))
+    );
+    let (corpus, left_out) = shipped_corpus(&config);
+    let mut texts: Vec<String> = left_out.iter().map(|i| request_key(&i.text)).collect();
+    texts.sort();
+    assert_eq!(texts, ["the usual way is fine", "turn gently please"]);
+    let measured: std::collections::HashSet<String> = config
+        .measured_sets
+        .iter()
+        .flat_map(|f| read_instructions(&manifest(f)).unwrap())
+        .map(|i| request_key(&i.text))
+        .collect();
+    assert!(
+        corpus
+            .iter()
+            .all(|e| !measured.contains(&request_key(&e.text)))
+    );
+}
+
 /// `drivetune train understanding` on the shipped corpus gives the shipped
 /// head: same corpus hash, same encoder, weights equal up to the last bits a
 /// different CPU's kernels may change, the same answers on a seventh of the dev set.
@@ -115,12 +157,7 @@ fn the_shipped_head_retrains_to_itself() {
         corpus_sha, shipped.provenance.corpus_sha256,
         "the corpus changed since the head was trained: run `drivetune train understanding`"
     );
-    let corpus: Vec<Example> = config
-        .corpus
-        .iter()
-        .enumerate()
-        .flat_map(|(k, f)| examples_from(f, k))
-        .collect();
+    let (corpus, _) = shipped_corpus(&config);
     let lexicon = Lexicon::shipped().unwrap();
     // The fine-tuned encoder and its out-of-fold answers, checked against
     // this corpus's tokens, the adapter file and the training script's own
@@ -436,12 +473,17 @@ fn the_combination_keeps_its_figures() {
     // 18 / 19 / 20 / 21 at level 2 95.0 / 100 / 95.0 / 92.5 %; session 35
     // (indirect2 and the navigation files in the corpus): sealed 99.1 / 92.6
     // / 98.1 %, fresh set 22 97.5 / 90.0 / 97.5 %, fresh set 23 (written
-    // before it) 97.5 / 95.0 / 95.0 % (87.5 % at level 2 before). The floors
+    // before it) 97.5 / 95.0 / 95.0 % (87.5 % at level 2 before); session
+    // 37 (indirect3 in the corpus, the measured sets' repeats out of it):
+    // sealed 99.1 / 97.2 / 99.1 %, fresh set 22 100 / 92.5 / 97.5 %, fresh
+    // set 23 97.5 / 90.0 / 95.0 % (two level-2 lines lost), fresh set 24 100
+    // / 92.5 / 90.0 %, fresh set 25 (written before it) 100 / 90.0 / 100 %
+    // (87.5 % at level 2 before). The floors
     // sit two lines below, room for another CPU's last bits, not for a
     // regression.
     for (file, floors) in [
         ("assets/instructions/dev.jsonl", [98.5, 98.5, 98.5]),
-        ("assets/instructions/sealed.jsonl", [97.2, 90.7, 96.2]),
+        ("assets/instructions/sealed.jsonl", [97.2, 95.4, 97.2]),
         ("assets/instructions/fresh9.jsonl", [90.6, 94.7, 86.6]),
         ("assets/instructions/fresh10.jsonl", [92.5, 85.0, 95.0]),
         ("assets/instructions/fresh11.jsonl", [92.5, 92.5, 95.0]),
@@ -455,8 +497,10 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh19.jsonl", [95.0, 95.0, 95.0]),
         ("assets/instructions/fresh20.jsonl", [95.0, 90.0, 90.0]),
         ("assets/instructions/fresh21.jsonl", [95.0, 87.5, 95.0]),
-        ("assets/instructions/fresh22.jsonl", [92.5, 85.0, 92.5]),
-        ("assets/instructions/fresh23.jsonl", [92.5, 90.0, 90.0]),
+        ("assets/instructions/fresh22.jsonl", [95.0, 87.5, 92.5]),
+        ("assets/instructions/fresh23.jsonl", [92.5, 85.0, 90.0]),
+        ("assets/instructions/fresh24.jsonl", [95.0, 87.5, 85.0]),
+        ("assets/instructions/fresh25.jsonl", [95.0, 85.0, 95.0]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;

@@ -12,7 +12,7 @@ use clap::Args;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-use drivetune::eval::{Instruction, read_instructions};
+use drivetune::eval::{Instruction, read_instructions, reader_corpus};
 use drivetune::memory::MiniLmEmbedder;
 use drivetune::onboard::{sha256_file, token_export, training_encoder};
 use drivetune::policy::language::Lexicon;
@@ -99,12 +99,24 @@ pub fn train_understanding(args: TrainArgs) -> Result<()> {
             .map(|c| c.display().to_string())
             .collect();
     }
-    let mut corpus = Vec::new();
+    let files: Vec<PathBuf> = config.corpus.iter().map(PathBuf::from).collect();
+    let measured: Vec<PathBuf> = config.measured_sets.iter().map(PathBuf::from).collect();
+    let (corpus, left_out) = reader_corpus(&files, &measured)?;
     let mut corpus_sha256 = Vec::new();
-    for (k, file) in config.corpus.iter().enumerate() {
-        let path = PathBuf::from(file);
-        corpus.extend(examples(&read_instructions(&path)?, k));
-        corpus_sha256.push(sha256_file(&path)?);
+    for path in &files {
+        corpus_sha256.push(sha256_file(path)?);
+    }
+    if !left_out.is_empty() {
+        println!(
+            "left out {} request(s) that a measured set repeats ({}): {}",
+            left_out.len(),
+            config.measured_sets.join(", "),
+            left_out
+                .iter()
+                .map(|i| format!("\"{}\"", i.text))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
     }
     let encoder_path = args
         .encoder

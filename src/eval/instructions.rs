@@ -109,6 +109,29 @@ pub fn without_repeats_of(
         .partition(|ins| !measured.contains(&request_key(&ins.text)))
 }
 
+/// The learned reader's corpus: each of `files` in order, its lines as
+/// [`Example`]s (`source` = the file's index), less every request that one of
+/// the `measured` sets repeats (returned second, so training can say what it
+/// left out). The reader trains on the dev set on purpose, so `measured`
+/// holds only the sets it is judged on without having seen them.
+pub fn reader_corpus(
+    files: &[std::path::PathBuf],
+    measured: &[std::path::PathBuf],
+) -> Result<(Vec<Example>, Vec<Instruction>), InstructionError> {
+    let mut held = vec![];
+    for path in measured {
+        held.extend(read_instructions(path)?);
+    }
+    let mut examples = vec![];
+    let mut dropped = vec![];
+    for (source, path) in files.iter().enumerate() {
+        let (kept, repeats) = without_repeats_of(read_instructions(path)?, &held);
+        examples.extend(kept.iter().map(|i| i.example(source)));
+        dropped.extend(repeats);
+    }
+    Ok((examples, dropped))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

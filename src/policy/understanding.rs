@@ -58,6 +58,10 @@ pub enum UnderstandingError {
 pub struct TrainConfig {
     /// The corpus files, trained on together.
     pub corpus: Vec<String>,
+    /// The sets the reader is judged on unseen: a corpus request one of them
+    /// repeats is left out of training.
+    #[serde(default)]
+    pub measured_sets: Vec<String>,
     pub folds: usize,
     pub l2: f64,
     pub epochs: usize,
