@@ -62,6 +62,10 @@ pub struct TrainConfig {
     /// repeats is left out of training.
     #[serde(default)]
     pub measured_sets: Vec<String>,
+    /// How much a line of a corpus file counts when the combiner learns
+    /// whom to trust (file name -> weight; a file not named counts 1).
+    #[serde(default)]
+    pub combiner_weights: std::collections::BTreeMap<String, f64>,
     pub folds: usize,
     pub l2: f64,
     pub epochs: usize,
@@ -164,23 +168,36 @@ fn softmax(z: [f64; 3]) -> [f64; 3] {
 /// Fits a softmax regression by full-batch Adam from zero weights: the same
 /// data in the same order gives the same weights.
 pub(crate) fn fit(xs: &[Vec<f64>], ys: &[usize], l2: f64, epochs: usize, lr: f64) -> Linear {
+    fit_weighted(xs, ys, &vec![1.0; xs.len()], l2, epochs, lr)
+}
+
+/// [`fit`] with a weight per line: a line of weight 0.5 counts as half a
+/// line in the mean cross-entropy.
+pub(crate) fn fit_weighted(
+    xs: &[Vec<f64>],
+    ys: &[usize],
+    weights: &[f64],
+    l2: f64,
+    epochs: usize,
+    lr: f64,
+) -> Linear {
     let inputs = xs.first().map_or(0, Vec::len);
     let mut model = Linear::zeros(inputs);
     if xs.is_empty() {
         return model;
     }
     let w = inputs + 1;
-    let n = xs.len() as f64;
+    let n: f64 = weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
     let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
     let mut m = vec![0.0; model.weights.len()];
     let mut v = vec![0.0; model.weights.len()];
     let mut grad = vec![0.0; model.weights.len()];
     for step in 1..=epochs {
         grad.iter_mut().for_each(|g| *g = 0.0);
-        for (x, &y) in xs.iter().zip(ys) {
+        for ((x, &y), &weight) in xs.iter().zip(ys).zip(weights) {
             let p = model.probabilities(x);
             for k in 0..3 {
-                let d = p[k] - if k == y { 1.0 } else { 0.0 };
+                let d = weight * (p[k] - if k == y { 1.0 } else { 0.0 });
                 let row = &mut grad[k * w..(k + 1) * w];
                 for (g, xi) in row.iter_mut().zip(x) {
                     *g += d * xi;
@@ -627,6 +644,34 @@ pub fn train(
     train_on_embeddings(inputs, corpus, &embeddings)
 }
 
+/// Each line's weight in the combiner's training, from the config's
+/// per-file weights; a weight that names no corpus file, or is negative or
+/// not a number, is refused rather than silently ignored.
+fn combiner_weights(cfg: &TrainConfig, corpus: &[Example]) -> Result<Vec<f64>, UnderstandingError> {
+    for (file, w) in &cfg.combiner_weights {
+        if !cfg.corpus.contains(file) {
+            return Err(UnderstandingError::Training(format!(
+                "combiner_weights names {file}, which is not in the corpus"
+            )));
+        }
+        if !(w.is_finite() && *w >= 0.0) {
+            return Err(UnderstandingError::Training(format!(
+                "combiner weight {w} for {file} is not a number >= 0"
+            )));
+        }
+    }
+    Ok(corpus
+        .iter()
+        .map(|e| {
+            cfg.corpus
+                .get(e.source)
+                .and_then(|f| cfg.combiner_weights.get(f))
+                .copied()
+                .unwrap_or(1.0)
+        })
+        .collect())
+}
+
 /// Each line's probabilities from a head trained without the line's fold.
 fn head_out_of_fold(
     corpus: &[Example],
@@ -694,15 +739,19 @@ pub(crate) fn train_on_embeddings(
 
     // The k-fold figure of the combination: a combiner trained without fold f
     // answers fold f.
+    let weights = combiner_weights(cfg, corpus)?;
     let mut combined_pred = vec![Style::Moderate; corpus.len()];
     for f in 0..cfg.folds {
-        let (tx, ty): (Vec<Vec<f64>>, Vec<usize>) = (0..corpus.len())
+        let train_on: Vec<usize> = (0..corpus.len())
             .filter(|&i| fold_of(&corpus[i], i, cfg.folds) != f)
-            .map(|i| (cx[i].clone(), ys[i]))
-            .unzip();
-        let comb = fit(
+            .collect();
+        let tx: Vec<Vec<f64>> = train_on.iter().map(|&i| cx[i].clone()).collect();
+        let ty: Vec<usize> = train_on.iter().map(|&i| ys[i]).collect();
+        let tw: Vec<f64> = train_on.iter().map(|&i| weights[i]).collect();
+        let comb = fit_weighted(
             &tx,
             &ty,
+            &tw,
             cfg.combiner_l2,
             cfg.combiner_epochs,
             cfg.learning_rate,
@@ -735,9 +784,10 @@ pub(crate) fn train_on_embeddings(
         .collect();
 
     let head = fit(&xs, &ys, cfg.l2, cfg.epochs, cfg.learning_rate);
-    let combiner = fit(
+    let combiner = fit_weighted(
         &cx,
         &ys,
+        &weights,
         cfg.combiner_l2,
         cfg.combiner_epochs,
         cfg.learning_rate,
@@ -976,6 +1026,46 @@ mod tests {
         }
         let p = a.probabilities(&xs[0]);
         assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        // A line of weight 0 is not learnt from: the fit is the fit without
+        // it; weight 1 everywhere is the plain fit.
+        let mut noisy_x = xs.clone();
+        let mut noisy_y = ys.clone();
+        noisy_x.push(vec![5.0, 0.0, 0.0, 0.0]);
+        noisy_y.push(2);
+        let mut w = vec![1.0; xs.len()];
+        w.push(0.0);
+        let c = fit_weighted(&noisy_x, &noisy_y, &w, 1e-3, 200, 0.05);
+        for (x, y) in c.weights.iter().zip(&a.weights) {
+            assert!((x - y).abs() < 1e-12, "{x} vs {y}");
+        }
+        assert_eq!(
+            fit_weighted(&xs, &ys, &vec![1.0; xs.len()], 1e-3, 200, 0.05),
+            a
+        );
+    }
+
+    #[test]
+    fn combiner_weights_name_corpus_files_and_are_not_negative() {
+        let mut cfg = TrainConfig::shipped().unwrap();
+        let line = |source| Example {
+            text: "go".into(),
+            scenario: None,
+            style: Style::Moderate,
+            level: 1,
+            group: None,
+            source,
+        };
+        let first = cfg.corpus[0].clone();
+        cfg.combiner_weights = [(first.clone(), 0.25)].into();
+        assert_eq!(
+            combiner_weights(&cfg, &[line(0), line(1)]).unwrap(),
+            [0.25, 1.0]
+        );
+        cfg.combiner_weights = [("assets/instructions/nope.jsonl".to_string(), 1.0)].into();
+        let e = combiner_weights(&cfg, &[line(0)]).unwrap_err().to_string();
+        assert!(e.contains("nope.jsonl"), "{e}");
+        cfg.combiner_weights = [(first, -1.0)].into();
+        assert!(combiner_weights(&cfg, &[line(0)]).is_err());
     }
 
     #[test]
