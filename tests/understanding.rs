@@ -478,7 +478,10 @@ fn the_combination_keeps_its_figures() {
     // sealed 99.1 / 97.2 / 99.1 %, fresh set 22 100 / 92.5 / 97.5 %, fresh
     // set 23 97.5 / 90.0 / 95.0 % (two level-2 lines lost), fresh set 24 100
     // / 92.5 / 90.0 %, fresh set 25 (written before it) 100 / 90.0 / 100 %
-    // (87.5 % at level 2 before). The floors
+    // (87.5 % at level 2 before); then the overruling encoder at 0.95: fresh
+    // set 24 100 / 90.0 / 90.0 %, fresh set 25 100 / 92.5 / 100 %, fresh set
+    // 26 (written before it) 95.0 / 85.0 / 100 % (97.5 / 85.0 / 100 % at
+    // first contact), the rest unchanged. The floors
     // sit two lines below, room for another CPU's last bits, not for a
     // regression.
     for (file, floors) in [
@@ -500,7 +503,8 @@ fn the_combination_keeps_its_figures() {
         ("assets/instructions/fresh22.jsonl", [95.0, 87.5, 92.5]),
         ("assets/instructions/fresh23.jsonl", [92.5, 85.0, 90.0]),
         ("assets/instructions/fresh24.jsonl", [95.0, 87.5, 85.0]),
-        ("assets/instructions/fresh25.jsonl", [95.0, 85.0, 95.0]),
+        ("assets/instructions/fresh25.jsonl", [95.0, 87.5, 95.0]),
+        ("assets/instructions/fresh26.jsonl", [90.0, 80.0, 95.0]),
     ] {
         let ex = examples(file);
         let combined = read_all(&u, &lexicon, &ex).unwrap().combined;
