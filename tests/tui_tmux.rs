@@ -146,6 +146,11 @@ fn type_drive_rate_and_find_the_rating_in_memory() {
         screen.contains("(moderate)"),
         "the demo passenger starts standard:\n{screen}"
     );
+    // The trip engages on its own shortly after start-up, and its "engaged:
+    // driving" takes the status line; waiting for it first keeps that from
+    // replacing the decision's status before the capture below (a CI run
+    // once caught the engage landing within one 200 ms poll of the answer).
+    wait_for(&session, "engaged: driving", 30);
     tmux(&[
         "send-keys",
         "-t",
