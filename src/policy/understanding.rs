@@ -181,6 +181,7 @@ pub(crate) fn fit_weighted(
     epochs: usize,
     lr: f64,
 ) -> Linear {
+    debug_assert_eq!(weights.len(), xs.len(), "one weight per line");
     let inputs = xs.first().map_or(0, Vec::len);
     let mut model = Linear::zeros(inputs);
     if xs.is_empty() {
