@@ -11,7 +11,7 @@ use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
 use drivetune::domain::ScenarioKind;
-use drivetune::eval::{read_instructions, reader_corpus, request_key};
+use drivetune::eval::{read_instruction_files, read_instructions, reader_corpus, request_key};
 use drivetune::memory::MiniLmEmbedder;
 use drivetune::onboard::{
     open_understanding, open_understanding_encoder, open_understanding_with, training_encoder,
@@ -124,10 +124,10 @@ fn the_reader_learns_no_request_of_a_measured_set() {
     let mut texts: Vec<String> = left_out.iter().map(|i| request_key(&i.text)).collect();
     texts.sort();
     assert_eq!(texts, ["the usual way is fine", "turn gently please"]);
-    let measured: std::collections::HashSet<String> = config
-        .measured_sets
+    let measured_files: Vec<_> = config.measured_sets.iter().map(|f| manifest(f)).collect();
+    let measured: std::collections::HashSet<String> = read_instruction_files(&measured_files)
+        .unwrap()
         .iter()
-        .flat_map(|f| read_instructions(&manifest(f)).unwrap())
         .map(|i| request_key(&i.text))
         .collect();
     assert!(

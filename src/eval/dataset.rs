@@ -191,16 +191,9 @@ pub fn tuned_corpus(
     files: &[std::path::PathBuf],
     measured: &[std::path::PathBuf],
 ) -> Result<(Vec<Instruction>, Vec<Instruction>), super::InstructionError> {
-    let read_all = |paths: &[std::path::PathBuf]| -> Result<Vec<Instruction>, _> {
-        let mut all = vec![];
-        for path in paths {
-            all.extend(super::read_instructions(path)?);
-        }
-        Ok(all)
-    };
     Ok(super::without_repeats_of(
-        read_all(files)?,
-        &read_all(measured)?,
+        super::read_instruction_files(files)?,
+        &super::read_instruction_files(measured)?,
     ))
 }
 

@@ -88,6 +88,17 @@ pub fn parse_instructions(path: &str, text: &str) -> Result<Vec<Instruction>, In
     Ok(out)
 }
 
+/// Every line of `paths`, in order, as one list.
+pub fn read_instruction_files(
+    paths: &[std::path::PathBuf],
+) -> Result<Vec<Instruction>, InstructionError> {
+    let mut all = vec![];
+    for path in paths {
+        all.extend(read_instructions(path)?);
+    }
+    Ok(all)
+}
+
 /// What makes two requests the same words: case, punctuation and spacing
 /// do not count ("The usual way is fine." is "the usual way is fine"). The
 /// words are the passenger memory's ([`crate::memory::words`]).
@@ -118,10 +129,7 @@ pub fn reader_corpus(
     files: &[std::path::PathBuf],
     measured: &[std::path::PathBuf],
 ) -> Result<(Vec<Example>, Vec<Instruction>), InstructionError> {
-    let mut held = vec![];
-    for path in measured {
-        held.extend(read_instructions(path)?);
-    }
+    let held = read_instruction_files(measured)?;
     let mut examples = vec![];
     let mut dropped = vec![];
     for (source, path) in files.iter().enumerate() {

@@ -23,8 +23,8 @@ pub use drive::{
     TripRecord, map_on_threads, run_drive,
 };
 pub use instructions::{
-    Instruction, InstructionError, parse_instructions, read_instructions, reader_corpus,
-    request_key, without_repeats_of,
+    Instruction, InstructionError, parse_instructions, read_instruction_files, read_instructions,
+    reader_corpus, request_key, without_repeats_of,
 };
 pub use metrics::{Metric, TripMetrics, min_ttc, peak_jerk_of_means, trip_metrics, variance};
 pub use paper::{
