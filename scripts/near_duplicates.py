@@ -19,6 +19,11 @@ Two uses:
     python3 scripts/near_duplicates.py assets/instructions/sealed.jsonl \\
         --corpus assets/policy/understanding.toml:corpus --threshold 0.75 --far OUT.jsonl
 
+    # drafting, second pass: the word pairs a draft shares with at most two
+    # lines of the other sets (an idiom carried over by memory, such as
+    # "get a wriggle on"), most of them worth a rewrite
+    python3 scripts/near_duplicates.py DRAFT.jsonl --rare-pairs
+
 The overlap is |A ∩ B| / |A ∪ B| over the sets of lower-case words. Our
 choice of 0.6 for drafting (strict: it also flags lines that share a frame,
 "jump into the next lane" / "ooze into the next lane") and 0.75 for measuring
@@ -60,6 +65,29 @@ def corpus_lines(spec, root):
     return lines
 
 
+# Pairs made only of these say nothing about where a phrase came from.
+COMMON = frozenset(
+    "a an the i i'm i've we we're we've you you're it it's is are was be to of in on at for "
+    "and or but so this that my me us our your just please can could would will no not don't "
+    "do up off out get go bit with have has had all as they them there here what how like".split()
+)
+
+
+def pairs(text):
+    ws = re.findall(r"[a-z']+", text.lower())
+    return {(a, b) for a, b in zip(ws, ws[1:]) if a not in COMMON and b not in COMMON}
+
+
+def rare_pairs(text, corpus, skip_file, most=2):
+    """The word pairs of `text` that at most `most` lines of the corpus share, with those lines."""
+    found = []
+    for pair in sorted(pairs(text)):
+        hits = [(ctext, cfile) for _, ctext, cfile, cpairs in corpus if cfile != skip_file and pair in cpairs]
+        if 0 < len(hits) <= most:
+            found.append((pair, hits))
+    return found
+
+
 def nearest(text, corpus, skip_file):
     w = words(text)
     best = (0.0, "", "")
@@ -78,10 +106,22 @@ def main():
     ap.add_argument("--corpus", help="FILE.toml:KEY, the list of files to compare with")
     ap.add_argument("--threshold", type=float, default=0.6)
     ap.add_argument("--far", help="write the lines under the threshold here")
+    ap.add_argument("--rare-pairs", action="store_true", help="list word pairs shared with at most two lines")
     args = ap.parse_args()
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     corpus = corpus_lines(args.corpus, root)
     own = os.path.basename(args.set)
+    if args.rare_pairs:
+        with_pairs = [(w, t, f, pairs(t)) for w, t, f in corpus]
+        flagged = 0
+        for item in read_set(args.set):
+            found = rare_pairs(item["text"], with_pairs, own)
+            flagged += bool(found)
+            for (a, b), hits in found:
+                shown = "; ".join(f"{t} ({f})" for t, f in hits)
+                print(f"{a} {b} | {item['text']} | {shown}")
+        print(f"{flagged} lines share a rare word pair", file=sys.stderr)
+        return
     far, near = [], 0
     for item in read_set(args.set):
         j, ctext, cfile = nearest(item["text"], corpus, own)
