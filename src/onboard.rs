@@ -33,13 +33,23 @@ pub fn open_understanding_encoder(
     config: &TrainConfig,
 ) -> Result<MiniLmEmbedder, UnderstandingError> {
     let enc = |e: crate::memory::EmbedError| UnderstandingError::Encoder(e.to_string());
-    let encoder = MiniLmEmbedder::open(path).map_err(enc)?;
-    match &config.encoder_lora {
-        None => Ok(encoder),
-        Some(name) => encoder
-            .with_adapter(&encoder_adapter_path(name))
-            .map_err(enc),
+    let Some(name) = &config.encoder_lora else {
+        return MiniLmEmbedder::open(path).map_err(enc);
+    };
+    // The adapter merged into the weights when `fetch_models.py` made that
+    // file for this adapter (faster, the same vectors); else at run time.
+    let adapter = encoder_adapter_path(name);
+    let merged = MiniLmEmbedder::merged_path(path, &adapter);
+    if merged.is_file() {
+        match MiniLmEmbedder::open_merged(&merged, &adapter) {
+            Ok(encoder) => return Ok(encoder),
+            Err(e) => tracing::warn!("the adapter is applied at run time instead: {e}"),
+        }
     }
+    MiniLmEmbedder::open(path)
+        .map_err(enc)?
+        .with_adapter(&adapter)
+        .map_err(enc)
 }
 
 /// A file's sha256 in hex, read in pieces (the encoder is 46 MB): the

@@ -12,9 +12,10 @@ use std::sync::{Arc, OnceLock};
 
 use drivetune::domain::ScenarioKind;
 use drivetune::eval::{read_instruction_files, read_instructions, reader_corpus, request_key};
-use drivetune::memory::MiniLmEmbedder;
+use drivetune::memory::{Embedder, MiniLmEmbedder};
 use drivetune::onboard::{
-    open_understanding, open_understanding_encoder, open_understanding_with, training_encoder,
+    encoder_adapter_path, open_understanding, open_understanding_encoder, open_understanding_with,
+    training_encoder,
 };
 use drivetune::policy::language::Lexicon;
 use drivetune::policy::understanding::{
@@ -363,6 +364,64 @@ fn a_missing_or_mismatched_encoder_falls_back_to_the_lexicon() {
         style_of(&m, "Take the turn slowly", ScenarioKind::LeftTurn),
         Style::Conservative
     );
+}
+
+/// `scripts/fetch_models.py minilm` merges the reader's adapter into the
+/// encoder's weights (faster); the car uses that file, and only with the
+/// adapter it was made from, and it reads as the adapter at run time does.
+#[test]
+fn the_merged_encoder_reads_as_the_adapter_does() {
+    let _cores = common::take_the_cores();
+    let Some(base) = common::fetched_model("all-MiniLM-L6-v2.gguf", "minilm") else {
+        return;
+    };
+    let config = HeadFile::shipped().unwrap().provenance.config;
+    let adapter = encoder_adapter_path(config.encoder_lora.as_deref().unwrap());
+    let merged = MiniLmEmbedder::merged_path(&base, &adapter);
+    assert_eq!(
+        merged.file_name().unwrap().to_string_lossy(),
+        "all-MiniLM-L6-v2+minilm-understanding-lora.gguf"
+    );
+    if !merged.is_file() {
+        common::skip_when_missing(&format!(
+            "{} is missing; run `python3 scripts/fetch_models.py minilm`",
+            merged.display()
+        ));
+        return;
+    }
+    let fast = open_understanding_encoder(&base, &config).unwrap();
+    assert!(fast.is_merged(), "the merged file is used when it fits");
+    let slow = MiniLmEmbedder::open(&base)
+        .unwrap()
+        .with_adapter(&adapter)
+        .unwrap();
+    assert!(!slow.is_merged());
+    assert_eq!(Embedder::name(&fast), Embedder::name(&slow));
+    let lines: Vec<Example> = examples("assets/instructions/dev.jsonl")
+        .into_iter()
+        .step_by(70)
+        .collect();
+    assert!(lines.len() >= 10);
+    for e in &lines {
+        let (a, b) = (fast.embed(&e.text).unwrap(), slow.embed(&e.text).unwrap());
+        let c: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+        assert!(c > 0.99999, "cosine {c} on {:?}", e.text);
+    }
+    // Made from another adapter (here: another file), or not merged at all:
+    // refused, saying what to run.
+    let other = encoder_adapter_path("understanding_head.json");
+    let err = MiniLmEmbedder::open_merged(&merged, &other)
+        .err()
+        .expect("another adapter");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("another adapter") && msg.contains("fetch_models.py minilm"),
+        "{msg}"
+    );
+    let err = MiniLmEmbedder::open_merged(&base, &adapter)
+        .err()
+        .expect("the base is no merged file");
+    assert!(err.to_string().contains("not a merged encoder"), "{err}");
 }
 
 /// The shipped head on its fine-tuned encoder, and the lexicon; None (the

@@ -16,10 +16,22 @@ use super::embed::{EmbedError, Embedder, normalise};
 /// BERT's position table: longer inputs are cut here.
 const MAX_TOKENS: usize = 512;
 
+/// The metadata key under which `scripts/fetch_models.py` records the
+/// sha256 of the adapter it merged into an encoder's weights.
+const MERGED_LORA_KEY: &str = "drivetune.merged_lora_sha256";
+
+/// How a fine-tune of the encoder reaches its weights.
+enum Lora {
+    None,
+    /// Applied by llama.cpp to every context; freed with the model.
+    AtRunTime(Mutex<LlamaLoraAdapter>),
+    /// Already added into the weights of the file that was loaded.
+    Merged,
+}
+
 pub struct MiniLmEmbedder {
-    /// A LoRA fine-tune of the encoder (the understanding stage's), applied
-    /// to every context; llama.cpp frees it with the model.
-    adapter: Option<Mutex<LlamaLoraAdapter>>,
+    /// A LoRA fine-tune of the encoder (the understanding stage's).
+    lora: Lora,
     model: LlamaModel,
     path: String,
     dim: usize,
@@ -54,7 +66,7 @@ impl MiniLmEmbedder {
             });
         }
         Ok(MiniLmEmbedder {
-            adapter: None,
+            lora: Lora::None,
             model,
             path: shown,
             dim,
@@ -77,8 +89,60 @@ impl MiniLmEmbedder {
                 path: shown,
                 why: format!("{e} (a LoRA for another encoder?)"),
             })?;
-        self.adapter = Some(Mutex::new(adapter));
+        self.lora = Lora::AtRunTime(Mutex::new(adapter));
         Ok(self)
+    }
+
+    /// Where `scripts/fetch_models.py minilm` writes the encoder at `base`
+    /// with `adapter` merged into its weights: beside it, named after both.
+    pub fn merged_path(base: &Path, adapter: &Path) -> PathBuf {
+        let stem = |p: &Path| {
+            p.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        };
+        base.with_file_name(format!("{}+{}.gguf", stem(base), stem(adapter)))
+    }
+
+    /// The encoder with `adapter` already merged into its weights, from the
+    /// file at `merged`. Why: llama.cpp applies an adapter at run time as
+    /// two more matmuls and an add on each projection, a quarter of the
+    /// encoder's time on a short request (session 41, 2 cores: 16.3 -> 12.1
+    /// ms p50), for embeddings equal to a cosine of 0.9999998. Refused when
+    /// the file is missing or was merged from another adapter than the one
+    /// at `adapter` (its sha256 is recorded in the file).
+    pub fn open_merged(merged: &Path, adapter: &Path) -> Result<MiniLmEmbedder, EmbedError> {
+        let shown = merged.display().to_string();
+        let want = sha256_hex(adapter).map_err(|e| EmbedError::Model {
+            path: adapter.display().to_string(),
+            why: e.to_string(),
+        })?;
+        let mut encoder = MiniLmEmbedder::open(merged)?;
+        match encoder.model.meta_val_str(MERGED_LORA_KEY) {
+            Ok(got) if got == want => {
+                encoder.lora = Lora::Merged;
+                Ok(encoder)
+            }
+            Ok(got) => Err(EmbedError::Model {
+                path: shown,
+                why: format!(
+                    "merged from another adapter (sha256 {}…) than {} ({}…); \
+                     `python3 scripts/fetch_models.py minilm` merges it again",
+                    got.get(..12).unwrap_or(&got),
+                    adapter.display(),
+                    &want[..12]
+                ),
+            }),
+            Err(_) => Err(EmbedError::Model {
+                path: shown,
+                why: format!("records no {MERGED_LORA_KEY}: not a merged encoder"),
+            }),
+        }
+    }
+
+    /// Whether a fine-tune was merged into the loaded weights.
+    pub fn is_merged(&self) -> bool {
+        matches!(self.lora, Lora::Merged)
     }
 
     /// The token ids the encoder reads for `text` ([CLS] ... [SEP], cut to
@@ -101,10 +165,11 @@ impl MiniLmEmbedder {
 
 impl Embedder for MiniLmEmbedder {
     fn name(&self) -> &str {
-        if self.adapter.is_some() {
-            "all-MiniLM-L6-v2+lora"
-        } else {
-            "all-MiniLM-L6-v2"
+        // A merged file and the adapter at run time give the same vectors
+        // (to a cosine of 0.99999), so they share a name.
+        match self.lora {
+            Lora::None => "all-MiniLM-L6-v2",
+            Lora::AtRunTime(_) | Lora::Merged => "all-MiniLM-L6-v2+lora",
         }
     }
 
@@ -129,7 +194,7 @@ impl Embedder for MiniLmEmbedder {
             .model
             .new_context(backend, params)
             .map_err(|e| fail(e.to_string()))?;
-        if let Some(adapter) = &self.adapter {
+        if let Lora::AtRunTime(adapter) = &self.lora {
             let mut adapter = adapter
                 .lock()
                 .map_err(|_| fail("the LoRA adapter is poisoned".into()))?;
@@ -166,4 +231,12 @@ impl crate::policy::SentenceEncoder for MiniLmEmbedder {
     fn encode(&self, text: &str) -> Result<Vec<f32>, String> {
         self.embed(text).map_err(|e| e.to_string())
     }
+}
+
+fn sha256_hex(path: &Path) -> std::io::Result<String> {
+    use sha2::{Digest, Sha256};
+    let mut f = std::fs::File::open(path)?;
+    let mut h = Sha256::new();
+    std::io::copy(&mut f, &mut h)?;
+    Ok(format!("{:x}", h.finalize()))
 }
