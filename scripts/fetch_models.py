@@ -225,8 +225,9 @@ def merge_lora(base, adapter, out):
 
     Why: llama.cpp applies an adapter at run time as two more small matmuls
     and an add on every projection it touches, which on a 20-token request
-    cost a quarter of the encoder's time (session 41: 16.3 -> 12.1 ms p50 on
-    2 cores, embeddings equal to a cosine of 0.9999998). The sum is taken in
+    costs 10-40 % of a decision (session 41, `cargo bench --bench policy --
+    learned` on 2 cores: p99 21.2-23.0 -> 17.7-19.6 ms; embeddings equal to a
+    cosine of 0.9999998). The sum is taken in
     float64 and the touched tensors are stored as float32, the type the
     adapter is applied in; the rest is copied as it is. The adapter's sha256
     is recorded, so the car uses the file only with the adapter it was made

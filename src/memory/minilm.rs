@@ -106,9 +106,11 @@ impl MiniLmEmbedder {
 
     /// The encoder with `adapter` already merged into its weights, from the
     /// file at `merged`. Why: llama.cpp applies an adapter at run time as
-    /// two more matmuls and an add on each projection, a quarter of the
-    /// encoder's time on a short request (session 41, 2 cores: 16.3 -> 12.1
-    /// ms p50), for embeddings equal to a cosine of 0.9999998. Refused when
+    /// two more matmuls and an add on each projection, which on a short
+    /// request costs 10-40 % of a decision (session 41, 2 cores, `cargo
+    /// bench --bench policy -- learned`: criterion centre 18.4 -> 11.2-15.3
+    /// ms, p99 21.2-23.0 -> 17.7-19.6 ms), for embeddings equal to a cosine
+    /// of 0.9999998. Refused when
     /// the file is missing or was merged from another adapter than the one
     /// at `adapter` (its sha256 is recorded in the file).
     pub fn open_merged(merged: &Path, adapter: &Path) -> Result<MiniLmEmbedder, EmbedError> {
