@@ -52,17 +52,13 @@ pub fn open_understanding_encoder(
         .map_err(enc)
 }
 
-/// A file's sha256 in hex, read in pieces (the encoder is 46 MB): the
-/// identity the head's provenance records for its corpus, encoder and adapter.
+/// A file's sha256 in hex: the identity the head's provenance records for
+/// its corpus, encoder and adapter.
 pub fn sha256_file(path: &Path) -> Result<String, UnderstandingError> {
-    let io = |e: std::io::Error| UnderstandingError::Head {
+    crate::memory::sha256_hex(path).map_err(|e| UnderstandingError::Head {
         path: path.display().to_string(),
         why: e.to_string(),
-    };
-    let mut f = std::fs::File::open(path).map_err(io)?;
-    let mut h = Sha256::new();
-    std::io::copy(&mut f, &mut h).map_err(io)?;
-    Ok(format!("{:x}", h.finalize()))
+    })
 }
 
 /// One JSON line per corpus line, in corpus order: the encoder's token ids,

@@ -404,7 +404,7 @@ fn the_merged_encoder_reads_as_the_adapter_does() {
     assert!(lines.len() >= 10);
     for e in &lines {
         let (a, b) = (fast.embed(&e.text).unwrap(), slow.embed(&e.text).unwrap());
-        let c: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+        let c = drivetune::memory::cosine(&a, &b);
         assert!(c > 0.99999, "cosine {c} on {:?}", e.text);
     }
     // Made from another adapter (here: another file), or not merged at all:

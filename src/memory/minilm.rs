@@ -235,7 +235,10 @@ impl crate::policy::SentenceEncoder for MiniLmEmbedder {
     }
 }
 
-fn sha256_hex(path: &Path) -> std::io::Result<String> {
+/// A file's sha256 in hex, read in pieces (the encoder is 46 MB): what a
+/// merged encoder records of its adapter, and what the head's provenance
+/// records of its corpus, encoder and adapter (`onboard::sha256_file`).
+pub fn sha256_hex(path: &Path) -> std::io::Result<String> {
     use sha2::{Digest, Sha256};
     let mut f = std::fs::File::open(path)?;
     let mut h = Sha256::new();

@@ -16,7 +16,7 @@ use thiserror::Error;
 
 pub use embed::{EmbedError, Embedder, HashEmbedder, cosine, words};
 pub use location::{MemoryConfigFile, MemoryLocation, S3Config};
-pub use minilm::MiniLmEmbedder;
+pub use minilm::{MiniLmEmbedder, sha256_hex};
 pub(crate) use profile::validate_name;
 pub use profile::{Preset, Presets, Profile};
 pub use store::{
