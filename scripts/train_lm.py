@@ -37,6 +37,14 @@ them paused and contended; `scripts/compare_adapters.py A B` checks).
 The adapter records the training data's sha256 (file and token ids), the
 base model's sha256, the settings, the time and the peak memory in its GGUF
 metadata.
+
+A full run (2 h or more on 2 cores) outlasts a working session, so
+`--checkpoint DIR` keeps the frozen blocks' cache and, every `--save-every`
+steps, the LoRA and AdamW state there; the same command run again goes on
+from the last save. A resumed run gives the same tensors as an unbroken one
+(session 42: 40 examples, 10 steps, killed after step 4 and resumed: 210 of
+210 tensors bit-identical). A checkpoint from other examples, base or
+settings is ignored, never mixed in.
 """
 
 import argparse
@@ -260,6 +268,25 @@ class Frozen:
             # the prefix alone, as a row of its own, is the prefix's part
             self.xp = run_layers(base, None, below, None, xp, torch.ones(1, P))[1]
 
+    @staticmethod
+    def cached(folder, run_key, compute):
+        """The cache from `folder` when it was computed for this run, else
+        computed now (and saved there, when a folder is given): on 2 cores
+        it costs 5-27 min, which a resumed run should not pay twice."""
+        if not folder:
+            return compute()
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(folder, "frozen.pt")
+        if os.path.exists(path):
+            saved = torch.load(path)
+            if saved["run"] == run_key:
+                frozen = Frozen.__new__(Frozen)
+                frozen.first, frozen.xs, frozen.xp = saved["first"], saved["xs"], saved["xp"]
+                return frozen
+        frozen = compute()
+        save_atomically({"run": run_key, "first": frozen.first, "xs": frozen.xs, "xp": frozen.xp}, path)
+        return frozen
+
 
 def batch_loss(base, lora, examples, indices, frozen, prefix, style_weight):
     """Cross-entropy over the answer tokens only (the prompt is given); the
@@ -301,6 +328,40 @@ def agreement(base, examples):
     return agree, total
 
 
+def settings_of(args, targets):
+    keys = ["rank", "alpha", "lr", "epochs", "batch", "seed", "first_layer", "style_weight"]
+    return json.dumps({k: getattr(args, k) for k in keys} | {"targets": targets})
+
+
+def save_atomically(obj, path):
+    # written aside and renamed, so a run killed mid-save leaves the last good file
+    torch.save(obj, path + ".part")
+    os.replace(path + ".part", path)
+
+
+def save_state(folder, run_key, next_step, lora, opt, spent):
+    """The trainer's whole state after `next_step` steps. The example order
+    and the learning rate follow from the seed and the step, so these and
+    the seconds spent are all a resumed run needs to go on bit for bit."""
+    state = {"run": run_key, "next_step": next_step, "lora": lora.state_dict(), "opt": opt.state_dict(), "spent": spent}
+    save_atomically(state, os.path.join(folder, "state.pt"))
+
+
+def resume(folder, run_key, lora, opt):
+    """(first step, seconds already spent): (0, 0) with no checkpoint or one
+    from another run, which is then left alone, not trusted."""
+    path = os.path.join(folder, "state.pt") if folder else None
+    if not path or not os.path.exists(path):
+        return 0, 0.0
+    state = torch.load(path)
+    if state["run"] != run_key:
+        print(f"{path} is from another run; starting afresh", flush=True)
+        return 0, 0.0
+    lora.load_state_dict(state["lora"])
+    opt.load_state_dict(state["opt"])
+    return state["next_step"], state["spent"]
+
+
 def write_adapter(path, base, lora, alpha, meta):
     write_lora(path, "llama", pairs_of(lora.a, lora.b, np.float16), alpha, meta)
 
@@ -327,6 +388,11 @@ def main():
         help="weight of the answer's first token (the style) against a digit's",
     )
     ap.add_argument("--check", action="store_true", help="only compare with llama.cpp's greedy answers")
+    ap.add_argument(
+        "--checkpoint", metavar="DIR",
+        help="keep the frozen blocks' cache and the trainer's state here, and resume from them",
+    )
+    ap.add_argument("--save-every", type=int, default=10, help="steps between two saves of the state")
     args = ap.parse_args()
 
     torch.manual_seed(args.seed)
@@ -358,14 +424,24 @@ def main():
     while len(order) < steps * args.batch:
         order.extend(rng.permutation(len(examples)).tolist())
     prefix = shared_prefix(examples)
-    frozen = Frozen(base, examples, prefix, args.first_layer)
+    # A checkpoint belongs to one run: the same examples, base and settings.
+    run_key = {
+        "examples_sha256": examples_sha256(examples),
+        "base_sha256": sha256(args.base),
+        "settings": settings_of(args, targets),
+    }
+    frozen = Frozen.cached(args.checkpoint, run_key, lambda: Frozen(base, examples, prefix, args.first_layer))
+    first_step, before = resume(args.checkpoint, run_key, lora, opt)
     print(
         f"LoRA rank {args.rank} on {','.join(targets)} of blocks {args.first_layer}-{base.n_layer - 1}: "
         f"{n_params} parameters, {steps} steps, shared prefix {len(prefix)} tokens, "
         f"blocks below cached in {time.time() - started:.0f} s",
         flush=True,
     )
-    for step in range(steps):
+    if first_step:
+        print(f"resumed at step {first_step + 1}, {before:.0f} s already spent", flush=True)
+    started -= before  # the seconds recorded are the whole run's, over all its sessions
+    for step in range(first_step, steps):
         # cosine decay after a short warm-up
         warm = max(1, steps // 20)
         lr = args.lr * min(1.0, (step + 1) / warm) * 0.5 * (1 + math.cos(math.pi * step / steps))
@@ -379,6 +455,8 @@ def main():
         if step % 10 == 0 or step == steps - 1:
             el = time.time() - started
             print(f"step {step + 1}/{steps} loss {loss.item():.4f} lr {lr:.2e} {el:.0f} s", flush=True)
+        if args.checkpoint and ((step + 1) % args.save_every == 0 or step == steps - 1):
+            save_state(args.checkpoint, run_key, step + 1, lora, opt, time.time() - started)
 
     elapsed = time.time() - started
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -386,10 +464,7 @@ def main():
         "base_sha256": sha256(args.base),
         "data_sha256": sha256(args.examples),
         "examples_sha256": examples_sha256(examples),
-        "settings": json.dumps(
-            {k: getattr(args, k) for k in ["rank", "alpha", "lr", "epochs", "batch", "seed", "first_layer", "style_weight"]}
-            | {"targets": targets}
-        ),
+        "settings": settings_of(args, targets),
         "train_seconds": f"{elapsed:.0f}",
         "peak_rss_mb": f"{peak_mb:.0f}",
     }
