@@ -29,6 +29,10 @@ written out here (post-LayerNorm, GELU, mean pooling), so only torch
         target/understanding/tokens.jsonl
     drivetune train understanding
 
+`--dropout P` adds BERT's own regulariser while fine-tuning (MiniLM was
+pretrained with 0.1); at 0, the default, the run is bit-identical to one
+without the option (session 42: 80 lines, one epoch, 72 of 72 tensors).
+
 Fixed seed and example order. The defaults are the shipped adapter's settings;
 its GGUF metadata records them with the base model's and the tokens' sha256,
 the time and the peak memory.
@@ -72,9 +76,13 @@ def load_base(path):
 
 
 class LoraBert(torch.nn.Module):
-    def __init__(self, w, layers, heads, eps, rank, alpha, seed):
+    def __init__(self, w, layers, heads, eps, rank, alpha, seed, dropout=0.0):
         super().__init__()
         self.w, self.layers, self.heads, self.eps = w, layers, heads, eps
+        # BERT's own regulariser, off at 0: where BERT's training drops
+        # (attention weights, each sublayer's output before the residual),
+        # only while training; llama.cpp runs the adapter without it.
+        self.dropout = dropout
         self.scale = alpha / rank
         g = torch.Generator().manual_seed(seed)
         self.a = torch.nn.ParameterDict()
@@ -97,6 +105,9 @@ class LoraBert(torch.nn.Module):
         key = f"{layer}_{t}"
         return y + self.scale * ((x @ self.a[key].T) @ self.b[key].T)
 
+    def drop(self, x):
+        return torch.nn.functional.dropout(x, self.dropout, self.training) if self.dropout else x
+
     def forward(self, ids, mask):
         """Mean-pooled, L2-normalised embeddings of a padded batch."""
         n, t = ids.shape
@@ -112,11 +123,11 @@ class LoraBert(torch.nn.Module):
             q = split(self.proj(x, layer, "attn_q"))
             k = split(self.proj(x, layer, "attn_k"))
             v = split(self.proj(x, layer, "attn_v"))
-            att = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(hd) + bias, -1) @ v
+            att = self.drop(torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(hd) + bias, -1)) @ v
             att = att.transpose(1, 2).reshape(n, t, d)
-            x = self.norm(x + self.proj(att, layer, "attn_output"), f"blk.{layer}.attn_output_norm")
+            x = self.norm(x + self.drop(self.proj(att, layer, "attn_output")), f"blk.{layer}.attn_output_norm")
             h = torch.nn.functional.gelu(self.proj(x, layer, "ffn_up"))
-            x = self.norm(x + self.proj(h, layer, "ffn_down"), f"blk.{layer}.layer_output_norm")
+            x = self.norm(x + self.drop(self.proj(h, layer, "ffn_down")), f"blk.{layer}.layer_output_norm")
         m = mask[..., None]
         return torch.nn.functional.normalize((x * m).sum(1) / m.sum(1), dim=-1)
 
@@ -136,7 +147,8 @@ def finetune(base, lines, train_idx, args):
     """LoRA and a temporary linear head (scaled like the Rust head's input)
     trained together by cross-entropy on the style."""
     torch.manual_seed(args.seed)
-    model = LoraBert(*base, args.rank, args.alpha, args.seed)
+    model = LoraBert(*base, args.rank, args.alpha, args.seed, args.dropout)
+    model.train()
     dim = base[0]["token_embd.weight"].shape[1]
     head = torch.nn.Linear(dim, 3)
     opt = torch.optim.AdamW(
@@ -156,6 +168,7 @@ def finetune(base, lines, train_idx, args):
             opt.zero_grad()
             loss.backward()
             opt.step()
+    model.eval()
     return model, head
 
 
@@ -202,6 +215,8 @@ def main():
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--dropout", type=float, default=0.0,
+                    help="BERT-style dropout while fine-tuning (0: none, the shipped adapter's setting)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     started = time.time()
@@ -241,6 +256,7 @@ def main():
         "head_lr": args.head_lr,
         "batch": args.batch,
         "seed": args.seed,
+        **({"dropout": args.dropout} if args.dropout else {}),
         "seconds": f"{elapsed:.0f}",
         "peak_rss_mb": f"{peak_mb:.0f}",
         "torch": torch.__version__,
