@@ -461,10 +461,10 @@ def main():
     elapsed = time.time() - started
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     meta = {
-        "base_sha256": sha256(args.base),
+        "base_sha256": run_key["base_sha256"],
         "data_sha256": sha256(args.examples),
-        "examples_sha256": examples_sha256(examples),
-        "settings": settings_of(args, targets),
+        "examples_sha256": run_key["examples_sha256"],
+        "settings": run_key["settings"],
         "train_seconds": f"{elapsed:.0f}",
         "peak_rss_mb": f"{peak_mb:.0f}",
     }
