@@ -9,7 +9,7 @@ use serde_json::{Value, json};
 use super::Instruction;
 use crate::domain::{ScenarioKind, Weather};
 use crate::llm::OutputMode;
-use crate::policy::{ActionMatrix, Envelope, PolicyInput, PolicyModel, decide, system_message};
+use crate::policy::{ActionMatrix, BuiltinModel, Envelope, PolicyInput, decide, system_message};
 use crate::scene::SceneDescription;
 
 /// One shipped frame: its path (as the training tool will see it) and what it shows.
@@ -43,7 +43,7 @@ pub fn shipped_frames() -> Vec<Frame> {
 pub fn examples(
     frames: &[Frame],
     instructions: &[Instruction],
-    teacher: &dyn PolicyModel,
+    teacher: &BuiltinModel,
     envelope: &Envelope,
     mode: OutputMode,
     n: usize,
@@ -104,10 +104,16 @@ pub fn examples(
 
 /// What the data teaches for one instruction in one weather: the teacher's
 /// decision (the built-in model, through the envelope) where it agrees with
-/// the instruction's label, else the label's style placed at the middle of
-/// its bands, so the data teaches the labels. `None` when the teacher fails.
+/// the instruction's label, else the label's style where the teacher places
+/// that style in this scenario and weather (`BuiltinModel::placed`, through
+/// the envelope), so the data teaches the labels with one matrix per style
+/// and scene. Until session 44 a misread request was taught its style band's
+/// middle instead, a second matrix per style that the adapter then wrote for
+/// phrasing it found hard: in the acceleration the stiffest of the aggressive
+/// band (Kp 2.00 against the placement's 1.55), 12 to 15 points of driving
+/// score lost on such a trip in fog or snow. `None` when the teacher fails.
 pub fn labelled_answer(
-    teacher: &dyn PolicyModel,
+    teacher: &BuiltinModel,
     envelope: &Envelope,
     ins: &Instruction,
     weather: Weather,
@@ -123,7 +129,7 @@ pub fn labelled_answer(
         instruction: &ins.text,
         system_message: &sys,
         frame: None,
-        scene_hint: Some(scene),
+        scene_hint: Some(scene.clone()),
         history: &[],
         scenario: Some(ins.scenario),
     };
@@ -137,10 +143,11 @@ pub fn labelled_answer(
     Some(if d.style == ins.style {
         (d.matrix, d.reasoning)
     } else {
+        let placed = teacher.placed(ins.style, Some(ins.scenario), &scene);
         (
             envelope
-                .ranges()
-                .style_matrix(ins.style, Some(ins.scenario), 0.5),
+                .apply(&envelope.ranges().default_matrix(), &placed)
+                .matrix,
             format!("The passenger's words call for a {} ride.", ins.style),
         )
     })
@@ -200,7 +207,7 @@ pub fn tuned_corpus(
 /// Today's teacher's answer to every request, in order, each shown one of
 /// the five weathers in turn (so every scenario meets all five).
 pub fn taught_answers(
-    teacher: &dyn PolicyModel,
+    teacher: &BuiltinModel,
     envelope: &Envelope,
     instructions: &[Instruction],
 ) -> Result<Vec<TaughtAnswer>, TaughtError> {
@@ -373,6 +380,41 @@ mod tests {
             "{changed} of {} taught answers differ from today's teacher: pin and retrain",
             corpus.len()
         );
+    }
+
+    /// A request the teacher misreads is taught its label's style where the
+    /// teacher places that style in the scene, so no taught answer of a
+    /// stronger style is its band's middle, the stiffest aggressive matrix of
+    /// the acceleration (Kp 2.00) the adapter wrote for hard phrasing until
+    /// session 44; and each style has one answer per scene for misread lines.
+    #[test]
+    fn misread_requests_are_taught_the_teachers_placement() {
+        use crate::policy::Style;
+        let env = Envelope::shipped().unwrap();
+        let corpus = corpus();
+        let taught = read_taught_answers(&pinned(), &corpus, &env).unwrap();
+        let teacher = BuiltinModel::shipped().unwrap();
+        let mut misread = 0;
+        for (ins, t) in corpus.iter().zip(&taught) {
+            let (style, m) = crate::llm::parse_compact_answer(&t.answer).unwrap();
+            if style != Style::Moderate {
+                let middle = env.ranges().style_matrix(style, Some(ins.scenario), 0.5);
+                let shown = crate::llm::compact_answer(style, &middle);
+                assert_ne!(
+                    t.answer, shown,
+                    "{:?} is taught its band's middle",
+                    ins.text
+                );
+            }
+            let scene = SceneDescription::from_weather(t.weather);
+            let placed = teacher.placed(style, Some(ins.scenario), &scene);
+            if crate::llm::compact_answer(style, &placed) == t.answer {
+                misread += 1;
+            }
+            assert!(env.contains(&m));
+        }
+        // About a fifth of the corpus is read otherwise by the lexicon alone.
+        assert!(misread * 10 >= corpus.len(), "{misread}");
     }
 
     #[test]

@@ -7,9 +7,10 @@
 use super::language::{Complaint, Lexicon, Reading};
 use super::model::{MAX_INSTRUCTION_CHARS, PolicyError, PolicyInput, PolicyModel, Proposal};
 use super::understanding::{Decider, Judgement, Understanding};
-use super::{Placement, Ranges, Style};
+use super::{ActionMatrix, Placement, Ranges, Style};
 use crate::assets::AssetError;
 use crate::domain::ScenarioKind;
+use crate::scene::SceneDescription;
 
 pub struct BuiltinModel {
     ranges: Ranges,
@@ -118,6 +119,56 @@ impl BuiltinModel {
 
     pub fn lexicon(&self) -> &Lexicon {
         &self.lexicon
+    }
+
+    /// The matrix this model gives a style when the words say nothing about
+    /// its strength: the scenario's placement, moved by the scene's caution.
+    /// What the language model is taught for a request the reader misreads,
+    /// so that every answer of a style sits where this model would put it
+    /// (the style band's middle ignores the placement and the weather).
+    pub fn placed(
+        &self,
+        style: Style,
+        scenario: Option<ScenarioKind>,
+        scene: &SceneDescription,
+    ) -> ActionMatrix {
+        let caution = self.caution(scene);
+        self.place(style, word_positions(style).0 - caution, caution, scenario)
+    }
+
+    /// How far adverse weather and poor visibility move the placement toward
+    /// the conservative end (positions of the style's interval).
+    fn caution(&self, scene: &SceneDescription) -> f64 {
+        let shifts = self.lexicon.weather_shifts();
+        let mut caution = shifts.get(scene.weather);
+        if scene.visibility_m < 100.0 {
+            caution += shifts.low_visibility_per_10m * (100.0 - scene.visibility_m) / 10.0;
+        }
+        caution
+    }
+
+    /// The matrix at position `t` of the style's interval. A parameter the
+    /// scenario's placement names starts there instead of at the centre of
+    /// the style's word positions, and moves with the words, weather and
+    /// history like the others; one the placement holds against the weather
+    /// gets the caution back.
+    fn place(
+        &self,
+        style: Style,
+        t: f64,
+        caution: f64,
+        scenario: Option<ScenarioKind>,
+    ) -> ActionMatrix {
+        let offset = t - word_positions(style).0;
+        self.ranges.style_matrix_with(style, scenario, |p| {
+            let start = self.placement.anchor(style, scenario, p);
+            let held = if self.placement.holds_against_weather(scenario, p) {
+                caution
+            } else {
+                0.0
+            };
+            (start.map_or(t, |a| a + offset) + held).clamp(T_MIN, T_MAX)
+        })
     }
 }
 
@@ -232,11 +283,7 @@ impl PolicyModel for BuiltinModel {
         let mut t = position(read_style, read_score);
 
         let scene = input.scene();
-        let shifts = self.lexicon.weather_shifts();
-        let mut caution = shifts.get(scene.weather);
-        if scene.visibility_m < 100.0 {
-            caution += shifts.low_visibility_per_10m * (100.0 - scene.visibility_m) / 10.0;
-        }
+        let caution = self.caution(&scene);
         if caution > 0.0 {
             notes.push(format!(
                 "the camera shows {}, so I am gentler within that style",
@@ -285,19 +332,7 @@ impl PolicyModel for BuiltinModel {
             }
         }
         let style = style_at(idx);
-        // A parameter the scenario's placement names starts there instead of
-        // at the centre of the style's word positions, and moves with the
-        // words, weather and history like the others.
-        let offset = t - word_positions(style).0;
-        let matrix = self.ranges.style_matrix_with(style, input.scenario, |p| {
-            let start = self.placement.anchor(style, input.scenario, p);
-            let held = if self.placement.holds_against_weather(input.scenario, p) {
-                caution
-            } else {
-                0.0
-            };
-            (start.map_or(t, |a| a + offset) + held).clamp(T_MIN, T_MAX)
-        });
+        let matrix = self.place(style, t, caution, input.scenario);
 
         let lower = text.to_lowercase();
         let asks_numbers = ["kp", "ki", "kd", "gain", "weight", "limit"]
@@ -421,6 +456,52 @@ mod tests {
         let kp = frac(&plain, Param::Kp, Style::Aggressive, None);
         let kd = frac(&plain, Param::Kd, Style::Aggressive, None);
         assert!((kp - kd).abs() < 1e-9, "{kp} vs {kd}");
+    }
+
+    /// A style given without words (what the language model is taught for a
+    /// request the lexicon misreads) sits where a plain request of that
+    /// style does: the scenario's placement, gentler in snow, inside the
+    /// style's bands, never at the band's middle the placement moved it from.
+    #[test]
+    fn a_style_without_words_is_placed_like_a_plain_request() {
+        use crate::policy::Param;
+        let m = BuiltinModel::shipped().unwrap();
+        let r = Ranges::shipped().unwrap();
+        let acc = Some(ScenarioKind::Acceleration);
+        let sunny = SceneDescription::from_weather(Weather::Sunny);
+        let snow = SceneDescription::from_weather(Weather::Snow);
+        for style in Style::ALL {
+            for sc in ScenarioKind::ALL {
+                for scene in [&sunny, &snow] {
+                    let placed = m.placed(style, Some(sc), scene);
+                    for p in Param::ALL {
+                        let iv = r.param(p).style(style, Some(sc));
+                        assert!(
+                            (iv.lo..=iv.hi).contains(&placed.get(p)),
+                            "{style} {sc} {}: {} outside {iv:?}",
+                            p.name(),
+                            placed.get(p)
+                        );
+                    }
+                }
+            }
+        }
+        let fast = m.placed(Style::Aggressive, acc, &sunny);
+        let kp = r.param(Param::Kp).style(Style::Aggressive, acc);
+        // The acceleration's aggressive placement keeps Kp at the gentle end.
+        assert!(fast.get(Param::Kp) < kp.lo + 0.3 * kp.width());
+        let middle = r.style_matrix(Style::Aggressive, acc, 0.5);
+        assert!(fast.get(Param::Kp) < middle.get(Param::Kp) - 0.3);
+        // A plain hurry in the same scene lands within its words' reach of
+        // it (an eighth of the band either way), the band's middle does not.
+        let hurry = ask_in("I'm late, please hurry", Weather::Sunny, &[], acc);
+        let reach = word_positions(Style::Aggressive).1 * kp.width() + 1e-9;
+        assert!((hurry.matrix.get(Param::Kp) - fast.get(Param::Kp)).abs() <= reach);
+        assert!((middle.get(Param::Kp) - fast.get(Param::Kp)).abs() > reach);
+        // Snow moves it toward the conservative end, as it moves a request.
+        let careful = m.placed(Style::Conservative, acc, &snow);
+        let calm = m.placed(Style::Conservative, acc, &sunny);
+        assert!(careful.get(Param::Kp) < calm.get(Param::Kp));
     }
 
     /// The learned reader decides the style; where it agrees with the lexicon
