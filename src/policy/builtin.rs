@@ -123,7 +123,7 @@ impl BuiltinModel {
 
     /// The matrix this model gives a style when the words say nothing about
     /// its strength: the scenario's placement, moved by the scene's caution.
-    /// What the language model is taught for a request the reader misreads,
+    /// What the language model is taught for a request the teacher misreads,
     /// so that every answer of a style sits where this model would put it
     /// (the style band's middle ignores the placement and the weather).
     pub fn placed(
