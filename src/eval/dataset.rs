@@ -386,7 +386,7 @@ mod tests {
     /// teacher places that style in the scene, so no taught answer of a
     /// stronger style is its band's middle, the stiffest aggressive matrix of
     /// the acceleration (Kp 2.00) the adapter wrote for hard phrasing until
-    /// session 44; and each style has one answer per scene for misread lines.
+    /// session 44; and the misread lines' answers are the teacher's placement.
     #[test]
     fn misread_requests_are_taught_the_teachers_placement() {
         use crate::policy::Style;

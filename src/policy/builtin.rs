@@ -477,7 +477,7 @@ mod tests {
                     for p in Param::ALL {
                         let iv = r.param(p).style(style, Some(sc));
                         assert!(
-                            (iv.lo..=iv.hi).contains(&placed.get(p)),
+                            iv.contains(placed.get(p)),
                             "{style} {sc} {}: {} outside {iv:?}",
                             p.name(),
                             placed.get(p)
