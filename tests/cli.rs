@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{drivetune, json_output};
+use common::{drivetune, json_output, sweep_stale_data_dirs};
 
 #[test]
 fn eval_drive_json_is_one_object_with_the_table() {
@@ -264,4 +264,25 @@ fn eval_alignment_refuses_meaningless_variants() {
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(stderr.contains(why), "{args:?}: {stderr}");
     }
+}
+
+#[test]
+fn the_data_folders_of_ended_test_processes_are_swept() {
+    let tmp = tempfile::tempdir().unwrap();
+    // No process has this id: Linux caps pids at 2^22.
+    let ended = tmp.path().join("drivetune-cli-test-4294967295");
+    let running = tmp
+        .path()
+        .join(format!("drivetune-cli-test-{}", std::process::id()));
+    let unrelated = tmp.path().join("drivetune-notes");
+    for d in [&ended, &running, &unrelated] {
+        std::fs::create_dir_all(d.join("logs")).unwrap();
+    }
+    sweep_stale_data_dirs(tmp.path());
+    assert!(!ended.exists(), "an ended process's folder stays");
+    assert!(running.exists(), "a running process's folder was removed");
+    assert!(
+        unrelated.exists(),
+        "a folder not named by a test was removed"
+    );
 }

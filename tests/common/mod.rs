@@ -6,10 +6,41 @@ use std::process::Command;
 /// The `drivetune` binary with its own data folder, so tests never touch the
 /// user's logs or memory.
 pub fn drivetune(tag: &str) -> Command {
+    static SWEPT: std::sync::Once = std::sync::Once::new();
+    SWEPT.call_once(|| sweep_stale_data_dirs(&std::env::temp_dir()));
     let mut c = Command::new(env!("CARGO_BIN_EXE_drivetune"));
     let dir = std::env::temp_dir().join(format!("drivetune-{tag}-test-{}", std::process::id()));
     c.arg("--data-dir").arg(dir);
     c
+}
+
+/// Removes the data folders `drivetune(tag)` made for test processes that
+/// have ended. Why: the folders of one process are shared by its tests, which
+/// run on parallel threads, so none of them can remove its folder when done,
+/// and a kept CI machine gathered about 14 of them a run. Only where /proc
+/// tells which processes live; a folder whose process still runs is kept.
+pub fn sweep_stale_data_dirs(dir: &std::path::Path) {
+    if !std::path::Path::new("/proc/self").exists() {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix("drivetune-"))
+            .and_then(|rest| rest.rsplit_once("-test-"))
+            .and_then(|(_, pid)| pid.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid != std::process::id() && !std::path::Path::new(&format!("/proc/{pid}")).exists() {
+            // Another sweeper may have taken it first: nothing to report.
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
 }
 
 /// Runs a command that must succeed and print one JSON object.
