@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{drivetune, json_output, sweep_stale_data_dirs};
+use common::{data_dir_name, drivetune, json_output, sweep_stale_data_dirs};
 
 #[test]
 fn eval_drive_json_is_one_object_with_the_table() {
@@ -270,10 +270,8 @@ fn eval_alignment_refuses_meaningless_variants() {
 fn the_data_folders_of_ended_test_processes_are_swept() {
     let tmp = tempfile::tempdir().unwrap();
     // No process has this id: Linux caps pids at 2^22.
-    let ended = tmp.path().join("drivetune-cli-test-4294967295");
-    let running = tmp
-        .path()
-        .join(format!("drivetune-cli-test-{}", std::process::id()));
+    let ended = tmp.path().join(data_dir_name("cli", u32::MAX));
+    let running = tmp.path().join(data_dir_name("cli", std::process::id()));
     let unrelated = tmp.path().join("drivetune-notes");
     for d in [&ended, &running, &unrelated] {
         std::fs::create_dir_all(d.join("logs")).unwrap();

@@ -9,9 +9,15 @@ pub fn drivetune(tag: &str) -> Command {
     static SWEPT: std::sync::Once = std::sync::Once::new();
     SWEPT.call_once(|| sweep_stale_data_dirs(&std::env::temp_dir()));
     let mut c = Command::new(env!("CARGO_BIN_EXE_drivetune"));
-    let dir = std::env::temp_dir().join(format!("drivetune-{tag}-test-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(data_dir_name(tag, std::process::id()));
     c.arg("--data-dir").arg(dir);
     c
+}
+
+/// The name of the data folder `drivetune(tag)` gives process `pid`; the
+/// sweep below reads the pid back out of it.
+pub fn data_dir_name(tag: &str, pid: u32) -> String {
+    format!("drivetune-{tag}-test-{pid}")
 }
 
 /// Removes the data folders `drivetune(tag)` made for test processes that
